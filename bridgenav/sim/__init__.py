@@ -1,0 +1,1 @@
+"""Simulated bridges, depth camera and robot kinematics for tests and demos."""

@@ -1,0 +1,1 @@
+"""The wire contract of bridgenav: pydantic message types, the codec, key expressions."""

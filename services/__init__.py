@@ -1,0 +1,1 @@
+"""The bridgenav processes: each subscribes, calls the library, and publishes."""
