@@ -8,10 +8,12 @@ services lazily so ``import bridgenav`` stays transport-free.
 from __future__ import annotations
 
 import functools
+import json
 import logging
 import sys
 from collections.abc import Callable
-from typing import Any, TypeVar
+from pathlib import Path
+from typing import Annotated, Any, TypeVar
 
 import typer
 
@@ -38,6 +40,44 @@ def _exit_codes(fn: F) -> F:
             raise typer.Exit(3) from err
 
     return wrapper  # type: ignore[return-value]
+
+
+@app.command()
+@_exit_codes
+def route(
+    structure: Annotated[
+        Path, typer.Argument(help="perception JSON (its 'graph' object) or a bare graph JSON")
+    ],
+    start: Annotated[int, typer.Option(help="vertex id where the walk begins")],
+    end: Annotated[int, typer.Option(help="vertex id where the walk ends")],
+    method: Annotated[str, typer.Option(help="exact | paper (Bui & La Algorithm 3)")] = "exact",
+    json_out: Annotated[
+        Path | None, typer.Option("--json", help="write the route JSON here")
+    ] = None,
+) -> None:
+    """Write the shortest walk over every bar of the graph from START to END."""
+    from bridgenav.postman import inspection_route
+    from bridgenav.structure_graph import StructureGraph
+
+    try:
+        data = json.loads(structure.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise InvalidInputError(f"cannot read graph JSON {structure}: {err}") from err
+    if not isinstance(data, dict):
+        raise InvalidInputError(f"{structure}: expected a JSON object with a graph")
+    graph = StructureGraph.from_dict(data.get("graph", data))
+    result = inspection_route(graph, start, end, method=method)  # type: ignore[arg-type]
+    if json_out is None:
+        typer.echo(
+            f"{result.method} route {start} -> {end}: {len(result.edge_walk)} edges, "
+            f"{result.length_m:.3f} m ({result.deadhead_m:.3f} m deadhead, "
+            f"backend {result.backend})"
+        )
+    else:
+        try:
+            json_out.write_text(json.dumps(result.to_dict(), indent=2) + "\n")
+        except OSError as err:
+            raise InvalidInputError(f"cannot write route JSON {json_out}: {err}") from err
 
 
 def main() -> None:
