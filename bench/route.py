@@ -4,7 +4,8 @@ Three tables:
 
 1. solve time of the exact route on bridge-like graphs (a Warren truss with verticals, a deck
    grid of girders and cross beams) of about 100, 1 000 and 10 000 edges, with the backend the
-   size picks and networkx's matching as the baseline;
+   size picks and networkx's matching as the baseline; (1b) routes over a subset of the bars
+   (the mission skips inspected ones), exact or heuristic, against a proven lower bound;
 2. the paper's rule (Alg. 3) against the exact route on random small graphs: share of graphs
    where it is longer, mean and worst length ratio;
 3. the paper's exhaustive matching against the exact route at 10-18 odd vertices to match.
@@ -167,6 +168,29 @@ def table_solve_time(args: argparse.Namespace) -> None:
     print(f"target 10 000 edges < 1 s: {verdict} (slowest median {worst_10k:.3f} s)")
 
 
+def table_required(args: argparse.Namespace) -> None:
+    """The multi-frame mission skips inspected bars: routes over a subset at 10 000 edges."""
+    repeat = 3 if args.quick else 7
+    print("\n## 1b. Required subsets at ~10 000 edges (best / median, ms)")
+    print(f"{'pattern':8} {'required':>20} {'method':>14} {'pieces':>7} {'time (ms)':>21} "
+          f"{'length / lower bound':>21}")
+    rng = np.random.default_rng(args.seed + 3)
+    for name, make in (("truss", warren_truss), ("grid", deck_grid)):
+        g, s, t = make(10_000, rng)
+        x = {v.id: v.x_m for v in g.vertices}
+        span = max(x.values())
+        # The middle of the span: start and end both lie off the required piece.
+        band = {e.id for e in g.edges if 0.3 * span < min(x[e.u], x[e.v]) < 0.7 * span}
+        scattered = {e.id for e in g.edges if rng.random() < 0.7}
+        for label, required in (("middle 40 % of span", band), ("random 70 % of bars", scattered)):
+            run_t, r = timed(
+                lambda g=g, s=s, t=t, req=required: inspection_route(g, s, t, required=req),
+                repeat,
+            )
+            print(f"{name:8} {label:>20} {r.method:>14} {r.n_pieces:7d} {ms(run_t):>21} "
+                  f"{r.length_m / r.lower_bound_m:21.4f}")
+
+
 def table_paper_vs_exact(args: argparse.Namespace) -> None:
     n_graphs = 1_000 if args.quick else 3_000
     rng = np.random.default_rng(args.seed + 1)
@@ -225,6 +249,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     header(args)
     table_solve_time(args)
+    table_required(args)
     table_paper_vs_exact(args)
     table_matching_time(args)
     return 0

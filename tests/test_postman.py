@@ -526,10 +526,9 @@ class TestBadInput:
         g = make_graph(5, [(0, 1, 1), (1, 2, 1), (3, 4, 1)])
         with pytest.raises(NoRouteError, match=r"2 disconnected components.*\{0, 1, 2\}; \{3, 4\}"):
             inspection_route(g, 0, 2)
-        try:
+        with pytest.raises(NoRouteError, match="mobile mode") as info:
             inspection_route(g, 0, 2, method="paper")
-        except NoRouteError as err:
-            assert err.components == (frozenset({0, 1, 2}), frozenset({3, 4}))  # type: ignore[attr-defined]
+        assert info.value.components == (frozenset({0, 1, 2}), frozenset({3, 4}))  # type: ignore[attr-defined]
         # Only the required edges matter: the other component may stay unvisited.
         assert inspection_route(g, 0, 2, required={0, 1}).length_m == 2.0
 
