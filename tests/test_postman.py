@@ -15,7 +15,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
-from bridgenav import postman
+from bridgenav import cli, postman
 from bridgenav.cli import app
 from bridgenav.errors import InvalidInputError, NoRouteError
 from bridgenav.postman import PAPER_MAX_MATCHED, Route, inspection_route
@@ -581,6 +581,17 @@ class TestCli:
         )
         assert res.exit_code == 0, res.output
         assert "paper" in res.stdout and "32" in res.stdout  # 15 m of bars + 17 m deadhead
+
+    def test_as_a_subcommand(self, tmp_path) -> None:
+        # Beside other commands (as in the full CLI), `route` is reached by its name.
+        group = typer.Typer()
+        group.command()(cli.route)
+        group.command("other")(lambda: None)
+        src = tmp_path / "graph.json"
+        src.write_text(json.dumps(COUNTER.to_dict()))
+        res = self.runner.invoke(group, ["route", str(src), "--start", "1", "--end", "0"])
+        assert res.exit_code == 0, res.output
+        assert res.stdout.startswith("exact route 1 -> 0: 6 edges, 24.000 m")
 
     def test_invalid_input_exits_1(self, tmp_path) -> None:
         src = tmp_path / "graph.json"
