@@ -80,6 +80,58 @@ def route(
             raise InvalidInputError(f"cannot write route JSON {json_out}: {err}") from err
 
 
+@app.command("run")
+@_exit_codes
+def run_cmd(
+    service: Annotated[str, typer.Argument(help="service name: hub, or any registered one")],
+    config: Annotated[
+        Path | None, typer.Option("--config", help="TOML settings file (must exist)")
+    ] = None,
+) -> None:
+    """Run one bridgenav service until SIGTERM/SIGINT (under systemd: Type=notify)."""
+    from bridgenav.services import runner  # lazy: keeps `import bridgenav` transport-free
+
+    raise typer.Exit(runner.run_service(service, config))
+
+
+@app.command()
+@_exit_codes
+def status(
+    connect: Annotated[
+        str, typer.Option("--connect", help="the door: a Zenoh endpoint such as tcp/H:P")
+    ] = "tcp/127.0.0.1:7447",
+    timeout_s: Annotated[
+        float, typer.Option("--timeout-s", min=0.01, help="connect and query timeout [s]")
+    ] = 2.0,
+    robot: Annotated[str | None, typer.Option(help="only this robot id")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="print JSON to stdout")] = False,
+) -> None:
+    """List the live bridgenav services seen through the door (liveliness tokens)."""
+    import json
+
+    from bridgenav.services import hub, runner
+
+    try:
+        report = hub.live_services(connect, robot_id=robot, timeout_s=timeout_s)
+    except runner.TransportError as err:
+        typer.echo(f"error: {err}", err=True)
+        raise typer.Exit(1) from err
+    if as_json:
+        typer.echo(json.dumps({
+            "door": report.door,
+            "services": [{"robot_id": s.robot_id, "name": s.name} for s in report.services],
+            "errors": list(report.errors),
+        }))
+    else:
+        for s in report.services:
+            typer.echo(f"{s.robot_id}\t{s.name}")
+    if not report.services:
+        typer.echo(f"no live services seen through {report.door}", err=True)
+    if report.errors:
+        typer.echo(f"query incomplete: {'; '.join(report.errors)}", err=True)
+        raise typer.Exit(1)
+
+
 def main() -> None:
     logging.basicConfig(
         level=logging.INFO, stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s"

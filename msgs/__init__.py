@@ -1,1 +1,83 @@
-"""The wire contract of bridgenav: pydantic message types, the codec, key expressions."""
+"""The wire contract of bridgenav: pydantic message types, the codec, key expressions.
+
+>>> from bridgenav.msgs import Header, RobotPose, decode, encode, keys
+>>> msg = RobotPose(header=Header(stamp_ns=0, frame_id="map"), x_m=0.0, y_m=0.0, yaw_rad=0.0)
+>>> decode(encode(msg), RobotPose).x_m
+0.0
+>>> keys.pose("ara1")
+'bridgenav/ara1/state/pose'
+
+This package imports no transport: encoding and decoding work without Zenoh.
+"""
+
+from bridgenav.msgs import keys
+from bridgenav.msgs.arrays import ArraySpec
+from bridgenav.msgs.codec import (
+    KINDS,
+    MESSAGE_ADAPTER,
+    CodecError,
+    Message,
+    decode,
+    encode,
+    peek_kind,
+)
+from bridgenav.msgs.models import (
+    FRAME_IDS,
+    SCHEMA_NAME,
+    SCHEMA_VERSION,
+    BarCoverage,
+    Cluster,
+    ErrorEvent,
+    FrameId,
+    GraphEdge,
+    GraphVertex,
+    Header,
+    MissionGoal,
+    MissionState,
+    MissionStatus,
+    Path,
+    PointCloud,
+    Pose2D,
+    RigidTransform,
+    RobotPose,
+    Route,
+    Structure,
+    StructureDiagnostics,
+    Trajectory,
+    VelocityCommand,
+)
+
+__all__ = [
+    "FRAME_IDS",
+    "KINDS",
+    "MESSAGE_ADAPTER",
+    "SCHEMA_NAME",
+    "SCHEMA_VERSION",
+    "ArraySpec",
+    "BarCoverage",
+    "Cluster",
+    "CodecError",
+    "ErrorEvent",
+    "FrameId",
+    "GraphEdge",
+    "GraphVertex",
+    "Header",
+    "Message",
+    "MissionGoal",
+    "MissionState",
+    "MissionStatus",
+    "Path",
+    "PointCloud",
+    "Pose2D",
+    "RigidTransform",
+    "RobotPose",
+    "Route",
+    "Structure",
+    "StructureDiagnostics",
+    "Trajectory",
+    "VelocityCommand",
+    "decode",
+    "encode",
+    "keys",
+    "peek_kind",
+]

@@ -1,0 +1,286 @@
+"""Settings of the bridgenav processes (pydantic-settings), one class per process.
+
+Sources, highest priority first:
+
+1. keyword arguments (tests, the demo);
+2. environment variables ``BRIDGENAV_<FIELD>``, ``__`` between nesting levels
+   (``BRIDGENAV_ROBOT_ID=ara2``, ``BRIDGENAV_ZENOH__CONNECT='["tcp/10.0.0.2:7447"]'``), as
+   systemd's ``EnvironmentFile=`` sets them;
+3. a TOML file named explicitly (``bridgenav run SERVICE --config FILE``); a named file that
+   does not exist is an error, never a silent fall-back to defaults;
+4. the defaults below.
+
+Unknown keys are errors and defaults are validated. ``PYDANTIC_SETTINGS_DEBUG=1`` shows which
+source won. Only the services and the CLI import this module; the algorithms never do.
+
+The Zenoh part is either a JSON5 file (``zenoh.config_file``, the deployed case: the file is
+used as it is) or built from explicit endpoints (tests, the demo): multicast scouting off,
+``transport/link/tx/lease`` about 1 s, a client that keeps retrying its ``connect`` endpoints.
+"""
+
+from __future__ import annotations
+
+import contextvars
+from pathlib import Path
+from typing import Annotated, Any, ClassVar, Literal, TypeVar
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic_settings import (
+    BaseSettings,
+    PydanticBaseSettingsSource,
+    SettingsConfigDict,
+    TomlConfigSettingsSource,
+)
+
+from bridgenav.errors import InvalidInputError
+
+__all__ = [
+    "DOOR",
+    "HubSettings",
+    "HubZenoh",
+    "MissionSettings",
+    "MotionControllerSettings",
+    "PathPlannerSettings",
+    "PerceptionSettings",
+    "RoutePlannerSettings",
+    "ServiceSettings",
+    "SimRobotSettings",
+    "ZenohSettings",
+    "load_settings",
+]
+
+#: The robot's one documented way in: the hub listens here; every service and outside
+#: client (``bridgenav status``, a base-station laptop) connects here.
+DOOR = "tcp/127.0.0.1:7447"
+
+_ENDPOINT = r"^(tcp|udp|tls|quic|ws|unixsock-stream|unixpipe)/\S+$"
+Endpoint = Annotated[str, Field(pattern=_ENDPOINT, description="a Zenoh locator, e.g. tcp/H:P")]
+_NAME = r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$"
+
+_TOML_FILE: contextvars.ContextVar[Path | None] = contextvars.ContextVar(
+    "bridgenav_toml_file", default=None
+)
+
+
+class _Group(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid", validate_default=True)
+
+
+class ZenohSettings(_Group):
+    """How a process joins Zenoh: a JSON5 file, or explicit endpoints.
+
+    With ``config_file`` set, that file is the whole Zenoh configuration and the other fields
+    are ignored (the deployed case; see ``deploy/zenoh/``). Without it, a configuration is
+    built from the fields below.
+    """
+
+    config_file: Path | None = Field(
+        None, description="Zenoh JSON5 configuration file; when set, used as it is"
+    )
+    mode: Literal["client", "peer", "router"] = Field(
+        "client", description="client of the machine's hub (router) by default"
+    )
+    connect: tuple[Endpoint, ...] = Field((DOOR,), description="endpoints to connect to")
+    listen: tuple[Endpoint, ...] = Field((), description="endpoints to listen on")
+    lease_ms: Annotated[int, Field(ge=200, le=60_000)] = Field(
+        1000, description="transport/link/tx/lease: how fast a frozen process is noticed"
+    )
+    multicast_scouting: bool = Field(False, description="scouting/multicast/enabled")
+    gossip_scouting: bool = Field(False, description="scouting/gossip/enabled")
+    connect_timeout_s: Annotated[float, Field(ge=0, le=3600)] | None = Field(
+        None, description="give up connecting after this long; None retries for ever"
+    )
+    retry_max_s: Annotated[float, Field(gt=0, le=60)] = Field(
+        1.0, description="longest wait between two connection attempts"
+    )
+    shared_memory: bool = Field(True, description="transport/shared_memory/enabled")
+
+    @field_validator("config_file")
+    @classmethod
+    def _file_exists(cls, v: Path | None) -> Path | None:
+        if v is not None and not v.is_file():
+            raise ValueError(f"Zenoh config file {str(v)!r} does not exist")
+        return v
+
+    def overrides(self) -> dict[str, Any]:
+        """The configuration built from the fields, as ``{json5 path: value}`` insertions.
+
+        Empty when :attr:`config_file` is set.
+        """
+        if self.config_file is not None:
+            return {}
+        out: dict[str, Any] = {
+            "mode": self.mode,
+            "connect/endpoints": list(self.connect),
+            "listen/endpoints": list(self.listen),
+            "scouting/multicast/enabled": self.multicast_scouting,
+            "scouting/gossip/enabled": self.gossip_scouting,
+            "transport/link/tx/lease": self.lease_ms,
+            "transport/shared_memory/enabled": self.shared_memory,
+        }
+        if self.connect:
+            timeout = -1 if self.connect_timeout_s is None else int(self.connect_timeout_s * 1e3)
+            out["connect/timeout_ms"] = timeout
+            out["connect/exit_on_failure"] = self.connect_timeout_s is not None
+            out["connect/retry"] = {
+                "period_init_ms": min(100, int(self.retry_max_s * 1e3)),
+                "period_max_ms": int(self.retry_max_s * 1e3),
+                "period_increase_factor": 2,
+            }
+        return out
+
+
+class HubZenoh(ZenohSettings):
+    """The hub's Zenoh group: a router listening on the door, connecting nowhere."""
+
+    mode: Literal["client", "peer", "router"] = Field("router", description="the hub routes")
+    connect: tuple[Endpoint, ...] = Field((), description="other routers to join, if any")
+    listen: tuple[Endpoint, ...] = Field((DOOR,), description="the door")
+
+
+class ServiceSettings(BaseSettings):
+    """What every bridgenav process shares: who it is, how it joins Zenoh, how it logs."""
+
+    model_config = SettingsConfigDict(
+        env_prefix="BRIDGENAV_",
+        env_nested_delimiter="__",
+        extra="forbid",
+        validate_default=True,
+        frozen=True,
+    )
+    #: The process name: the default of :attr:`instance`, used in keys and logs.
+    service_name: ClassVar[str] = "service"
+
+    robot_id: str = Field("ara1", pattern=_NAME, description="the robot this stack drives")
+    instance: str | None = Field(
+        None, pattern=_NAME,
+        description="name in health/events keys; defaults to the service name",
+    )
+    zenoh: ZenohSettings = ZenohSettings()
+    log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR"] = "INFO"
+    log_format: Literal["auto", "journal", "plain"] = Field(
+        "auto", description="journal: <N> priority prefixes, no timestamps (auto under systemd)"
+    )
+
+    @property
+    def name(self) -> str:
+        """The name this process uses in its health and events keys."""
+        return self.instance or self.service_name
+
+    @classmethod
+    def settings_customise_sources(
+        cls,
+        settings_cls: type[BaseSettings],
+        init_settings: PydanticBaseSettingsSource,
+        env_settings: PydanticBaseSettingsSource,
+        dotenv_settings: PydanticBaseSettingsSource,
+        file_secret_settings: PydanticBaseSettingsSource,
+    ) -> tuple[PydanticBaseSettingsSource, ...]:
+        sources: list[PydanticBaseSettingsSource] = [init_settings, env_settings]
+        toml_file = _TOML_FILE.get()
+        if toml_file is not None:
+            sources.append(TomlConfigSettingsSource(settings_cls, toml_file=toml_file))
+        return tuple(sources)
+
+
+class HubSettings(ServiceSettings):
+    """The hub: a Zenoh router session that is the robot's one door (``bridgenav run hub``)."""
+
+    service_name: ClassVar[str] = "hub"
+    zenoh: HubZenoh = HubZenoh()
+
+
+class Limits(_Group):
+    """Motion limits (DESIGN.md, "The robot")."""
+
+    max_speed_mps: Annotated[float, Field(gt=0, le=2, description="limit on |v|")] = 0.2
+    max_yaw_rate_radps: Annotated[float, Field(gt=0, le=5, description="limit on |omega|")] = 0.6
+    max_accel_mps2: Annotated[float, Field(gt=0, le=5, description="limit on |a|")] = 0.3
+    max_jerk_mps3: Annotated[float, Field(gt=0, le=50, description="limit on |jerk|")] = 1.5
+
+
+class SimRobotSettings(ServiceSettings):
+    """The simulated robot: structure, camera and kinematics."""
+
+    service_name: ClassVar[str] = "sim_robot"
+    cloud_rate_hz: Annotated[float, Field(gt=0, le=30, description="clouds per second")] = 1.0
+    pose_rate_hz: Annotated[float, Field(gt=0, le=500, description="poses per second")] = 50.0
+    seed: Annotated[int, Field(ge=0, description="seed of the simulated sensor noise")] = 0
+
+
+class PerceptionSettings(ServiceSettings):
+    """Perception: cloud -> structure."""
+
+    service_name: ClassVar[str] = "perception"
+
+
+class RoutePlannerSettings(ServiceSettings):
+    """Route planner: structure + goal -> route."""
+
+    service_name: ClassVar[str] = "route_planner"
+
+
+class PathPlannerSettings(ServiceSettings):
+    """Path planner: route + structure -> path."""
+
+    service_name: ClassVar[str] = "path_planner"
+
+
+class MotionControllerSettings(ServiceSettings):
+    """Motion controller: path + pose -> trajectory and velocity commands."""
+
+    service_name: ClassVar[str] = "motion_controller"
+    control_rate_hz: Annotated[float, Field(gt=0, le=500, description="command rate")] = 50.0
+    command_ttl_s: Annotated[
+        float, Field(gt=0, le=5, description="a command expires this long after it is sent")
+    ] = 0.2
+    limits: Limits = Limits()
+
+
+class MissionSettings(ServiceSettings):
+    """The mission executive."""
+
+    service_name: ClassVar[str] = "mission"
+
+
+S = TypeVar("S", bound=ServiceSettings)
+
+
+def load_settings(cls: type[S], config_file: Path | str | None = None, **overrides: Any) -> S:
+    """Build the settings of one process from all sources (see the module docstring).
+
+    Parameters
+    ----------
+    cls : the process's settings class.
+    config_file : a TOML file; it must exist.
+    **overrides : keyword values, the highest priority.
+
+    Raises
+    ------
+    InvalidInputError : the file does not exist or does not parse, or a value is invalid
+        (the message names the field and the source value).
+    """
+    from pydantic import ValidationError
+
+    path = None
+    if config_file is not None:
+        path = Path(config_file)
+        if not path.is_file():
+            raise InvalidInputError(f"settings file {str(path)!r} does not exist")
+    token = _TOML_FILE.set(path)
+    try:
+        return cls(**overrides)
+    except ValidationError as err:
+        where = f" (file {str(path)!r}, env BRIDGENAV_*)" if path else " (env BRIDGENAV_*)"
+        raise InvalidInputError(f"invalid {cls.__name__}{where}: {err}") from err
+    except ValueError as err:  # TOML syntax errors surface as ValueError subclasses
+        raise InvalidInputError(f"cannot read settings file {str(path)!r}: {err}") from err
+    finally:
+        _TOML_FILE.reset(token)
+
+
+def environment_names(cls: type[ServiceSettings]) -> list[str]:
+    """The top-level environment variable names of a settings class (for docs and checks)."""
+    prefix = cls.model_config.get("env_prefix", "")
+    return sorted(f"{prefix}{name}".upper() for name in cls.model_fields)
+

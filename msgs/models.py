@@ -1,0 +1,495 @@
+"""The message kinds of bridgenav: one frozen pydantic model per kind, sharing a :class:`Header`.
+
+Every model has a ``kind`` tag (a ``Literal``), so :data:`Message`, the union of all kinds, is
+a discriminated union: a payload of the wrong kind fails with one clear error. Units are SI
+and named in the fields (``_m``, ``_rad``, ``_mps``, ``_radps``, ``_ns``, ``_s``); the frame a
+message lives in is its ``header.frame_id`` and each kind accepts only the frames that make
+sense for it (a point cloud is in ``camera``, a velocity command in ``base_link``, plans and
+poses in ``map``).
+
+Arrays are numpy arrays (:class:`~bridgenav.msgs.arrays.ArraySpec`): read-only, C-contiguous,
+little-endian; the codec carries them as raw buffers.
+"""
+
+from __future__ import annotations
+
+import enum
+import time
+from typing import Annotated, Any, ClassVar, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from bridgenav.msgs.arrays import ArraySpec
+from bridgenav.structure_graph import Edge, StructureGraph, Vertex
+from bridgenav.transform import Transform
+
+__all__ = [
+    "FRAME_IDS",
+    "SCHEMA_NAME",
+    "SCHEMA_VERSION",
+    "BarCoverage",
+    "Cluster",
+    "ErrorEvent",
+    "FrameId",
+    "GraphEdge",
+    "GraphVertex",
+    "Header",
+    "MissionGoal",
+    "MissionState",
+    "MissionStatus",
+    "Path",
+    "PointCloud",
+    "Pose2D",
+    "RigidTransform",
+    "RobotPose",
+    "Route",
+    "Structure",
+    "StructureDiagnostics",
+    "Trajectory",
+    "VelocityCommand",
+]
+
+SCHEMA_NAME = "bridgenav"
+#: The one schema version this build reads and writes. Bump it (and widen the Literal in
+#: :class:`Header`) when a message changes incompatibly.
+SCHEMA_VERSION = 1
+
+FrameId = Literal["map", "base_link", "camera"]
+FRAME_IDS: tuple[str, ...] = ("map", "base_link", "camera")
+
+FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+Fraction = Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)]
+NonNegInt = Annotated[int, Field(ge=0)]
+Id = Annotated[int, Field(ge=0, description="a non-negative integer id")]
+Name = Annotated[str, Field(pattern=r"^[A-Za-z][A-Za-z0-9_.-]{0,63}$")]
+
+Points3 = Annotated[NDArray[np.float32], ArraySpec("float32", (None, 3))]
+Polygon2 = Annotated[NDArray[np.float64], ArraySpec("float64", (None, 2), min_rows=3)]
+Poses3 = Annotated[NDArray[np.float64], ArraySpec("float64", (None, 3), min_rows=1)]
+Samples6 = Annotated[NDArray[np.float64], ArraySpec("float64", (None, 6), min_rows=1)]
+Rotation3 = Annotated[NDArray[np.float64], ArraySpec("float64", (3, 3))]
+Vector3 = Annotated[NDArray[np.float64], ArraySpec("float64", (3,))]
+
+
+class _Frozen(BaseModel):
+    """Frozen, strict-about-names base: a misspelt field is an error, not silently dropped."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", validate_default=True)
+
+    def __eq__(self, other: object) -> bool:
+        # pydantic compares ``__dict__``; arrays need array_equal instead of ``==``.
+        if type(self) is not type(other):
+            return NotImplemented
+        return _equal(self.__dict__, other.__dict__)  # type: ignore[union-attr]
+
+    __hash__ = None  # type: ignore[assignment]  # arrays are not hashable
+
+
+def _equal(a: Any, b: Any) -> bool:
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return (
+            isinstance(a, np.ndarray)
+            and isinstance(b, np.ndarray)
+            and a.dtype == b.dtype
+            and np.array_equal(a, b)
+        )
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_equal(a[k], b[k]) for k in a)
+    if isinstance(a, tuple | list) and isinstance(b, tuple | list):
+        return len(a) == len(b) and all(_equal(x, y) for x, y in zip(a, b, strict=True))
+    return bool(a == b)
+
+
+class Header(_Frozen):
+    """What every message starts with.
+
+    Attributes
+    ----------
+    schema_name, schema_version : the wire schema this message follows.
+    stamp_ns : wall-clock time (``time.time_ns()``) the content refers to (capture time for
+        sensor data, creation time for plans).
+    frame_id : the frame the message's coordinates are in.
+    seq : the producer's sequence number on this key, increasing by one per message.
+    """
+
+    schema_name: Literal["bridgenav"] = SCHEMA_NAME
+    schema_version: Literal[1] = SCHEMA_VERSION
+    stamp_ns: NonNegInt
+    frame_id: FrameId
+    seq: NonNegInt = 0
+
+    @classmethod
+    def now(cls, frame_id: FrameId, *, seq: int = 0) -> Header:
+        """A header stamped with the current wall-clock time."""
+        return cls(stamp_ns=time.time_ns(), frame_id=frame_id, seq=seq)
+
+
+class _Message(_Frozen):
+    """Base of the message kinds: a header in one of :attr:`allowed_frames`."""
+
+    allowed_frames: ClassVar[frozenset[str]] = frozenset(FRAME_IDS)
+    header: Header
+
+    @model_validator(mode="after")
+    def _check_frame(self) -> _Message:
+        if self.header.frame_id not in self.allowed_frames:
+            raise ValueError(
+                f"header.frame_id {self.header.frame_id!r} is not valid for "
+                f"{type(self).__name__}; expected one of {sorted(self.allowed_frames)}"
+            )
+        return self
+
+
+# ---------------------------------------------------------------------------------------
+# Shared pieces
+# ---------------------------------------------------------------------------------------
+
+
+class Pose2D(_Frozen):
+    """A planar pose (metres, radians); the frame is the enclosing message's."""
+
+    x_m: FiniteFloat
+    y_m: FiniteFloat
+    yaw_rad: FiniteFloat
+
+    def as_array(self) -> NDArray[np.float64]:
+        """(3,) ``[x_m, y_m, yaw_rad]``."""
+        return np.array([self.x_m, self.y_m, self.yaw_rad], dtype=np.float64)
+
+
+class RigidTransform(_Frozen):
+    """A rigid transform ``p_out = rotation @ p_in + translation_m`` (see :class:`Transform`)."""
+
+    rotation: Rotation3
+    translation_m: Vector3
+
+    @model_validator(mode="after")
+    def _check_rotation(self) -> RigidTransform:
+        (a, b, c), (d, e, f), (g, h, i) = self.rotation.tolist()  # 9 floats: plain Python
+        rows = ((a, b, c), (d, e, f), (g, h, i))
+        gram_ok = all(
+            abs(sum(x * y for x, y in zip(rows[j], rows[k], strict=True)) - (j == k)) <= 1e-6
+            for j in range(3) for k in range(j, 3)
+        )
+        det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+        if not gram_ok or det < 0:
+            raise ValueError("rotation is not a proper rotation matrix")
+        return self
+
+    @classmethod
+    def from_transform(cls, t: Transform) -> RigidTransform:
+        return cls(rotation=t.rotation, translation_m=t.translation)
+
+    def to_transform(self) -> Transform:
+        return Transform(self.rotation, self.translation_m)
+
+
+# ---------------------------------------------------------------------------------------
+# Sensor and state
+# ---------------------------------------------------------------------------------------
+
+
+class PointCloud(_Message):
+    """A depth-camera cloud with what perception needs to place it in ``map``.
+
+    Attributes
+    ----------
+    points : (N, 3) float32, metres in ``camera`` (N may be 0; the consumer decides).
+    robot_pose : the robot pose ``map <- base_link`` at capture time.
+    base_z_m : height in ``map`` of the ``base_link`` origin (the steel top surface).
+    camera_extrinsic : the camera mounting ``base_link <- camera``.
+    """
+
+    allowed_frames: ClassVar[frozenset[str]] = frozenset({"camera"})
+    kind: Literal["point_cloud"] = "point_cloud"
+    points: Points3
+    robot_pose: Pose2D
+    base_z_m: FiniteFloat = 0.0
+    camera_extrinsic: RigidTransform
+
+    def map_from_camera(self) -> Transform:
+        """The transform ``map <- camera`` at capture time."""
+        p = self.robot_pose
+        map_base = Transform.from_pose2d(p.x_m, p.y_m, p.yaw_rad, z_m=self.base_z_m)
+        return map_base @ self.camera_extrinsic.to_transform()
+
+
+class RobotPose(_Message):
+    """The robot's planar pose in ``map`` and its body velocities."""
+
+    allowed_frames: ClassVar[frozenset[str]] = frozenset({"map"})
+    kind: Literal["robot_pose"] = "robot_pose"
+    x_m: FiniteFloat
+    y_m: FiniteFloat
+    yaw_rad: FiniteFloat
+    v_mps: FiniteFloat = 0.0
+    omega_radps: FiniteFloat = 0.0
+
+    @property
+    def pose(self) -> Pose2D:
+        return Pose2D(x_m=self.x_m, y_m=self.y_m, yaw_rad=self.yaw_rad)
+
+
+# ---------------------------------------------------------------------------------------
+# Perception
+# ---------------------------------------------------------------------------------------
+
+
+class Cluster(_Frozen):
+    """A segmented steel region: a bar or a junction, with its boundary in ``map``.
+
+    ``polygon`` is (K, 2) float64 metres, K >= 3, not closed (the last vertex does not repeat
+    the first).
+    """
+
+    id: Id
+    kind: Literal["bar", "junction"]
+    polygon: Polygon2
+
+
+class GraphVertex(_Frozen):
+    """A structure-graph vertex (see :class:`bridgenav.structure_graph.Vertex`)."""
+
+    id: Id
+    x_m: FiniteFloat
+    y_m: FiniteFloat
+    kind: Literal["centre", "border", "end", "junction"]
+
+
+class GraphEdge(_Frozen):
+    """A structure-graph edge ``u``-``v`` along cluster ``cluster`` (None if unknown)."""
+
+    id: Id
+    u: Id
+    v: Id
+    length_m: NonNegFloat
+    cluster: Id | None = None
+
+
+class StructureDiagnostics(_Frozen):
+    """What a consumer needs to trust a structure: sizes, time, named scalar figures."""
+
+    n_points: NonNegInt = 0
+    duration_s: NonNegFloat = 0.0
+    values: dict[Annotated[str, Field(pattern=r"^[A-Za-z_][A-Za-z0-9_.]{0,63}$")], FiniteFloat] = (
+        Field(default_factory=dict, description="named scalars, e.g. chosen cluster count")
+    )
+    warnings: tuple[Annotated[str, Field(max_length=500)], ...] = ()
+
+
+class Structure(_Message):
+    """Perception's output: clusters with polygons and the structure graph, in ``map``."""
+
+    allowed_frames: ClassVar[frozenset[str]] = frozenset({"map"})
+    kind: Literal["structure"] = "structure"
+    clusters: tuple[Cluster, ...]
+    vertices: tuple[GraphVertex, ...]
+    edges: tuple[GraphEdge, ...]
+    diagnostics: StructureDiagnostics = StructureDiagnostics()
+
+    @model_validator(mode="after")
+    def _check_refs(self) -> Structure:
+        for what, items in (("cluster", self.clusters), ("vertex", self.vertices),
+                            ("edge", self.edges)):
+            ids = [x.id for x in items]
+            if len(set(ids)) != len(ids):
+                raise ValueError(f"duplicate {what} ids")
+        vids = {v.id for v in self.vertices}
+        cids = {c.id for c in self.clusters}
+        for e in self.edges:
+            if e.u not in vids or e.v not in vids:
+                raise ValueError(f"edge {e.id} refers to an unknown vertex")
+            if e.cluster is not None and e.cluster not in cids:
+                raise ValueError(f"edge {e.id} refers to unknown cluster {e.cluster}")
+        return self
+
+    def to_graph(self) -> StructureGraph:
+        """The :class:`~bridgenav.structure_graph.StructureGraph` of this message."""
+        return StructureGraph(
+            tuple(Vertex(v.id, v.x_m, v.y_m, v.kind) for v in self.vertices),
+            tuple(Edge(e.id, e.u, e.v, e.length_m, e.cluster) for e in self.edges),
+        )
+
+    @staticmethod
+    def graph_fields(graph: StructureGraph) -> dict[str, Any]:
+        """``vertices`` and ``edges`` keyword arguments built from a graph."""
+        return {
+            "vertices": tuple(
+                GraphVertex(id=v.id, x_m=v.x_m, y_m=v.y_m, kind=v.kind) for v in graph.vertices
+            ),
+            "edges": tuple(
+                GraphEdge(id=e.id, u=e.u, v=e.v, length_m=e.length_m, cluster=e.cluster)
+                for e in graph.edges
+            ),
+        }
+
+
+# ---------------------------------------------------------------------------------------
+# Plans
+# ---------------------------------------------------------------------------------------
+
+
+class Route(_Message):
+    """The inspection route: a walk over the structure graph (vertex and edge ids).
+
+    ``edge_walk[i]`` joins ``walk[i]`` and ``walk[i + 1]``; ``deadhead_m`` is the length
+    travelled more than once. ``plan_id`` is the id of the goal it answers.
+    """
+
+    allowed_frames: ClassVar[frozenset[str]] = frozenset({"map"})
+    kind: Literal["route"] = "route"
+    plan_id: Id
+    walk: tuple[Id, ...] = Field(min_length=1)
+    edge_walk: tuple[Id, ...]
+    length_m: NonNegFloat
+    deadhead_m: NonNegFloat
+    method: Name
+
+    @model_validator(mode="after")
+    def _check_walk(self) -> Route:
+        if len(self.edge_walk) != len(self.walk) - 1:
+            raise ValueError(
+                f"edge_walk has {len(self.edge_walk)} edges for a walk of {len(self.walk)} "
+                f"vertices; expected {len(self.walk) - 1}"
+            )
+        if self.deadhead_m > self.length_m + 1e-9:
+            raise ValueError("deadhead_m exceeds length_m")
+        return self
+
+
+class Path(_Message):
+    """Footprint-safe poses along the route: (M, 3) float64 ``[x_m, y_m, yaw_rad]`` in ``map``."""
+
+    allowed_frames: ClassVar[frozenset[str]] = frozenset({"map"})
+    kind: Literal["path"] = "path"
+    plan_id: Id
+    poses: Poses3
+    length_m: NonNegFloat
+
+
+class Trajectory(_Message):
+    """A time-parameterised trajectory the controller follows.
+
+    ``samples`` is (K, 6) float64 ``[t_s, x_m, y_m, yaw_rad, v_mps, omega_radps]`` with ``t_s``
+    non-decreasing from 0, relative to ``start_ns`` (wall clock).
+    """
+
+    allowed_frames: ClassVar[frozenset[str]] = frozenset({"map"})
+    kind: Literal["trajectory"] = "trajectory"
+    plan_id: Id
+    start_ns: NonNegInt
+    samples: Samples6
+
+    @model_validator(mode="after")
+    def _check_time(self) -> Trajectory:
+        t = self.samples[:, 0]
+        if t[0] < 0 or (len(t) > 1 and bool(np.any(np.diff(t) < 0))):
+            raise ValueError("trajectory times must start at >= 0 and never decrease")
+        return self
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.samples[-1, 0])
+
+
+class VelocityCommand(_Message):
+    """A body-velocity command in ``base_link``; never to be applied after ``expires_ns``."""
+
+    allowed_frames: ClassVar[frozenset[str]] = frozenset({"base_link"})
+    kind: Literal["velocity_command"] = "velocity_command"
+    v_mps: FiniteFloat
+    omega_radps: FiniteFloat
+    expires_ns: NonNegInt
+    plan_id: Id | None = None
+
+    @model_validator(mode="after")
+    def _check_expiry(self) -> VelocityCommand:
+        if self.expires_ns < self.header.stamp_ns:
+            raise ValueError("expires_ns is before header.stamp_ns")
+        return self
+
+    def is_fresh(self, now_ns: int) -> bool:
+        """True while the command may still be applied."""
+        return now_ns <= self.expires_ns
+
+
+# ---------------------------------------------------------------------------------------
+# Mission
+# ---------------------------------------------------------------------------------------
+
+
+class MissionGoal(_Message):
+    """What the mission asks the planners for, in ``map``.
+
+    ``start``/``end`` are a structure-graph vertex id or a pose. ``required_edges`` (None:
+    every edge) restricts the route; ``inspected_bars`` lists cluster ids already inspected
+    in earlier frames. ``request_frame`` asks the robot for a fresh cloud before planning;
+    ``frame_index`` numbers the frames of a multi-frame mission.
+    """
+
+    allowed_frames: ClassVar[frozenset[str]] = frozenset({"map"})
+    kind: Literal["mission_goal"] = "mission_goal"
+    goal_id: Id
+    start: Id | Pose2D
+    end: Id | Pose2D
+    required_edges: tuple[Id, ...] | None = None
+    inspected_bars: tuple[Id, ...] = ()
+    request_frame: bool = True
+    frame_index: NonNegInt = 0
+
+
+class MissionState(enum.StrEnum):
+    """The mission executive's states."""
+
+    IDLE = "idle"
+    WAITING_FOR_FRAME = "waiting_for_frame"
+    PERCEIVING = "perceiving"
+    PLANNING_ROUTE = "planning_route"
+    PLANNING_PATH = "planning_path"
+    EXECUTING = "executing"
+    DONE = "done"
+    FAILED = "failed"
+    STOPPED = "stopped"
+
+
+class BarCoverage(_Frozen):
+    """Inspection progress of one bar (cluster id), measured from the executed poses."""
+
+    bar_id: Id
+    inspected: bool
+    fraction: Fraction
+
+
+class MissionStatus(_Message):
+    """The mission executive's report: state, overall progress in [0, 1], per-bar coverage."""
+
+    allowed_frames: ClassVar[frozenset[str]] = frozenset({"map"})
+    kind: Literal["mission_status"] = "mission_status"
+    goal_id: Id | None = None
+    state: MissionState
+    progress: Fraction = 0.0
+    coverage: tuple[BarCoverage, ...] = ()
+    message: Annotated[str, Field(max_length=2000)] = ""
+
+
+# ---------------------------------------------------------------------------------------
+# Errors
+# ---------------------------------------------------------------------------------------
+
+
+class ErrorEvent(_Message):
+    """A typed error a service published instead of dying (on ``…/events/<service>``).
+
+    ``input_key`` is the key of the input that caused it, ``error_type`` the exception class
+    name (``CodecError``, ``NoPathError``, …), ``input_seq`` its header's seq when known.
+    """
+
+    kind: Literal["error_event"] = "error_event"
+    service: Name
+    input_key: Annotated[str, Field(max_length=500)]
+    error_type: Name
+    message: Annotated[str, Field(max_length=2000)]
+    input_seq: NonNegInt | None = None

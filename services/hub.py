@@ -1,0 +1,123 @@
+"""The hub: the robot's one door in, and the client that looks through it.
+
+Zenoh peers do not relay for other peers (measured with eclipse-zenoh 1.10: two peers that
+are both connected to a router, but not to each other, exchange nothing; the router's peer
+brokering was removed in Zenoh 1.9). So the stack has a star topology per machine:
+
+- the hub is one Zenoh session in ``router`` mode listening on the door (by default
+  ``tcp/127.0.0.1:7447``; on a robot also on its network address);
+- every service is a Zenoh ``client`` of that door (``ZenohSettings`` defaults), so the hub
+  routes every key and every liveliness token between them;
+- any outside client - ``bridgenav status``, a base-station laptop, a recorder - connects to
+  the same door and sees everything, late joiners included (the router answers liveliness
+  queries and history subscriptions for tokens declared before it joined).
+
+Between local processes Zenoh's shared memory carries large payloads through the router, so
+the extra hop is cheap (``bench/transport.py`` measures it).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import zenoh
+
+from bridgenav.config import DOOR, HubSettings, ZenohSettings
+from bridgenav.errors import InvalidInputError
+from bridgenav.msgs import keys
+from bridgenav.services import runner
+
+__all__ = ["LiveService", "StatusReport", "live_services", "run"]
+
+
+def run(settings: HubSettings) -> None:
+    """Serve as the door until SIGTERM/SIGINT."""
+    with runner.service(settings) as svc:
+        z = settings.zenoh
+        where = (f"config {z.config_file}" if z.config_file
+                 else f"listening on {', '.join(z.listen) or '(nothing)'}"
+                 + (f", joined to {', '.join(z.connect)}" if z.connect else ""))
+        svc.log.info("door open (%s mode, %s)", z.mode if not z.config_file else "file", where)
+        svc.ready()
+        svc.wait()
+
+
+@dataclass(frozen=True, slots=True)
+class LiveService:
+    """One live liveliness token ``bridgenav/<robot_id>/health/<name>``."""
+
+    robot_id: str
+    name: str
+
+
+@dataclass(frozen=True, slots=True)
+class StatusReport:
+    """What :func:`live_services` saw through the door.
+
+    Attributes
+    ----------
+    door : the endpoint queried.
+    services : the live services, sorted by robot id then name (duplicates kept once).
+    errors : payloads of ``ReplyError`` replies (a timeout arrives as one); empty when the
+        query completed.
+    elapsed_s : how long the query took.
+    """
+
+    door: str
+    services: tuple[LiveService, ...]
+    errors: tuple[str, ...]
+    elapsed_s: float
+
+    @property
+    def complete(self) -> bool:
+        return not self.errors
+
+
+def live_services(
+    door: str = DOOR, *, robot_id: str | None = None, timeout_s: float = 2.0
+) -> StatusReport:
+    """List live services through the door from their liveliness tokens.
+
+    Zero replies means nothing is alive (the hub itself holds ``health/hub``, so zero replies
+    through a working door means the door is served by something that is not a bridgenav
+    hub); a timeout arrives as a ``ReplyError`` and lands in :attr:`StatusReport.errors`.
+
+    Raises
+    ------
+    runner.TransportError : the door cannot be reached within ``timeout_s``.
+    InvalidInputError : a malformed endpoint, robot id or timeout.
+    """
+    if not timeout_s > 0:
+        raise InvalidInputError(f"timeout_s must be > 0, got {timeout_s!r}")
+    try:
+        z = ZenohSettings(mode="client", connect=(door,), connect_timeout_s=timeout_s)
+    except ValueError as err:
+        raise InvalidInputError(f"invalid door endpoint {door!r}: {err}") from err
+    selector = keys.health_all(robot_id)
+    t0 = time.monotonic()
+    try:
+        session = zenoh.open(runner.zenoh_config(z))
+    except zenoh.ZError as err:
+        raise runner.TransportError(
+            f"cannot reach the door {door} within {timeout_s:g} s: {err}"
+        ) from err
+    found: set[LiveService] = set()
+    errors: list[str] = []
+    with session:
+        for reply in session.liveliness().get(selector, timeout=timeout_s):
+            if reply.ok is not None:
+                try:
+                    rid, name = keys.parse_health(str(reply.ok.key_expr))
+                except InvalidInputError:
+                    continue  # a foreign token under the health prefix
+                found.add(LiveService(rid, name))
+            else:
+                err = reply.err
+                errors.append(err.payload.to_string() if err is not None else "error reply")
+    return StatusReport(
+        door=door,
+        services=tuple(sorted(found, key=lambda s: (s.robot_id, s.name))),
+        errors=tuple(errors),
+        elapsed_s=time.monotonic() - t0,
+    )

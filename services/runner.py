@@ -1,0 +1,568 @@
+"""The service runner: what every bridgenav process shares.
+
+A service is a small module with a ``run(settings)`` function over these helpers::
+
+    def run(settings: PerceptionSettings) -> None:
+        with runner.service(settings) as svc:
+            clouds = svc.subscriber(keys.cloud(svc.robot_id), PointCloud)   # RingChannel(1)
+            out = svc.publisher(keys.structure(svc.robot_id), Structure)    # QoS of the kind
+            svc.ready()                                  # liveliness token + systemd READY=1
+            for cloud in svc.messages(clouds, PointCloud):      # ends on SIGTERM / SIGINT
+                with svc.guard(clouds.key_expr, cloud):  # BridgenavError -> event, go on
+                    out.put(Structure(header=out.header("map"), **perceive(cloud)))
+
+:func:`service` loads nothing itself: ``run_service`` (the ``bridgenav run`` command) builds
+the settings from their sources and calls the registered function. Inside :func:`service`:
+
+- the Zenoh session is opened in a ``with`` (from the JSON5 file, or from explicit
+  endpoints with multicast scouting off and a ~1 s lease); opening is interruptible;
+- SIGTERM and SIGINT set a stop flag, and a lifecycle thread then closes the session, which
+  ends any blocking iteration over a subscriber (a second signal interrupts at once);
+- :meth:`Service.ready` declares the liveliness token ``bridgenav/<robot>/health/<name>``
+  and tells systemd ``READY=1``; the lifecycle thread pets ``WATCHDOG=1`` every half
+  ``WATCHDOG_USEC`` (when a loop calls :meth:`Service.heartbeat`, only while it does);
+- :meth:`Service.guard` and :meth:`Service.messages` catch ``BridgenavError`` (which
+  includes ``CodecError``) per message, log it and publish an :class:`ErrorEvent` on
+  ``bridgenav/<robot>/events/<name>``; anything else propagates, the process exits 1 and
+  systemd restarts it.
+
+Logs go to stderr; under systemd (``JOURNAL_STREAM`` set) as ``<priority>name: message``
+lines without timestamps, which journald reads as levels.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib
+import json
+import logging
+import os
+import signal
+import socket
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator, Mapping
+from pathlib import Path
+from types import FrameType
+from typing import Any, Generic, NamedTuple, TypeVar
+
+import zenoh
+
+from bridgenav.config import ServiceSettings, ZenohSettings, load_settings
+from bridgenav.errors import BridgenavError, InvalidInputError
+from bridgenav.msgs import CodecError, ErrorEvent, FrameId, Header, decode, encode, keys
+from bridgenav.msgs.models import _Message
+
+__all__ = [
+    "CHANNEL_CAPACITY",
+    "QOS",
+    "Qos",
+    "Service",
+    "Stopped",
+    "TransportError",
+    "TypedPublisher",
+    "configure_logging",
+    "run_service",
+    "sd_notify",
+    "service",
+    "zenoh_config",
+]
+
+log = logging.getLogger("bridgenav.services")
+
+M = TypeVar("M", bound=_Message)
+
+
+class TransportError(BridgenavError):
+    """The Zenoh session cannot be opened (endpoint unreachable, bad configuration)."""
+
+
+class Stopped(Exception):
+    """Raised out of :func:`service` when a stop signal arrived before the session opened."""
+
+
+# ---------------------------------------------------------------------------------------
+# Zenoh configuration
+# ---------------------------------------------------------------------------------------
+
+
+def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
+    """The ``zenoh.Config`` of a process: its JSON5 file, or one built from endpoints.
+
+    Raises
+    ------
+    InvalidInputError : the JSON5 file does not load.
+    """
+    if settings.config_file is not None:
+        try:
+            conf = zenoh.Config.from_file(str(settings.config_file))
+        except zenoh.ZError as err:
+            raise InvalidInputError(
+                f"Zenoh config {str(settings.config_file)!r} does not load: {err}"
+            ) from err
+        _check_loaded(conf, settings.config_file)
+        return conf
+    conf = zenoh.Config()
+    for path, value in settings.overrides().items():
+        conf.insert_json5(path, json.dumps(value))
+    return conf
+
+
+def _check_loaded(conf: zenoh.Config, path: Path) -> None:
+    try:
+        lease = json.loads(conf.get_json("transport/link/tx/lease"))
+        multicast = json.loads(conf.get_json("scouting/multicast/enabled"))
+    except (zenoh.ZError, ValueError):  # pragma: no cover - keys exist in every 1.x config
+        return
+    if isinstance(lease, int) and lease > 2000:
+        log.warning("%s: transport/link/tx/lease is %d ms; a frozen process stays 'alive' "
+                    "that long (about 1000 ms is recommended)", path, lease)
+    if multicast is not False:
+        log.warning("%s: multicast scouting is not disabled; set "
+                    "scouting/multicast/enabled: false and use explicit endpoints", path)
+
+
+# ---------------------------------------------------------------------------------------
+# Quality of service, per message kind (DESIGN.md, "Zenoh, as it behaves")
+# ---------------------------------------------------------------------------------------
+
+
+class Qos(NamedTuple):
+    """Publisher QoS: congestion control, priority, express (no batching)."""
+
+    congestion_control: zenoh.CongestionControl = zenoh.CongestionControl.BLOCK
+    priority: zenoh.Priority = zenoh.Priority.DATA
+    express: bool = False
+
+
+#: QoS by message kind. Clouds BLOCK at DATA_LOW (DROP silently loses multi-MB messages on a
+#: slow link); velocity commands REAL_TIME and express, dropped rather than queued when
+#: stale; poses high and express; plans and status BLOCK (none may be lost).
+QOS: Mapping[str, Qos] = {
+    "point_cloud": Qos(zenoh.CongestionControl.BLOCK, zenoh.Priority.DATA_LOW, False),
+    "velocity_command": Qos(zenoh.CongestionControl.DROP, zenoh.Priority.REAL_TIME, True),
+    "robot_pose": Qos(zenoh.CongestionControl.DROP, zenoh.Priority.INTERACTIVE_HIGH, True),
+    "structure": Qos(),
+    "route": Qos(),
+    "path": Qos(),
+    "trajectory": Qos(),
+    "mission_goal": Qos(zenoh.CongestionControl.BLOCK, zenoh.Priority.INTERACTIVE_LOW, True),
+    "mission_status": Qos(),
+    "error_event": Qos(zenoh.CongestionControl.DROP, zenoh.Priority.DATA, False),
+}
+
+#: Subscriber ring-channel capacity by kind: 1 where only the latest matters (clouds, poses,
+#: commands), 32 elsewhere. Ring channels never block Zenoh's receive thread (a full
+#: FifoChannel would stall every key on the link, velocity commands included).
+CHANNEL_CAPACITY: Mapping[str, int] = {
+    "point_cloud": 1, "robot_pose": 1, "velocity_command": 1,
+}
+_DEFAULT_CAPACITY = 32
+
+
+def _kind_of(cls: type[_Message]) -> str:
+    return str(cls.model_fields["kind"].default)
+
+
+# ---------------------------------------------------------------------------------------
+# systemd notification, logging
+# ---------------------------------------------------------------------------------------
+
+
+def sd_notify(state: str, *, environ: Mapping[str, str] | None = None) -> bool:
+    """Send one ``sd_notify`` datagram (``READY=1``, ``WATCHDOG=1``, ``STOPPING=1``…).
+
+    Returns False, doing nothing, when ``NOTIFY_SOCKET`` is unset (not under systemd).
+    An address starting with ``@`` is in the abstract namespace.
+    """
+    env = os.environ if environ is None else environ
+    addr = env.get("NOTIFY_SOCKET")
+    if not addr:
+        return False
+    if addr[0] == "@":
+        addr = "\0" + addr[1:]
+    with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC) as s:
+        s.connect(addr)
+        s.sendall(state.encode())
+    return True
+
+
+def watchdog_interval_s(environ: Mapping[str, str] | None = None) -> float | None:
+    """Half of ``WATCHDOG_USEC`` in seconds when the watchdog is meant for this process."""
+    env = os.environ if environ is None else environ
+    usec = env.get("WATCHDOG_USEC")
+    pid = env.get("WATCHDOG_PID")
+    if not usec or (pid and pid.strip() != str(os.getpid())):
+        return None
+    try:
+        return max(int(usec), 1) / 2e6
+    except ValueError:
+        return None
+
+
+_PRIORITY = {logging.DEBUG: 7, logging.INFO: 6, logging.WARNING: 4, logging.ERROR: 3,
+             logging.CRITICAL: 2}
+
+
+class JournalFormatter(logging.Formatter):
+    """``<priority>logger: message``, one prefix per line, no timestamp (journald adds one)."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        text = super().format(record)
+        prio = _PRIORITY.get(record.levelno, 6 if record.levelno < logging.WARNING else 3)
+        return "\n".join(f"<{prio}>{line}" for line in text.splitlines() or [""])
+
+
+def configure_logging(level: str = "INFO", fmt: str = "auto") -> None:
+    """Log to stderr; journal format under systemd (``JOURNAL_STREAM``) or when asked."""
+    journal = fmt == "journal" or (fmt == "auto" and "JOURNAL_STREAM" in os.environ)
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(
+        JournalFormatter("%(name)s: %(message)s")
+        if journal
+        else logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s")
+    )
+    logging.basicConfig(level=level, handlers=[handler], force=True)
+
+
+# ---------------------------------------------------------------------------------------
+# The service context
+# ---------------------------------------------------------------------------------------
+
+
+class TypedPublisher(Generic[M]):
+    """A publisher of one message kind on one key, declared once with the kind's QoS."""
+
+    def __init__(self, publisher: zenoh.Publisher, kind: type[M]) -> None:
+        self._pub = publisher
+        self.kind = kind
+        self.key = str(publisher.key_expr)
+        self._seq = 0
+        self._lock = threading.Lock()
+
+    def header(self, frame_id: FrameId, *, stamp_ns: int | None = None) -> Header:
+        """A header with this publisher's next sequence number, stamped now by default."""
+        with self._lock:
+            seq, self._seq = self._seq, self._seq + 1
+        return Header(stamp_ns=time.time_ns() if stamp_ns is None else stamp_ns,
+                      frame_id=frame_id, seq=seq)
+
+    def put(self, msg: M) -> None:
+        """Encode and publish ``msg``; it must be of this publisher's kind."""
+        if type(msg) is not self.kind:
+            raise TypeError(
+                f"publisher of {self.kind.__name__} on {self.key!r} got {type(msg).__name__}"
+            )
+        self._pub.put(encode(msg))
+
+    @property
+    def matching(self) -> bool:
+        """True when some subscriber matches this key."""
+        return bool(self._pub.matching_status)
+
+
+class Service:
+    """The context :func:`service` gives a running process (see the module docstring)."""
+
+    def __init__(self, settings: ServiceSettings, session: zenoh.Session,
+                 stop: threading.Event, name: str) -> None:
+        self.settings = settings
+        self.session = session
+        self.name = keys.validate_name(name, "service name")
+        self.robot_id = settings.robot_id
+        self.log = logging.getLogger(f"bridgenav.{self.name}")
+        self.stop_event = stop
+        self.health_key = keys.health(self.robot_id, self.name)
+        self.events_key = keys.events(self.robot_id, self.name)
+        self._events = TypedPublisher(
+            session.declare_publisher(self.events_key, **_qos_kwargs(QOS["error_event"])),
+            ErrorEvent,
+        )
+        self._token: zenoh.LivelinessToken | None = None
+        self._ready = threading.Event()
+        self._heartbeat: float | None = None
+        self._closed = False
+        self._close_lock = threading.Lock()
+        self.errors_reported = 0
+
+    # -- declarations ------------------------------------------------------------------
+    def publisher(self, key: str, kind: type[M], *, qos: Qos | None = None) -> TypedPublisher[M]:
+        """Declare a publisher of ``kind`` on ``key`` with the kind's QoS (or ``qos``)."""
+        q = qos or QOS[_kind_of(kind)]
+        return TypedPublisher(self.session.declare_publisher(key, **_qos_kwargs(q)), kind)
+
+    def subscriber(self, key: str, kind: type[_Message] | None = None, *,
+                   capacity: int | None = None) -> zenoh.Subscriber[Any]:
+        """Declare a subscriber on a ring channel sized for ``kind`` (or ``capacity``)."""
+        if capacity is None:
+            capacity = CHANNEL_CAPACITY.get(_kind_of(kind), _DEFAULT_CAPACITY) if kind else 32
+        return self.session.declare_subscriber(key, zenoh.handlers.RingChannel(capacity))
+
+    def ready(self) -> None:
+        """Declare the liveliness token and tell systemd ``READY=1`` (idempotent)."""
+        if self._ready.is_set():
+            return
+        self._token = self.session.liveliness().declare_token(self.health_key)
+        self._ready.set()
+        sd_notify("READY=1\nSTATUS=serving")
+        self.log.info("ready: %s", self.health_key)
+
+    # -- the loop ----------------------------------------------------------------------
+    @property
+    def stopping(self) -> bool:
+        return self.stop_event.is_set()
+
+    def request_stop(self) -> None:
+        """Ask the service to stop, as SIGTERM does."""
+        self.stop_event.set()
+
+    def wait(self, timeout_s: float | None = None) -> bool:
+        """Sleep until stopped or ``timeout_s``; True when stopping."""
+        return self.stop_event.wait(timeout_s)
+
+    def heartbeat(self) -> None:
+        """Tell the runner this loop is alive; from then on the watchdog depends on it."""
+        self._heartbeat = time.monotonic()
+
+    def every(self, period_s: float) -> Iterator[int]:
+        """Yield tick numbers at a fixed rate (no drift) until stopped; beats each tick."""
+        if period_s <= 0:
+            raise InvalidInputError(f"period_s must be > 0, got {period_s!r}")
+        start = time.monotonic()
+        tick = 0
+        while not self.stopping:
+            self.heartbeat()
+            yield tick
+            tick += 1
+            delay = start + tick * period_s - time.monotonic()
+            if delay < 0:  # overran: skip the missed ticks rather than bursting
+                tick += int(-delay // period_s) + 1
+                delay = start + tick * period_s - time.monotonic()
+            if self.stop_event.wait(max(delay, 0.0)):
+                return
+
+    def messages(self, subscriber: zenoh.Subscriber[Any], kind: type[M]) -> Iterator[M]:
+        """Decoded messages of ``kind`` from ``subscriber`` until the service stops.
+
+        Bytes that do not decode are reported (event + log) and skipped.
+        """
+        try:
+            for sample in subscriber:
+                if self.stopping:
+                    return
+                if sample.kind != zenoh.SampleKind.PUT:
+                    continue
+                key = str(sample.key_expr)
+                try:
+                    msg = decode(sample.payload.to_bytes(), kind)
+                except CodecError as err:
+                    self.report(err, input_key=key)
+                    continue
+                yield msg
+        except zenoh.ZError:
+            if not self.stopping:
+                raise
+
+    def serve(self, subscriber: zenoh.Subscriber[Any], kind: type[M],
+              handler: Callable[[M], None]) -> None:
+        """Call ``handler`` on every message of ``kind``, each under :meth:`guard`."""
+        key = str(subscriber.key_expr)
+        for msg in self.messages(subscriber, kind):
+            with self.guard(key, msg):
+                handler(msg)
+
+    @contextlib.contextmanager
+    def guard(self, input_key: Any, msg: _Message | None = None) -> Iterator[None]:
+        """Catch a ``BridgenavError`` raised while handling one input: report it, go on."""
+        try:
+            yield
+        except BridgenavError as err:
+            self.report(err, input_key=str(input_key),
+                        input_seq=None if msg is None else msg.header.seq)
+
+    def report(self, err: BaseException, *, input_key: str, input_seq: int | None = None) -> None:
+        """Log ``err`` and publish it as an :class:`ErrorEvent` on this service's events key."""
+        self.errors_reported += 1
+        error_type = type(err).__name__
+        self.log.warning("%s on %s: %s", error_type, input_key, err)
+        if self._closed:
+            return
+        try:
+            self._events.put(ErrorEvent(
+                header=self._events.header("map"), service=self.name,
+                input_key=input_key[:500], error_type=error_type,
+                message=str(err)[:2000] or error_type, input_seq=input_seq,
+            ))
+        except zenoh.ZError as zerr:  # the session is closing
+            self.log.debug("could not publish the error event: %s", zerr)
+
+    # -- lifecycle (runner side) -------------------------------------------------------
+    def _watchdog_ok(self, watchdog_s: float) -> bool:
+        beat = self._heartbeat
+        return beat is None or time.monotonic() - beat < 2 * watchdog_s
+
+    def _close(self) -> None:
+        with self._close_lock:
+            if self._closed:
+                return
+            self._closed = True
+        if self._token is not None:
+            with contextlib.suppress(zenoh.ZError):
+                self._token.undeclare()
+        with contextlib.suppress(zenoh.ZError):
+            self.session.close()
+
+
+def _qos_kwargs(q: Qos) -> dict[str, Any]:
+    return {"congestion_control": q.congestion_control, "priority": q.priority,
+            "express": q.express}
+
+
+def _lifecycle(svc: Service, watchdog_s: float | None) -> None:
+    """Pet the watchdog while healthy; once stopping, close the session."""
+    warned = False
+    while not svc.stop_event.wait(watchdog_s):
+        if watchdog_s is None:  # pragma: no cover - wait(None) only returns when set
+            continue
+        if svc._watchdog_ok(watchdog_s):
+            sd_notify("WATCHDOG=1")
+            warned = False
+        elif not warned:
+            svc.log.error("no heartbeat for %.1f s: not petting the systemd watchdog",
+                          2 * watchdog_s)
+            warned = True
+    svc.log.info("stopping")
+    sd_notify("STOPPING=1")
+    svc._close()
+
+
+class _Signals:
+    """SIGTERM/SIGINT -> the stop flag; a second signal raises KeyboardInterrupt."""
+
+    def __init__(self, stop: threading.Event) -> None:
+        self.stop = stop
+        self.previous: dict[int, Any] = {}
+
+    def _handle(self, signum: int, frame: FrameType | None) -> None:
+        if self.stop.is_set():
+            raise KeyboardInterrupt
+        log.info("received %s", signal.Signals(signum).name)
+        self.stop.set()
+
+    def __enter__(self) -> _Signals:
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                self.previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, handler in self.previous.items():
+            signal.signal(sig, handler)
+
+
+def _open(conf: zenoh.Config, stop: threading.Event) -> zenoh.Session | None:
+    """Open a session in a helper thread so a stop signal can interrupt the wait."""
+    result: dict[str, Any] = {}
+    done = threading.Event()
+
+    def target() -> None:
+        try:
+            result["session"] = zenoh.open(conf)
+        except BaseException as err:
+            result["error"] = err
+        done.set()
+
+    threading.Thread(target=target, name="bridgenav-open", daemon=True).start()
+    while not done.wait(0.05):
+        if stop.is_set():
+            return None
+    if "error" in result:
+        raise TransportError(f"cannot open the Zenoh session: {result['error']}") from (
+            result["error"]
+        )
+    return result["session"]
+
+
+@contextlib.contextmanager
+def service(settings: ServiceSettings, *, name: str | None = None,
+            stop: threading.Event | None = None) -> Iterator[Service]:
+    """Run one service: session, signals, liveliness, watchdog, clean close.
+
+    Parameters
+    ----------
+    settings : the process's settings (see :mod:`bridgenav.config`).
+    name : the name in health/events keys; default ``settings.name``.
+    stop : an event that stops the service when set (tests); one is made otherwise.
+
+    Raises
+    ------
+    Stopped : a stop signal arrived while the session was opening.
+    TransportError : the session cannot be opened.
+    """
+    stop = stop or threading.Event()
+    name = name or settings.name
+    with _Signals(stop):
+        session = _open(zenoh_config(settings.zenoh), stop)
+        if session is None:
+            raise Stopped(f"{name} stopped before its Zenoh session opened")
+        with session:
+            svc = Service(settings, session, stop, name)
+            watchdog_s = watchdog_interval_s()
+            life = threading.Thread(target=_lifecycle, args=(svc, watchdog_s),
+                                    name="bridgenav-lifecycle", daemon=True)
+            life.start()
+            try:
+                yield svc
+            except zenoh.ZError:
+                if not stop.is_set():  # a closed session while stopping is expected
+                    raise
+            finally:
+                stop.set()
+                life.join(5.0)
+                svc._close()
+        log.info("%s stopped", name)
+
+
+# ---------------------------------------------------------------------------------------
+# Running a registered service (``bridgenav run``)
+# ---------------------------------------------------------------------------------------
+
+
+def _resolve(target: str) -> Any:
+    module, _, attr = target.partition(":")
+    try:
+        return getattr(importlib.import_module(module), attr)
+    except (ImportError, AttributeError) as err:
+        raise InvalidInputError(f"cannot load {target!r}: {err}") from err
+
+
+def run_service(name: str, config_file: Path | str | None = None, **overrides: Any) -> int:
+    """Load the settings of service ``name`` and run it; the process exit code.
+
+    0: stopped cleanly (signal); 1: an error (logged). Unknown names and invalid settings
+    raise :class:`InvalidInputError`.
+    """
+    from bridgenav.services import SERVICES
+
+    entry = SERVICES.get(name)
+    if entry is None:
+        raise InvalidInputError(f"unknown service {name!r}; known: {sorted(SERVICES)}")
+    settings_cls = _resolve(entry.settings)
+    run = _resolve(entry.target)
+    settings = load_settings(settings_cls, config_file, **overrides)
+    configure_logging(settings.log_level, settings.log_format)
+    try:
+        run(settings)
+    except Stopped as err:
+        log.info("%s", err)
+    except KeyboardInterrupt:
+        log.warning("%s interrupted", name)
+        return 130
+    except BridgenavError as err:
+        log.error("%s failed: %s: %s", name, type(err).__name__, err)
+        return 1
+    except Exception:
+        log.exception("%s crashed", name)
+        return 1
+    return 0
