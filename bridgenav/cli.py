@@ -132,6 +132,46 @@ def status(
         raise typer.Exit(1)
 
 
+@app.command()
+@_exit_codes
+def show(
+    cloud_path: Annotated[
+        Path, typer.Argument(metavar="CLOUD", help="a .pcd, .ply or .npy point cloud")
+    ],
+    out: Annotated[Path, typer.Option("--out", help="picture to write (.png, .pdf, .svg)")],
+    max_points: Annotated[
+        int, typer.Option(min=1, help="draw at most this many points, evenly spaced")
+    ] = 200_000,
+) -> None:
+    """Draw CLOUD from above: x, y in metres (its own frame), points coloured by height z."""
+    import numpy as np
+    from matplotlib.figure import Figure  # a bare Figure renders with Agg: no GUI, no pyplot
+
+    from bridgenav import cloud
+
+    pts = cloud.read(cloud_path)
+    pts = pts[np.isfinite(pts).all(axis=1)]
+    total = len(pts)
+    if total == 0:
+        raise InvalidInputError(f"{cloud_path} holds no finite points to draw")
+    if total > max_points:
+        pts = pts[np.linspace(0, total - 1, max_points).astype(np.intp)]
+    pts = pts[np.argsort(pts[:, 2], kind="stable")]  # the highest points are drawn on top
+    z_lo, z_hi = np.percentile(pts[:, 2], [1.0, 99.0])  # stray returns must not flatten it
+    fig = Figure(figsize=(8.0, 7.0), layout="constrained")
+    ax = fig.subplots()
+    dots = ax.scatter(pts[:, 0], pts[:, 1], c=pts[:, 2], s=1.0, linewidths=0, rasterized=True,
+                      vmin=z_lo, vmax=max(z_hi, z_lo + 1e-3))  # fmt: skip
+    fig.colorbar(dots, ax=ax, label="z [m]", extend="both")
+    ax.set_aspect("equal")
+    ax.set(xlabel="x [m]", ylabel="y [m]", title=f"{cloud_path.name}: {len(pts)} of {total} points")
+    try:
+        fig.savefig(out, dpi=150)
+    except (OSError, ValueError) as err:  # ValueError: a suffix matplotlib cannot write
+        raise InvalidInputError(f"cannot write {out}: {err}") from err
+    typer.echo(f"wrote {out}: {len(pts)} of {total} finite points")
+
+
 def main() -> None:
     logging.basicConfig(
         level=logging.INFO, stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s"

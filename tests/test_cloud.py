@@ -486,3 +486,43 @@ class TestWriteErrors:
     def test_unwritable_path(self, tmp_path):
         with pytest.raises(InvalidInputError, match="cannot write"):
             cloud.write(tmp_path / "no" / "such" / "dir" / "a.pcd", XYZ)
+
+
+class TestShowCommand:
+    def test_writes_a_png(self, tmp_path):
+        from typer.testing import CliRunner
+
+        from bridgenav.cli import app
+
+        rng = np.random.default_rng(0)
+        pts = rng.uniform(-1, 1, (5000, 3)).astype(np.float32)
+        pts[:10] = np.nan
+        cloud.write(tmp_path / "c.pcd", pts)
+        out = tmp_path / "top.png"
+        result = CliRunner().invoke(
+            app, ["show", str(tmp_path / "c.pcd"), "--out", str(out), "--max-points", "1000"]
+        )
+        assert result.exit_code == 0, result.output
+        assert "1000 of 4990 finite points" in result.output
+        assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+    @pytest.mark.parametrize(
+        ("content", "out_name", "match"),
+        [
+            (b"not a cloud", "top.png", "not a PCD file"),
+            (pcd_header("x y z", "4 4 4", "F F F", "1 1 1", 1, "ascii") + b"nan nan nan\n",
+             "top.png", "no finite points"),
+            (pcd_header("x y z", "4 4 4", "F F F", "1 1 1", 1, "ascii") + b"1 2 3\n",
+             "top.nosuchformat", "cannot write"),
+        ],
+    )  # fmt: skip
+    def test_bad_input_exits_1_with_one_line(self, tmp_path, content, out_name, match):
+        from typer.testing import CliRunner
+
+        from bridgenav.cli import app
+
+        path = put(tmp_path, "c.pcd", content)
+        result = CliRunner().invoke(app, ["show", str(path), "--out", str(tmp_path / out_name)])
+        assert result.exit_code == 1
+        assert match in result.output
+        assert "Traceback" not in result.output
