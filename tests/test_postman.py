@@ -167,8 +167,7 @@ class TestExactAgainstBruteForce:
     def test_optimal_on_random_small_graphs(self) -> None:
         rng = np.random.default_rng(20240611)
         seen: dict[str, int] = {}
-        checked = 0
-        while checked < 600:
+        for _ in range(520):  # graphs; each checked for every endpoint case it admits
             g = random_eulerian_graph(rng) if rng.random() < 0.3 else random_graph(rng)
             for case, s, t in endpoint_cases(g, rng):
                 route = inspection_route(g, s, t)
@@ -176,9 +175,8 @@ class TestExactAgainstBruteForce:
                 assert route.method == "exact"
                 assert route.length_m == brute_force(g, s, t), (g.to_dict(), s, t)
                 seen[case] = seen.get(case, 0) + 1
-                checked += 1
         assert set(seen) == {"closed", "eulerian", "both-odd", "one-odd", "neither-odd"}
-        assert min(seen.values()) >= 40, seen
+        assert min(seen.values()) >= 100, seen
 
     @pytest.mark.parametrize("seed", range(4))
     def test_required_one_piece_is_exact(self, seed: int) -> None:
