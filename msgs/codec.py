@@ -173,13 +173,14 @@ def decode(data: Any, expected: type[M] | None = None) -> _Message:
         version, a kind other than ``expected``, or fields that fail validation.
     """
     view = _as_view(data)
+    if bytes(view[:len(MAGIC)]) != MAGIC[:len(view)] or not view:
+        raise CodecError(f"not a bridgenav frame (starts {bytes(view[:8])!r}, "
+                         f"expected {MAGIC!r})")
     if len(view) < _PREFIX.size:
         raise CodecError(
             f"truncated frame: {len(view)} bytes, shorter than the {_PREFIX.size}-byte prefix"
         )
     magic, layout, flags, _, meta_len, body_len, crc = _PREFIX.unpack_from(view)
-    if magic != MAGIC:
-        raise CodecError(f"not a bridgenav frame (magic {bytes(magic)!r}, expected {MAGIC!r})")
     if layout != _LAYOUT:
         raise CodecError(f"unknown frame layout {layout} (this build reads {_LAYOUT})")
     if flags != 0:

@@ -63,6 +63,7 @@ __all__ = [
     "TransportError",
     "TypedPublisher",
     "configure_logging",
+    "run_function",
     "run_service",
     "sd_notify",
     "service",
@@ -503,7 +504,11 @@ def service(settings: ServiceSettings, *, name: str | None = None,
     stop = stop or threading.Event()
     name = name or settings.name
     with _Signals(stop):
-        session = _open(zenoh_config(settings.zenoh), stop)
+        z = settings.zenoh
+        log.info("%s: opening the Zenoh session (%s)", name,
+                 f"config {z.config_file}" if z.config_file else
+                 f"{z.mode}, connect {list(z.connect)}, listen {list(z.listen)}")
+        session = _open(zenoh_config(z), stop)
         if session is None:
             raise Stopped(f"{name} stopped before its Zenoh session opened")
         with session:
@@ -538,10 +543,12 @@ def _resolve(target: str) -> Any:
 
 
 def run_service(name: str, config_file: Path | str | None = None, **overrides: Any) -> int:
-    """Load the settings of service ``name`` and run it; the process exit code.
+    """Load the settings of registered service ``name`` and run it; the process exit code.
 
-    0: stopped cleanly (signal); 1: an error (logged). Unknown names and invalid settings
-    raise :class:`InvalidInputError`.
+    Raises
+    ------
+    InvalidInputError : an unknown name, a settings file that does not exist or invalid
+        settings.
     """
     from bridgenav.services import SERVICES
 
@@ -550,8 +557,17 @@ def run_service(name: str, config_file: Path | str | None = None, **overrides: A
         raise InvalidInputError(f"unknown service {name!r}; known: {sorted(SERVICES)}")
     settings_cls = _resolve(entry.settings)
     run = _resolve(entry.target)
-    settings = load_settings(settings_cls, config_file, **overrides)
+    return run_function(run, load_settings(settings_cls, config_file, **overrides))
+
+
+def run_function(run: Callable[[Any], None], settings: ServiceSettings) -> int:
+    """Configure logging, call ``run(settings)`` and map the outcome to an exit code.
+
+    0: stopped cleanly (a signal); 1: an error, logged (systemd's ``Restart=on-failure``
+    restarts the process); 130: interrupted by a second signal.
+    """
     configure_logging(settings.log_level, settings.log_format)
+    name = settings.name
     try:
         run(settings)
     except Stopped as err:

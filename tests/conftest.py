@@ -1,0 +1,246 @@
+"""Shared fixtures for the transport and integration tests.
+
+Everything runs on loopback with explicit endpoints, multicast and gossip scouting off, and
+a free port per test; sessions and processes are closed or killed in the fixtures' finally.
+Waits are on events with deadlines, never fixed sleeps.
+
+- ``free_port()``: a free TCP port on 127.0.0.1.
+- ``zenoh_config(mode=..., connect=..., listen=...)``: a ``zenoh.Config`` built the way the
+  runner builds one (``ZenohSettings`` -> ``runner.zenoh_config``).
+- ``open_session(...)``: opens a session with that config; closed after the test.
+- ``hub``: an in-process router session on a free port (``hub.endpoint``: the door).
+- ``launch(argv, env=...)``: starts a process in its own process group, output to files,
+  with ``wait_for_log(regex)``; terminated (then killed) after the test.
+- ``bridgenav_cmd``: the argv prefix that runs the ``bridgenav`` command line.
+- ``service_env(endpoint)``: environment variables that point a service at a door.
+- ``tokens``: waits for liveliness tokens to appear or vanish.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+_CLEAN_ENV_PREFIXES = ("BRIDGENAV_", "NOTIFY_SOCKET", "WATCHDOG_", "JOURNAL_STREAM")
+
+
+def _free_tcp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _wait_until(predicate: Callable[[], Any], timeout_s: float, interval_s: float = 0.01) -> Any:
+    """Poll ``predicate`` until it returns something truthy; that value, or None on timeout."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() >= deadline:
+            return None
+        time.sleep(interval_s)
+
+
+@pytest.fixture
+def free_port() -> Callable[[], int]:
+    return _free_tcp_port
+
+
+@pytest.fixture
+def wait_until() -> Callable[..., Any]:
+    return _wait_until
+
+
+@pytest.fixture
+def zenoh_config() -> Callable[..., Any]:
+    from bridgenav.config import ZenohSettings
+    from bridgenav.services.runner import zenoh_config as build
+
+    def make(*, mode: str = "client", connect: Sequence[str] = (),
+             listen: Sequence[str] = (), **kw: Any) -> Any:
+        return build(ZenohSettings(mode=mode, connect=tuple(connect), listen=tuple(listen),
+                                   **kw))
+
+    return make
+
+
+@pytest.fixture
+def open_session(zenoh_config: Callable[..., Any]) -> Iterator[Callable[..., Any]]:
+    import zenoh
+
+    sessions: list[Any] = []
+
+    def open_(**kw: Any) -> Any:
+        s = zenoh.open(zenoh_config(**kw))
+        sessions.append(s)
+        return s
+
+    try:
+        yield open_
+    finally:
+        for s in reversed(sessions):
+            s.close()
+
+
+@dataclass
+class Door:
+    """An in-process hub: a router session listening on ``endpoint``."""
+
+    endpoint: str
+    session: Any
+
+
+@pytest.fixture
+def hub(open_session: Callable[..., Any], free_port: Callable[[], int]) -> Door:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    return Door(endpoint, open_session(mode="router", listen=[endpoint]))
+
+
+@dataclass
+class Proc:
+    """A launched process with its output in files."""
+
+    argv: list[str]
+    popen: subprocess.Popen[bytes]
+    stdout_path: Path
+    stderr_path: Path
+    started: float = field(default_factory=time.monotonic)
+
+    @property
+    def pid(self) -> int:
+        return self.popen.pid
+
+    def stderr(self) -> str:
+        return self.stderr_path.read_text(errors="replace")
+
+    def stdout(self) -> str:
+        return self.stdout_path.read_text(errors="replace")
+
+    def wait_for_log(self, pattern: str, timeout_s: float = 15.0) -> re.Match[str]:
+        """Wait for ``pattern`` in stderr; fail with the output if it never comes."""
+        rx = re.compile(pattern)
+        found = _wait_until(lambda: rx.search(self.stderr()) or self.popen.poll() is not None,
+                            timeout_s, 0.02)
+        m = rx.search(self.stderr())
+        if m is None:
+            state = "exited" if self.popen.poll() is not None else "timed out"
+            pytest.fail(f"{state} waiting for {pattern!r} from {self.argv[:3]}; "
+                        f"found={found!r}\n--- stderr ---\n{self.stderr()[-4000:]}")
+        return m
+
+    def signal(self, sig: int) -> None:
+        if self.popen.poll() is None:
+            os.kill(self.popen.pid, sig)
+
+    def wait(self, timeout_s: float = 10.0) -> int:
+        return self.popen.wait(timeout=timeout_s)
+
+
+@pytest.fixture
+def launch(tmp_path: Path) -> Iterator[Callable[..., Proc]]:
+    procs: list[Proc] = []
+
+    def start(argv: Sequence[str], *, env: dict[str, str] | None = None,
+              name: str | None = None, cwd: Path | None = None) -> Proc:
+        base = {k: v for k, v in os.environ.items() if not k.startswith(_CLEAN_ENV_PREFIXES)}
+        base["PYTHONUNBUFFERED"] = "1"
+        tag = name or f"proc{len(procs)}"
+        out, err = tmp_path / f"{tag}.stdout", tmp_path / f"{tag}.stderr"
+        with out.open("wb") as fo, err.open("wb") as fe:
+            popen = subprocess.Popen(
+                list(argv), stdout=fo, stderr=fe, stdin=subprocess.DEVNULL,
+                env={**base, **(env or {})}, cwd=cwd, start_new_session=True,
+            )
+        proc = Proc(list(argv), popen, out, err)
+        procs.append(proc)
+        return proc
+
+    try:
+        yield start
+    finally:
+        for p in procs:
+            if p.popen.poll() is None:
+                with contextlib.suppress(ProcessLookupError, PermissionError):
+                    os.killpg(p.popen.pid, signal.SIGTERM)
+        for p in procs:
+            try:
+                p.popen.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                with contextlib.suppress(ProcessLookupError, PermissionError):
+                    os.killpg(p.popen.pid, signal.SIGKILL)
+                p.popen.wait(timeout=5)
+
+
+@pytest.fixture
+def bridgenav_cmd() -> list[str]:
+    script = Path(sys.executable).with_name("bridgenav")
+    if script.is_file():
+        return [str(script)]
+    return [sys.executable, "-c", "from bridgenav.cli import main; main()"]
+
+
+@pytest.fixture
+def service_env() -> Callable[..., dict[str, str]]:
+    def env(endpoint: str, *, robot_id: str = "ara1", **extra: str) -> dict[str, str]:
+        return {
+            "BRIDGENAV_ROBOT_ID": robot_id,
+            "BRIDGENAV_ZENOH__CONNECT": json.dumps([endpoint]),
+            "BRIDGENAV_LOG_FORMAT": "plain",
+            **extra,
+        }
+
+    return env
+
+
+class Tokens:
+    """Watches liveliness tokens through a session (a history subscriber, opened once)."""
+
+    def __init__(self, session: Any, selector: str = "bridgenav/**") -> None:
+        import zenoh
+
+        self._alive: set[str] = set()
+        self._cond = threading.Condition()
+        self._put = zenoh.SampleKind.PUT
+
+        def on_sample(sample: Any) -> None:
+            with self._cond:
+                key = str(sample.key_expr)
+                if sample.kind == self._put:
+                    self._alive.add(key)
+                else:
+                    self._alive.discard(key)
+                self._cond.notify_all()
+
+        self._sub = session.liveliness().declare_subscriber(selector, on_sample, history=True)
+
+    def alive(self) -> set[str]:
+        with self._cond:
+            return set(self._alive)
+
+    def wait_present(self, key: str, timeout_s: float = 10.0) -> bool:
+        with self._cond:
+            return self._cond.wait_for(lambda: key in self._alive, timeout_s)
+
+    def wait_absent(self, key: str, timeout_s: float = 10.0) -> bool:
+        with self._cond:
+            return self._cond.wait_for(lambda: key not in self._alive, timeout_s)
+
+
+@pytest.fixture
+def tokens() -> Callable[..., Tokens]:
+    return Tokens
