@@ -113,13 +113,13 @@ def read(path: str | os.PathLike[str]) -> NDArray[np.float32]:
     p = Path(path)
     suffix = _suffix(p)
     try:
+        if suffix == ".ply":
+            return _read_ply(p)  # from the path: plyfile is fast only on a memory map
         raw = p.read_bytes()
     except OSError as err:
         raise InvalidInputError(f"cannot read {p}: {err.strerror or err}") from err
     if suffix == ".pcd":
         return _read_pcd(raw, p)
-    if suffix == ".ply":
-        return _read_ply(raw, p)
     return _read_npy(raw, p)
 
 
@@ -305,6 +305,12 @@ def _read_pcd(raw: bytes, path: Path) -> NDArray[np.float32]:
                 f"x {step} bytes = {need} (file truncated?)"
             )
         offsets = np.cumsum([0, *widths])
+        first = int(offsets[col["x"]])
+        packed = [int(offsets[col[a]]) for a in _XYZ] == [first, first + 4, first + 8]
+        if packed and all(fmts[col[a]] == "<f4" for a in _XYZ) and first % 4 == step % 4 == 0:
+            # The common layout (float32 x, y, z side by side): one strided copy.
+            rows = np.frombuffer(body, dtype="<f4", count=n * step // 4).reshape(n, -1)
+            return np.array(rows[:, first // 4 : first // 4 + 3], dtype=np.float32)
         dtype = np.dtype(
             {
                 "names": list(_XYZ),
@@ -376,9 +382,9 @@ def _write_pcd(path: Path, xyz: NDArray[np.float32], encoding: str) -> None:
 # ------------------------------------------------------------------------------------------- PLY
 
 
-def _read_ply(raw: bytes, path: Path) -> NDArray[np.float32]:
+def _read_ply(path: Path) -> NDArray[np.float32]:
     try:
-        ply = PlyData.read(io.BytesIO(raw))
+        ply = PlyData.read(str(path))  # binary bodies memory-mapped; others parsed row by row
     except (PlyParseError, ValueError, struct.error) as err:
         raise CloudFormatError(f"{path}: not a valid PLY file: {err}") from err
     if "vertex" not in ply:

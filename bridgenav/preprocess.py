@@ -295,7 +295,8 @@ class PreprocessConfig:
         RANSAC hypotheses, all scored at once. 512 finds a plane holding 30 % of the points
         with probability 1 - 8e-7.
     plane_score_points : int
-        Size of the random subsample the hypotheses are scored on.
+        Size of the random subsample the hypotheses are scored on (1024: a plane holding
+        20 % of the points has about 200 of them, far above any wrong hypothesis).
     plane_refine_iterations : int
         Least-squares refits on the inliers after RANSAC.
     min_plane_fraction : float
@@ -316,7 +317,7 @@ class PreprocessConfig:
     outlier_std_ratio: float = 2.0
     plane_distance_m: float = 0.02
     plane_hypotheses: int = 512
-    plane_score_points: int = 2048
+    plane_score_points: int = 1024
     plane_refine_iterations: int = 3
     min_plane_fraction: float = 0.2
     min_plane_points: int = 50
@@ -467,6 +468,8 @@ def voxel_downsample(points: ArrayLike, *, voxel_m: float = 0.02) -> VoxelGrid:
     Integer voxel keys are sorted with an LSD radix sort (stable 16-bit ``argsort`` passes,
     O(N) each, about three times faster than a comparison sort of 4·10^5 keys here); each
     run of equal keys is one voxel and ``np.add.reduceat`` sums its coordinates in float64.
+    When consecutive points often share a voxel (a depth image in pixel order), those runs
+    are summed first and only one key per run is sorted, which halves the time.
 
     Examples
     --------
@@ -485,8 +488,44 @@ def _voxel_soa(
     q: NDArray[np.floating], voxel_m: float
 ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
     """Voxel centroids and counts of finite (3, N) coordinates, N >= 1."""
-    n = q.shape[1]
-    cell = np.floor(q * q.dtype.type(1.0 / voxel_m) + q.dtype.type(0.5))
+    key, bits = _voxel_keys(q, voxel_m)
+    n = len(key)
+    run_start = np.empty(n, dtype=bool)
+    run_start[0] = True
+    np.not_equal(key[1:], key[:-1], out=run_start[1:])
+    starts = np.flatnonzero(run_start)
+    counts: NDArray[np.int64] | None = None
+    sums: NDArray[np.floating] = q
+    if len(starts) <= n // 2:
+        # A depth camera's points come in pixel order, and neighbouring pixels of a row
+        # mostly share a voxel: summing those runs first leaves far fewer keys to sort.
+        sums = np.stack([np.add.reduceat(q[a], starts, dtype=np.float64) for a in range(3)])
+        counts = np.diff(np.append(starts, n))
+        key = key[starts]
+    order = _radix_argsort(key, bits)
+    sorted_key = key[order]
+    first = np.empty(len(key), dtype=bool)
+    first[0] = True
+    np.not_equal(sorted_key[1:], sorted_key[:-1], out=first[1:])
+    starts = np.flatnonzero(first)
+    if counts is None:
+        counts = np.diff(np.append(starts, len(key)))
+    else:
+        counts = np.add.reduceat(counts[order], starts)
+    centroids = np.empty((len(starts), 3), dtype=np.float64)
+    for axis in range(3):
+        centroids[:, axis] = np.add.reduceat(sums[axis][order], starts, dtype=np.float64)
+    centroids /= counts[:, None]
+    return centroids, counts.astype(np.int64, copy=False)
+
+
+def _voxel_keys(
+    q: NDArray[np.floating], voxel_m: float
+) -> tuple[NDArray[np.unsignedinteger], int]:
+    """One integer key per point (x fastest, then y, then z) and the number of key bits."""
+    cell = q * q.dtype.type(1.0 / voxel_m)
+    cell += q.dtype.type(0.5)  # voxels centred on multiples of voxel_m
+    np.floor(cell, out=cell)
     lo = cell.min(axis=1)
     span = cell.max(axis=1) - lo + 1.0
     n_keys = float(span[0]) * float(span[1]) * float(span[2])
@@ -497,21 +536,13 @@ def _voxel_soa(
         )
     bits = max(1, math.ceil(math.log2(n_keys))) if n_keys > 1 else 1
     kind = np.uint32 if bits <= 32 else np.uint64
-    idx = (cell - lo[:, None]).astype(kind)
-    sx, sy = kind(span[0]), kind(span[1])
-    key = idx[0] + sx * (idx[1] + sy * idx[2])
-    order = _radix_argsort(key, bits)
-    sorted_key = key[order]
-    first = np.empty(n, dtype=bool)
-    first[0] = True
-    np.not_equal(sorted_key[1:], sorted_key[:-1], out=first[1:])
-    starts = np.flatnonzero(first)
-    counts = np.diff(np.append(starts, n)).astype(np.int64)
-    centroids = np.empty((len(starts), 3), dtype=np.float64)
-    for axis in range(3):
-        centroids[:, axis] = np.add.reduceat(q[axis][order], starts, dtype=np.float64)
-    centroids /= counts[:, None]
-    return centroids, counts
+    cell -= lo[:, None]
+    idx = cell.astype(kind)
+    key = idx[2] * kind(span[1])
+    key += idx[1]
+    key *= kind(span[0])
+    key += idx[0]
+    return key, bits
 
 
 def _radix_argsort(key: NDArray[np.unsignedinteger], bits: int) -> NDArray[np.intp]:
@@ -579,7 +610,7 @@ def fit_plane(
     *,
     distance_m: float = 0.02,
     hypotheses: int = 512,
-    score_points: int = 2048,
+    score_points: int = 1024,
     refine_iterations: int = 3,
     min_fraction: float = 0.2,
     min_points: int = 50,
@@ -620,7 +651,7 @@ def fit_plane(
 
     Notes
     -----
-    Scoring is one matrix product: |S @ N.T - d| for the (s, 3) subsample S and the (h, 3)
+    Scoring is one matrix product: |S N^T - d| for the (s, 3) subsample S and the (h, 3)
     hypothesis normals N, counted against ``distance_m`` — O(s h) work with no Python loop.
     The best hypothesis is refined on all M points: O(M) per refit.
 
@@ -676,7 +707,9 @@ def _fit_plane(
     offsets = np.einsum("ij,ij->i", normals, a[ok])
 
     sample = pc if m <= score_points else pc[rng.choice(m, size=score_points, replace=False)]
-    resid = sample.astype(np.float32) @ normals.T.astype(np.float32)
+    # einsum, not BLAS: a threaded BLAS product this small waits for the second core; on the
+    # busy shared 2-core machine its median for 1024 x 512 was 7.1 ms against einsum's 2.5 ms.
+    resid = np.einsum("ij,kj->ik", sample.astype(np.float32), normals.astype(np.float32))
     resid -= offsets.astype(np.float32)
     score = np.count_nonzero(np.abs(resid) <= distance_m, axis=0)
     best = int(np.argmax(score))

@@ -178,6 +178,11 @@ class TestHandWrittenPCD:
                           "binary")  # fmt: skip
         np.testing.assert_array_equal(cloud.read(put(tmp_path, "a.pcd", head + rec.tobytes())), XYZ)
 
+    def test_binary_fields_in_another_order(self, tmp_path):
+        head = pcd_header("z x y", "4 4 4", "F F F", "1 1 1", 3, "binary")
+        body = XYZ[:, [2, 0, 1]].astype("<f4").tobytes()
+        np.testing.assert_array_equal(cloud.read(put(tmp_path, "a.pcd", head + body)), XYZ)
+
     def test_binary_with_trailing_bytes(self, tmp_path):
         # PCL's writer stretches the file to a page before mapping it: extra bytes may follow.
         head = pcd_header("x y z", "4 4 4", "F F F", "1 1 1", 3, "binary")

@@ -188,8 +188,11 @@ class TestVoxelDownsample:
         assert len(g.points) == 3
 
     def test_input_order_does_not_matter(self):
+        # Grouped by voxel (as a depth image in pixel order mostly is), runs of equal keys
+        # are merged before sorting; shuffled, every point's key is sorted. Same result.
         rng = np.random.default_rng(2)
         pts = rng.uniform(0, 1, (5000, 3))
+        pts = pts[np.lexsort(np.floor(pts / 0.1 + 0.5).T)]
         a = voxel_downsample(pts, voxel_m=0.1)
         b = voxel_downsample(pts[rng.permutation(5000)], voxel_m=0.1)
         np.testing.assert_allclose(a.points, b.points, atol=1e-12)
