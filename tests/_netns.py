@@ -1,0 +1,566 @@
+"""Two network namespaces joined by a veth pair: a robot and a base station on one machine.
+
+The multi-host integration tests (``test_netns_mission.py``, ``test_link_loss.py``,
+``test_status_kill.py``) need two "machines" whose only connection is a network link the test
+can cut. :class:`NetnsPair` makes one per test::
+
+    with NetnsPair(tmp_path) as net:             # robot and base namespaces + veth, lo up
+        hub = net.start("robot", [*BRIDGENAV, "run", "hub"], env=net.robot_hub_env())
+        ...
+        net.link_down()                          # the radio link goes
+    # every process killed, both namespaces deleted (also on a failure or Ctrl-C)
+
+What is made, and why it is safe on a shared machine:
+
+- two namespaces ``bnav<pid>x<n>r`` (robot) and ``bnav<pid>x<n>b`` (base): the pid of the
+  test run and a counter make them unique per run and per test;
+- one veth pair created *directly inside* the two namespaces (never in the host's namespace),
+  addressed from a private /30 (:data:`ROBOT_ADDR` / :data:`BASE_ADDR`); no route, bridge or
+  NAT leads anywhere else, so traffic only ever crosses that pair;
+- each namespace's loopback is up and private: every namespace can use the deployed door
+  ``tcp/127.0.0.1:7447`` without clashing with the host or another test.
+
+Processes run with ``ip netns exec NS argv…`` (which ``exec``s: the pid is the program's), in
+their own session, output to files in the test's directory. :meth:`NetnsPair.close` sends
+SIGTERM to every process group, SIGKILL after a grace period, then SIGKILL to any pid still
+inside the namespaces (``ip netns pids``), then deletes the namespaces (which destroys the
+veth). It runs from ``__exit__`` whatever ended the block (an assertion, KeyboardInterrupt)
+and from ``atexit`` as a backstop; at the start, namespaces of this naming scheme left by a
+run whose pid is dead are cleaned the same way.
+
+The same file is also a small command-line tool run *inside* a namespace (the test process
+itself lives in the host's namespace and cannot reach the namespaces' loopback doors)::
+
+    python tests/_netns.py record --connect tcp/127.0.0.1:7447 --out rec.jsonl pose cmd_vel
+    python tests/_netns.py publish --connect tcp/127.0.0.1:7447 --key bridgenav/ara1/x
+
+``record`` writes one JSON line per sample (receive time, key, the decoded fields that the
+tests measure); :class:`Recording` reads that file back as it grows.
+
+>>> ROBOT_ADDR, BASE_ADDR
+('10.213.0.1', '10.213.0.2')
+>>> ns_names(4242, 3)
+('bnav4242x3r', 'bnav4242x3b')
+"""
+
+from __future__ import annotations
+
+import argparse
+import atexit
+import contextlib
+import json
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+IP = shutil.which("ip") or "/usr/sbin/ip"
+ROBOT_ADDR = "10.213.0.1"
+BASE_ADDR = "10.213.0.2"
+PREFIX_LEN = 30
+#: The door inside each namespace (its own private loopback), as deployed.
+LOCAL_DOOR = "tcp/127.0.0.1:7447"
+#: The robot hub's endpoint on the link, which the base station's hub connects to.
+ROBOT_LINK_DOOR = f"tcp/{ROBOT_ADDR}:7447"
+
+Side = Literal["robot", "base"]
+_NS_RX = re.compile(r"^bnav(\d+)x(\d+)[rb]$")
+_CLEAN_ENV_PREFIXES = ("BRIDGENAV_", "NOTIFY_SOCKET", "WATCHDOG_", "JOURNAL_STREAM")
+_counter = 0
+_counter_lock = threading.Lock()
+_open_pairs: list[NetnsPair] = []
+
+
+def ns_names(pid: int, n: int) -> tuple[str, str]:
+    """The robot and base namespace names of pair ``n`` of test run ``pid``."""
+    return f"bnav{pid}x{n}r", f"bnav{pid}x{n}b"
+
+
+def wait_until(predicate: Callable[[], Any], timeout_s: float, interval_s: float = 0.01) -> Any:
+    """Poll ``predicate`` until it returns something truthy; that value, or None on timeout."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() >= deadline:
+            return None
+        time.sleep(interval_s)
+
+
+def _ip(*args: str, check: bool = True) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([IP, *args], capture_output=True, text=True, check=check, timeout=20)
+
+
+def unavailable_reason() -> str | None:
+    """Why network namespaces cannot be made here, or None when they can.
+
+    Tries for real: creates and deletes a throw-away namespace.
+    """
+    if os.geteuid() != 0:
+        return f"not root (euid {os.geteuid()}): creating network namespaces needs root"
+    if not Path(IP).is_file():
+        return f"iproute2 'ip' not found (looked for {IP})"
+    probe = f"bnav{os.getpid()}probe"
+    try:
+        made = _ip("netns", "add", probe, check=False)
+        if made.returncode != 0:
+            return f"'ip netns add' failed: {made.stderr.strip()}"
+    finally:
+        _ip("netns", "del", probe, check=False)
+    return None
+
+
+def require_netns() -> None:
+    """Fail (not skip) the calling test when namespaces cannot be made, saying why."""
+    import pytest
+
+    reason = unavailable_reason()
+    if reason is not None:
+        pytest.fail(
+            f"network-namespace test cannot run: {reason}. These tests are part of the suite "
+            "(CI runs them as root); deselect them explicitly with -m 'not netns' on a "
+            "machine without root.",
+            pytrace=False,
+        )
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _ns_pids(ns: str) -> list[int]:
+    out = _ip("netns", "pids", ns, check=False)
+    return [int(p) for p in out.stdout.split() if p.isdigit()]
+
+
+def _kill_ns_and_delete(ns: str) -> None:
+    for pid in _ns_pids(ns):
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)
+    wait_until(lambda: not _ns_pids(ns), 5.0, 0.02)
+    _ip("netns", "del", ns, check=False)
+
+
+def _existing_namespaces() -> list[str]:
+    out = _ip("netns", "list", check=False)
+    return [line.split()[0] for line in out.stdout.splitlines() if line.strip()]
+
+
+def remove_stale(names: Sequence[str] = ()) -> list[str]:
+    """Delete this scheme's namespaces left by dead runs, and any of ``names``; the removed.
+
+    A namespace ``bnav<pid>x<n>[rb]`` whose ``pid`` is no longer alive was left by a test run
+    that was killed before its cleanup ran; its processes are killed and it is deleted.
+    """
+    removed = []
+    for ns in _existing_namespaces():
+        m = _NS_RX.match(ns)
+        if ns in names or (m is not None and not _pid_alive(int(m.group(1)))):
+            _kill_ns_and_delete(ns)
+            removed.append(ns)
+    return removed
+
+
+@dataclass
+class NsProc:
+    """A process running inside one namespace, its output in files."""
+
+    side: Side
+    name: str
+    argv: list[str]
+    popen: subprocess.Popen[bytes]
+    stdout_path: Path
+    stderr_path: Path
+    started: float = field(default_factory=time.monotonic)
+
+    @property
+    def pid(self) -> int:
+        return self.popen.pid
+
+    def alive(self) -> bool:
+        return self.popen.poll() is None
+
+    def stderr(self) -> str:
+        return self.stderr_path.read_text(errors="replace")
+
+    def stdout(self) -> str:
+        return self.stdout_path.read_text(errors="replace")
+
+    def wait_for_log(self, pattern: str, timeout_s: float = 20.0) -> re.Match[str]:
+        """Wait for ``pattern`` in stderr; fail with the output when it never comes."""
+        import pytest
+
+        rx = re.compile(pattern)
+        wait_until(lambda: rx.search(self.stderr()) or not self.alive(), timeout_s, 0.02)
+        m = rx.search(self.stderr())
+        if m is None:
+            state = f"exited {self.popen.returncode}" if not self.alive() else "timed out"
+            pytest.fail(f"{self.side}/{self.name} {state} waiting for {pattern!r}\n"
+                        f"--- stderr ---\n{self.stderr()[-4000:]}")
+        return m
+
+    def signal(self, sig: int) -> None:
+        if self.alive():
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(self.popen.pid, sig)
+
+    def wait(self, timeout_s: float = 10.0) -> int:
+        return self.popen.wait(timeout=timeout_s)
+
+
+class NetnsPair:
+    """A robot namespace and a base namespace joined by a veth pair (see the module doc).
+
+    Parameters
+    ----------
+    workdir : where process output files go (a test's ``tmp_path``).
+    """
+
+    def __init__(self, workdir: Path) -> None:
+        global _counter
+        with _counter_lock:
+            _counter += 1
+            n = _counter
+        self.workdir = Path(workdir)
+        self.pid = os.getpid()
+        self.netns: dict[Side, str] = dict(zip(("robot", "base"), ns_names(self.pid, n),
+                                               strict=True))
+        self.dev: dict[Side, str] = {"robot": f"bn{self.pid}x{n}r", "base": f"bn{self.pid}x{n}b"}
+        self.addr: dict[Side, str] = {"robot": ROBOT_ADDR, "base": BASE_ADDR}
+        self.procs: list[NsProc] = []
+        self._closed = True
+
+    # -- lifecycle ---------------------------------------------------------------------
+    def __enter__(self) -> NetnsPair:
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def open(self) -> None:
+        """Create both namespaces, the veth pair, the addresses; bring every link up."""
+        remove_stale(tuple(self.netns.values()))
+        self._closed = False
+        _open_pairs.append(self)
+        try:
+            r, b = self.netns["robot"], self.netns["base"]
+            _ip("netns", "add", r)
+            _ip("netns", "add", b)
+            # Created inside the namespaces at once: the pair never exists in the host's.
+            _ip("link", "add", self.dev["robot"], "netns", r, "type", "veth",
+                "peer", "name", self.dev["base"], "netns", b)
+            for side in ("robot", "base"):
+                ns, dev = self.netns[side], self.dev[side]
+                _ip("-n", ns, "addr", "add", f"{self.addr[side]}/{PREFIX_LEN}", "dev", dev)
+                _ip("-n", ns, "link", "set", "lo", "up")
+                _ip("-n", ns, "link", "set", dev, "up")
+        except BaseException:
+            self.close()
+            raise
+
+    def close(self) -> None:
+        """Stop every process (TERM, then KILL), kill stragglers, delete both namespaces."""
+        if self._closed:
+            return
+        self._closed = True
+        for p in self.procs:
+            if p.alive():
+                with contextlib.suppress(ProcessLookupError, PermissionError):
+                    os.killpg(p.pid, signal.SIGTERM)
+        deadline = time.monotonic() + 5.0
+        for p in self.procs:
+            try:
+                p.popen.wait(timeout=max(deadline - time.monotonic(), 0.01))
+            except subprocess.TimeoutExpired:
+                with contextlib.suppress(ProcessLookupError, PermissionError):
+                    os.killpg(p.pid, signal.SIGKILL)
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    p.popen.wait(timeout=5)
+        for ns in self.netns.values():
+            _kill_ns_and_delete(ns)
+        with contextlib.suppress(ValueError):
+            _open_pairs.remove(self)
+
+    # -- the link ----------------------------------------------------------------------
+    def ip(self, side: Side, *args: str) -> str:
+        """Run ``ip -n <namespace of side> args…``; its stdout."""
+        return _ip("-n", self.netns[side], *args).stdout
+
+    def link_down(self, side: Side = "base") -> None:
+        """Cut the link: set ``side``'s veth end down (the peer loses its carrier too)."""
+        self.ip(side, "link", "set", self.dev[side], "down")
+
+    def link_up(self, side: Side = "base") -> None:
+        self.ip(side, "link", "set", self.dev[side], "up")
+
+    def link_is_up(self, side: Side) -> bool:
+        return "LOWER_UP" in self.ip(side, "link", "show", self.dev[side])
+
+    # -- processes ---------------------------------------------------------------------
+    def start(self, side: Side, argv: Sequence[str], *, env: dict[str, str] | None = None,
+              name: str | None = None) -> NsProc:
+        """Start ``argv`` inside ``side``'s namespace, in its own session, output to files.
+
+        The environment is the test's, minus ``BRIDGENAV_*`` and systemd variables, plus
+        ``env``.
+        """
+        if self._closed:
+            raise RuntimeError("the namespace pair is closed")
+        base = {k: v for k, v in os.environ.items() if not k.startswith(_CLEAN_ENV_PREFIXES)}
+        base["PYTHONUNBUFFERED"] = "1"
+        tag = f"{side}-{name or f'proc{len(self.procs)}'}"
+        out, err = self.workdir / f"{tag}.stdout", self.workdir / f"{tag}.stderr"
+        full = [IP, "netns", "exec", self.netns[side], *argv]
+        with out.open("wb") as fo, err.open("wb") as fe:
+            popen = subprocess.Popen(full, stdout=fo, stderr=fe, stdin=subprocess.DEVNULL,
+                                     env={**base, **(env or {})}, start_new_session=True)
+        proc = NsProc(side, name or tag, full, popen, out, err)
+        self.procs.append(proc)
+        return proc
+
+    def run(self, side: Side, argv: Sequence[str], *, timeout_s: float = 30.0,
+            env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
+        """Run ``argv`` to completion inside ``side``'s namespace (e.g. ``bridgenav status``)."""
+        base = {k: v for k, v in os.environ.items() if not k.startswith(_CLEAN_ENV_PREFIXES)}
+        return subprocess.run([IP, "netns", "exec", self.netns[side], *argv],
+                              capture_output=True, text=True, timeout=timeout_s,
+                              env={**base, **(env or {})}, stdin=subprocess.DEVNULL)
+
+    def record(self, side: Side, topics: Sequence[str], *, name: str = "recorder",
+               door: str = LOCAL_DOOR, robot_id: str = "ara1",
+               raw_key: str = "bridgenav/**") -> Recording:
+        """Start a recorder of ``topics`` (see :data:`RECORDABLE`, or ``raw``) inside ``side``."""
+        out = self.workdir / f"{side}-{name}.jsonl"
+        proc = self.start(side, [sys.executable, str(Path(__file__).resolve()), "record",
+                                 "--connect", door, "--robot", robot_id, "--out", str(out),
+                                 "--key", raw_key, *topics], name=name)
+        proc.wait_for_log(r"recording ")
+        return Recording(out, proc)
+
+
+@atexit.register
+def _close_leftovers() -> None:  # pragma: no cover - only when a test process dies oddly
+    for pair in list(_open_pairs):
+        pair.close()
+
+
+# ---------------------------------------------------------------------------------------
+# Zenoh settings for the two sides (the deploy pattern: the robot listens, the base connects)
+# ---------------------------------------------------------------------------------------
+
+
+def common_env(**extra: str) -> dict[str, str]:
+    return {"BRIDGENAV_LOG_FORMAT": "plain", "BRIDGENAV_ROBOT_ID": "ara1", **extra}
+
+
+def robot_hub_env(**extra: str) -> dict[str, str]:
+    """The robot's hub: a router listening on its local door and on its link address."""
+    return common_env(BRIDGENAV_ZENOH__LISTEN=json.dumps([LOCAL_DOOR, ROBOT_LINK_DOOR]),
+                      **extra)
+
+
+def base_hub_env(**extra: str) -> dict[str, str]:
+    """The base station's hub: a router listening on its own local door, joined to the robot.
+
+    Shared memory is off on the base side: both namespaces share this machine's ``/dev/shm``,
+    so Zenoh would otherwise negotiate shared memory across the "radio link" and large
+    payloads would never travel over the veth as they must between two machines.
+    """
+    return common_env(BRIDGENAV_INSTANCE="hub_base",
+                      BRIDGENAV_ZENOH__LISTEN=json.dumps([LOCAL_DOOR]),
+                      BRIDGENAV_ZENOH__CONNECT=json.dumps([ROBOT_LINK_DOOR]),
+                      BRIDGENAV_ZENOH__SHARED_MEMORY="false", **extra)
+
+
+def service_env(side: Side, **extra: str) -> dict[str, str]:
+    """A service on ``side``: a client of that side's local door."""
+    env = common_env(BRIDGENAV_ZENOH__CONNECT=json.dumps([LOCAL_DOOR]), **extra)
+    if side == "base":
+        env.setdefault("BRIDGENAV_ZENOH__SHARED_MEMORY", "false")
+    return env
+
+
+def bridgenav_cmd() -> list[str]:
+    """The argv prefix that runs the ``bridgenav`` command line of this environment."""
+    script = Path(sys.executable).with_name("bridgenav")
+    if script.is_file():
+        return [str(script)]
+    return [sys.executable, "-c", "from bridgenav.cli import main; main()"]
+
+
+# ---------------------------------------------------------------------------------------
+# Recording, read back by the tests
+# ---------------------------------------------------------------------------------------
+
+
+class Recording:
+    """The JSON lines a ``record`` process writes, re-read as the file grows."""
+
+    def __init__(self, path: Path, proc: NsProc | None = None) -> None:
+        self.path = path
+        self.proc = proc
+        self._rows: list[dict[str, Any]] = []
+        self._offset = 0
+        self._partial = b""
+
+    def rows(self, topic: str | None = None) -> list[dict[str, Any]]:
+        """All rows so far (of ``topic`` when given), in receive order."""
+        if self.path.exists():
+            with self.path.open("rb") as f:
+                f.seek(self._offset)
+                chunk = f.read()
+            self._offset += len(chunk)
+            data = self._partial + chunk
+            *lines, self._partial = data.split(b"\n")
+            self._rows.extend(json.loads(line) for line in lines if line.strip())
+        return [r for r in self._rows if topic is None or r["topic"] == topic]
+
+    def wait_for(self, predicate: Callable[[dict[str, Any]], bool], topic: str,
+                 timeout_s: float, *, after_ns: int = 0) -> dict[str, Any] | None:
+        """The first row of ``topic`` received after ``after_ns`` satisfying ``predicate``."""
+
+        def find() -> dict[str, Any] | None:
+            for r in self.rows(topic):
+                if r["recv_ns"] > after_ns and predicate(r):
+                    return r
+            return None
+
+        return wait_until(find, timeout_s, 0.02)
+
+
+def _summary(topic: str, payload: bytes) -> dict[str, Any]:
+    from bridgenav.msgs import (
+        MissionStatus,
+        Path,
+        RobotPose,
+        Route,
+        Structure,
+        Trajectory,
+        VelocityCommand,
+        decode,
+    )
+
+    if topic == "raw":
+        return {"payload": payload.decode(errors="replace")[:200]}
+    kind = {"pose": RobotPose, "cmd_vel": VelocityCommand, "path": Path, "route": Route,
+            "status": MissionStatus, "structure": Structure, "trajectory": Trajectory}[topic]
+    msg: Any = decode(payload, kind)
+    row: dict[str, Any] = {"stamp_ns": msg.header.stamp_ns, "seq": msg.header.seq}
+    if topic == "pose":
+        row.update(x_m=msg.x_m, y_m=msg.y_m, yaw_rad=msg.yaw_rad, v_mps=msg.v_mps,
+                   omega_radps=msg.omega_radps)
+    elif topic == "cmd_vel":
+        row.update(v_mps=msg.v_mps, omega_radps=msg.omega_radps, expires_ns=msg.expires_ns,
+                   plan_id=msg.plan_id)
+    elif topic in ("path", "route", "trajectory"):
+        row.update(plan_id=msg.plan_id)
+    elif topic == "status":
+        row.update(state=str(msg.state), progress=msg.progress, goal_id=msg.goal_id,
+                   message=msg.message,
+                   inspected=[c.bar_id for c in msg.coverage if c.inspected],
+                   bars=[c.bar_id for c in msg.coverage])
+    return row
+
+
+#: What ``record`` can subscribe to: a topic name -> the key under ``bridgenav/<robot>/``.
+RECORDABLE = {
+    "pose": "state/pose", "cmd_vel": "control/cmd_vel", "path": "plan/path",
+    "route": "plan/route", "status": "mission/status", "structure": "perception/structure",
+    "trajectory": "control/trajectory",
+}
+
+
+def _connect_config(connect: str) -> Any:
+    from bridgenav.config import ZenohSettings
+    from bridgenav.services.runner import zenoh_config
+
+    return zenoh_config(ZenohSettings(mode="client", connect=(connect,)))
+
+
+def _record(args: argparse.Namespace) -> int:
+    import zenoh
+
+    lock = threading.Lock()
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    # The session closes (no more callbacks) before the file does.
+    with Path(args.out).open("a", buffering=1) as out, \
+            zenoh.open(_connect_config(args.connect)) as session:
+
+        def writer(topic: str) -> Callable[[Any], None]:
+            def on_sample(sample: Any) -> None:
+                recv_ns = time.time_ns()
+                try:
+                    row = _summary(topic, sample.payload.to_bytes())
+                except Exception as err:  # a recorder reports what it cannot read, goes on
+                    row = {"error": f"{type(err).__name__}: {err}"[:300]}
+                row.update(topic=topic, key=str(sample.key_expr), recv_ns=recv_ns)
+                with lock:
+                    out.write(json.dumps(row) + "\n")
+
+            return on_sample
+
+        subs = []
+        for topic in args.topics:
+            key = args.key if topic == "raw" else f"bridgenav/{args.robot}/{RECORDABLE[topic]}"
+            subs.append(session.declare_subscriber(key, writer(topic)))
+        print(f"recording {args.topics} through {args.connect}", file=sys.stderr, flush=True)
+        stop.wait()
+        for s in subs:
+            s.undeclare()
+    return 0
+
+
+def _publish(args: argparse.Namespace) -> int:
+    import zenoh
+
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    with zenoh.open(_connect_config(args.connect)) as session:
+        pub = session.declare_publisher(args.key)
+        print(f"publishing on {args.key} through {args.connect}", file=sys.stderr, flush=True)
+        n = 0
+        while not stop.wait(1.0 / args.rate_hz):
+            pub.put(f"{n} {time.time_ns()}".encode())
+            n += 1
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """The in-namespace tool: ``record`` or ``publish`` (see the module docstring)."""
+    parser = argparse.ArgumentParser(prog="_netns.py")
+    sub = parser.add_subparsers(dest="cmd", required=True)
+    rec = sub.add_parser("record", help="write received samples as JSON lines")
+    rec.add_argument("--connect", required=True)
+    rec.add_argument("--robot", default="ara1")
+    rec.add_argument("--out", required=True)
+    rec.add_argument("--key", default="bridgenav/**", help="the key of the 'raw' topic")
+    rec.add_argument("topics", nargs="+", choices=[*RECORDABLE, "raw"])
+    pub = sub.add_parser("publish", help="publish '<n> <time_ns>' at a fixed rate")
+    pub.add_argument("--connect", required=True)
+    pub.add_argument("--key", required=True)
+    pub.add_argument("--rate-hz", type=float, default=20.0)
+    args = parser.parse_args(argv)
+    return _record(args) if args.cmd == "record" else _publish(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
