@@ -54,7 +54,7 @@ __all__ = [
 
 ROOT = "bridgenav"
 DEFAULT_ROBOT_ID = "ara1"
-_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$")
+_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")
 
 #: topic suffix -> message kind carried there (``health/*`` carries liveliness tokens only).
 TOPICS: dict[str, str] = {
@@ -78,7 +78,7 @@ def validate_name(name: str, what: str = "robot id") -> str:
     InvalidInputError : ``name`` is not 1-64 characters of ``[A-Za-z0-9_-]`` starting with a
         letter or digit.
     """
-    if not isinstance(name, str) or not _NAME.match(name):
+    if not isinstance(name, str) or not _NAME.fullmatch(name):
         raise InvalidInputError(
             f"{what} {name!r} is invalid; expected 1-64 characters of [A-Za-z0-9_-] "
             "starting with a letter or digit"

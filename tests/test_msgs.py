@@ -1,0 +1,440 @@
+"""Message models and the codec: round trips, validation, and every way bytes can be bad."""
+
+from __future__ import annotations
+
+import doctest
+import importlib
+import json
+import struct
+import zlib
+
+import numpy as np
+import pytest
+import zenoh
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from pydantic import ValidationError
+
+from bridgenav.msgs import (
+    KINDS,
+    MESSAGE_ADAPTER,
+    BarCoverage,
+    Cluster,
+    CodecError,
+    ErrorEvent,
+    GraphEdge,
+    GraphVertex,
+    Header,
+    MissionGoal,
+    MissionState,
+    MissionStatus,
+    Path,
+    PointCloud,
+    Pose2D,
+    RigidTransform,
+    RobotPose,
+    Route,
+    Structure,
+    StructureDiagnostics,
+    Trajectory,
+    VelocityCommand,
+    decode,
+    encode,
+    peek_kind,
+)
+from bridgenav.structure_graph import StructureGraph
+from bridgenav.transform import Transform
+
+RNG_SEED = 7
+
+
+def _h(frame: str, seq: int = 3) -> Header:
+    return Header(stamp_ns=1_700_000_000_000_000_000, frame_id=frame, seq=seq)
+
+
+def _cloud(n: int = 100, seed: int = RNG_SEED) -> PointCloud:
+    pts = np.random.default_rng(seed).normal(size=(n, 3)).astype(np.float32)
+    return PointCloud(
+        header=_h("camera"), points=pts, robot_pose=Pose2D(x_m=1.0, y_m=-2.0, yaw_rad=0.3),
+        base_z_m=0.05,
+        camera_extrinsic=RigidTransform.from_transform(
+            Transform.from_xyz_rpy([0.2, 0.0, 0.4], [0.0, 0.6, 0.0])),
+    )
+
+
+def _structure() -> Structure:
+    graph = StructureGraph.from_edges({0: (0.0, 0.0), 1: (2.0, 0.0), 2: (2.0, 1.5)},
+                                      [(0, 1), (1, 2)], kind="end")
+    return Structure(
+        header=_h("map"),
+        clusters=(
+            Cluster(id=0, kind="bar", polygon=[[0, -0.3], [2, -0.3], [2, 0.3], [0, 0.3]]),
+            Cluster(id=1, kind="junction", polygon=[[1.7, -0.3], [2.3, -0.3], [2.3, 0.3]]),
+        ),
+        **Structure.graph_fields(graph),
+        diagnostics=StructureDiagnostics(n_points=1234, duration_s=0.25,
+                                         values={"chosen_k": 3.0, "r_score.k3": 0.91},
+                                         warnings=("sparse cluster 4",)),
+    )
+
+
+def _samples() -> list:
+    rng = np.random.default_rng(RNG_SEED)
+    traj = np.column_stack([np.linspace(0, 5, 251), rng.normal(size=(251, 5))])
+    return [
+        _cloud(),
+        _cloud(0),
+        RobotPose(header=_h("map"), x_m=1.0, y_m=2.0, yaw_rad=-3.1, v_mps=0.2, omega_radps=0.1),
+        _structure(),
+        Route(header=_h("map"), plan_id=4, walk=(0, 1, 2, 1), edge_walk=(0, 1, 1),
+              length_m=5.0, deadhead_m=1.5, method="exact"),
+        Path(header=_h("map"), plan_id=4, poses=rng.normal(size=(40, 3)), length_m=5.2),
+        Trajectory(header=_h("map"), plan_id=4, start_ns=10, samples=traj),
+        VelocityCommand(header=_h("base_link"), v_mps=0.1, omega_radps=-0.2,
+                        expires_ns=1_700_000_000_200_000_000, plan_id=4),
+        MissionGoal(header=_h("map"), goal_id=4, start=0, end=Pose2D(x_m=1, y_m=2, yaw_rad=0),
+                    required_edges=(0, 1), inspected_bars=(3,)),
+        MissionGoal(header=_h("map"), goal_id=5, start=Pose2D(x_m=0, y_m=0, yaw_rad=1), end=2),
+        MissionStatus(header=_h("map"), goal_id=4, state=MissionState.EXECUTING, progress=0.5,
+                      coverage=(BarCoverage(bar_id=0, inspected=True, fraction=1.0),),
+                      message="driving leg 2 of 3"),
+        ErrorEvent(header=_h("map"), service="perception", input_key="bridgenav/ara1/x",
+                   error_type="CodecError", message="truncated", input_seq=9),
+    ]
+
+
+SAMPLES = _samples()
+
+
+def _frame(data: bytes) -> tuple[dict, bytes, bytes, int]:
+    """Split a frame into (meta, body, buffers, buffer offset) for crafting bad frames."""
+    _, _, _, _, meta_len, body_len, _ = struct.unpack_from("<4sBBHIII", data)
+    meta = json.loads(data[20:20 + meta_len])
+    body = data[20 + meta_len:20 + meta_len + body_len]
+    start = -(-(20 + meta_len + body_len) // 8) * 8
+    return meta, body, data[start:], start
+
+
+def _reframe(meta: dict, body: bytes, buffers: bytes, *, layout: int = 1,
+             flags: int = 0) -> bytes:
+    m = json.dumps(meta).encode()
+    head = struct.pack("<4sBBHIII", b"BNAV", layout, flags, 0, len(m), len(body),
+                       zlib.crc32(body, zlib.crc32(m)))
+    n = 20 + len(m) + len(body)
+    return head + m + body + bytes(-(-n // 8) * 8 - n) + buffers
+
+
+class TestRoundTrip:
+    @pytest.mark.parametrize("msg", SAMPLES, ids=lambda m: f"{m.kind}")
+    def test_every_kind(self, msg) -> None:
+        data = encode(msg)
+        assert isinstance(data, bytes)
+        assert decode(data, type(msg)) == msg
+        assert decode(data) == msg  # through the discriminated union
+        assert peek_kind(data) == msg.kind
+
+    def test_every_kind_is_sampled(self) -> None:
+        assert {m.kind for m in SAMPLES} == set(KINDS)
+
+    def test_arrays_are_raw_buffers_not_json(self) -> None:
+        cloud = _cloud(300_000)
+        data = encode(cloud)
+        assert len(data) - cloud.points.nbytes < 1024
+        meta, _, buffers, start = _frame(data)
+        assert start % 8 == 0 and meta["arrays"][0] == ["<f4", [300_000, 3], 0, 3_600_000]
+        assert buffers.startswith(cloud.points.tobytes())  # little-endian, C order, verbatim
+
+    def test_decoded_arrays_are_readonly_views(self) -> None:
+        data = encode(_cloud(1000))
+        pts = decode(data, PointCloud).points
+        assert not pts.flags.writeable and pts.flags.c_contiguous
+        assert pts.dtype == np.dtype("<f4") and pts.shape == (1000, 3)
+        assert np.shares_memory(pts, np.frombuffer(data, dtype=np.uint8))  # no copy
+        with pytest.raises(ValueError, match="read-only"):
+            pts[0, 0] = 1.0
+
+    def test_decode_accepts_zbytes_bytearray_memoryview(self) -> None:
+        data = encode(SAMPLES[2])
+        for wrapped in (zenoh.ZBytes(data), bytearray(data), memoryview(data)):
+            assert decode(wrapped, RobotPose) == SAMPLES[2]
+
+    def test_map_from_camera(self) -> None:
+        cloud = _cloud(5)
+        t = cloud.map_from_camera()
+        expect = (Transform.from_pose2d(1.0, -2.0, 0.3, z_m=0.05)
+                  @ Transform.from_xyz_rpy([0.2, 0.0, 0.4], [0.0, 0.6, 0.0]))
+        np.testing.assert_allclose(t.rotation, expect.rotation)
+        np.testing.assert_allclose(t.translation, expect.translation)
+
+    def test_structure_graph_round_trip(self) -> None:
+        msg = decode(encode(_structure()), Structure)
+        g = msg.to_graph()
+        assert [e.length_m for e in g.edges] == [2.0, 1.5]
+        assert Structure.graph_fields(g)["edges"] == msg.edges
+
+    def test_message_adapter_validates_python(self) -> None:
+        d = SAMPLES[2].model_dump()
+        assert MESSAGE_ADAPTER.validate_python(d) == SAMPLES[2]
+        with pytest.raises(ValidationError, match=r"union_tag_invalid|does not match"):
+            MESSAGE_ADAPTER.validate_python({**d, "kind": "nope"})
+
+    def test_debug_json_renders_arrays_as_lists(self) -> None:
+        j = json.loads(SAMPLES[5].model_dump_json())
+        assert np.allclose(j["poses"], SAMPLES[5].poses)
+
+
+class TestModels:
+    def test_frozen(self) -> None:
+        with pytest.raises(ValidationError, match="frozen"):
+            SAMPLES[2].x_m = 5.0  # type: ignore[misc]
+
+    def test_extra_field_forbidden(self) -> None:
+        with pytest.raises(ValidationError, match="Extra inputs are not permitted"):
+            RobotPose(header=_h("map"), x_m=0, y_m=0, yaw_rad=0, z_m=1.0)
+
+    @pytest.mark.parametrize(("cls", "frame"), [
+        (PointCloud, "map"), (RobotPose, "camera"), (VelocityCommand, "map"),
+        (Structure, "base_link"),
+    ])
+    def test_wrong_frame(self, cls, frame: str) -> None:
+        sample = next(m for m in SAMPLES if type(m) is cls)
+        d = {**sample.model_dump(), "header": {**sample.header.model_dump(), "frame_id": frame}}
+        with pytest.raises(ValidationError, match=f"frame_id '{frame}' is not valid"):
+            cls.model_validate(d)
+
+    def test_header_rejects_unknown_version_and_frame(self) -> None:
+        with pytest.raises(ValidationError, match="schema_version"):
+            Header(stamp_ns=0, frame_id="map", schema_version=2)
+        with pytest.raises(ValidationError, match="frame_id"):
+            Header(stamp_ns=0, frame_id="odom")
+        with pytest.raises(ValidationError, match="greater than or equal"):
+            Header(stamp_ns=-1, frame_id="map")
+
+    def test_header_now(self) -> None:
+        h = Header.now("map", seq=5)
+        assert h.stamp_ns > 1_600_000_000 * 10**9 and h.seq == 5
+
+    def test_points_dtype_is_cast_same_kind(self) -> None:
+        cloud = PointCloud.model_validate({**_cloud(3).model_dump(),
+                                           "points": np.zeros((3, 3), np.float64)})
+        assert cloud.points.dtype == np.float32
+
+    def test_empty_list_is_an_empty_cloud(self) -> None:
+        cloud = PointCloud.model_validate({**_cloud(3).model_dump(), "points": []})
+        assert cloud.points.shape == (0, 3)
+
+    @pytest.mark.parametrize(("points", "match"), [
+        (np.zeros((4, 2), np.float32), r"expected an array \(N, 3\) float32, got shape"),
+        (np.zeros(4, np.float32), "got shape"),
+        (np.array([[0, 0, np.nan]], np.float32), "NaN or Inf"),
+        (np.array([[0, 0, np.inf]], np.float32), "NaN or Inf"),
+        (np.array([["a", "b", "c"]]), "expected dtype float32"),
+        ([[1, 2, 3], [4, 5]], "expected an array"),
+        (np.zeros((2, 3), np.complex64), "expected dtype float32"),
+    ])
+    def test_bad_points(self, points, match: str) -> None:
+        with pytest.raises(ValidationError, match=match):
+            PointCloud.model_validate({**_cloud(3).model_dump(), "points": points})
+
+    def test_arrays_are_readonly_after_validation(self) -> None:
+        pts = np.zeros((3, 3), np.float32)
+        cloud = PointCloud.model_validate({**_cloud(3).model_dump(), "points": pts})
+        assert not cloud.points.flags.writeable
+        assert pts.flags.writeable  # the caller's array is left alone
+
+    def test_non_contiguous_input_is_made_contiguous(self) -> None:
+        pts = np.zeros((3, 6), np.float32)[:, ::2]
+        cloud = PointCloud.model_validate({**_cloud(3).model_dump(), "points": pts})
+        assert cloud.points.flags.c_contiguous
+        assert decode(encode(cloud), PointCloud) == cloud
+
+    def test_big_endian_input_travels_little_endian(self) -> None:
+        pts = np.arange(9, dtype=">f4").reshape(3, 3)
+        cloud = PointCloud.model_validate({**_cloud(3).model_dump(), "points": pts})
+        assert cloud.points.dtype.str == "<f4"
+        np.testing.assert_array_equal(decode(encode(cloud), PointCloud).points, pts)
+
+    def test_improper_rotation(self) -> None:
+        with pytest.raises(ValidationError, match="proper rotation"):
+            RigidTransform(rotation=np.diag([1.0, 1.0, -1.0]), translation_m=np.zeros(3))
+        with pytest.raises(ValidationError, match="proper rotation"):
+            RigidTransform(rotation=np.eye(3) * 2, translation_m=np.zeros(3))
+
+    def test_polygon_needs_three_vertices(self) -> None:
+        with pytest.raises(ValidationError, match="at least 3 rows"):
+            Cluster(id=0, kind="bar", polygon=[[0, 0], [1, 0]])
+
+    @pytest.mark.parametrize(("change", "match"), [
+        ({"edges": (GraphEdge(id=0, u=0, v=9, length_m=1.0),)}, "unknown vertex"),
+        ({"edges": (GraphEdge(id=0, u=0, v=1, length_m=1.0, cluster=7),)}, "unknown cluster 7"),
+        ({"vertices": (GraphVertex(id=0, x_m=0, y_m=0, kind="end"),) * 2}, "duplicate vertex"),
+    ])
+    def test_structure_references(self, change: dict, match: str) -> None:
+        with pytest.raises(ValidationError, match=match):
+            Structure(**{**dict(_structure()), **change})
+
+    def test_route_walk_and_edges_agree(self) -> None:
+        with pytest.raises(ValidationError, match="expected 2"):
+            Route(header=_h("map"), plan_id=0, walk=(0, 1, 2), edge_walk=(0,), length_m=1,
+                  deadhead_m=0, method="exact")
+        with pytest.raises(ValidationError, match="deadhead_m exceeds"):
+            Route(header=_h("map"), plan_id=0, walk=(0, 1), edge_walk=(0,), length_m=1,
+                  deadhead_m=2, method="exact")
+
+    def test_trajectory_time_never_decreases(self) -> None:
+        s = np.zeros((3, 6))
+        s[:, 0] = [0.0, 0.2, 0.1]
+        with pytest.raises(ValidationError, match="never decrease"):
+            Trajectory(header=_h("map"), plan_id=0, start_ns=0, samples=s)
+
+    def test_command_expiry(self) -> None:
+        with pytest.raises(ValidationError, match="expires_ns is before"):
+            VelocityCommand(header=_h("base_link"), v_mps=0, omega_radps=0, expires_ns=5)
+        cmd = SAMPLES[7]
+        assert cmd.is_fresh(cmd.expires_ns) and not cmd.is_fresh(cmd.expires_ns + 1)
+
+    def test_status_bounds(self) -> None:
+        with pytest.raises(ValidationError, match="less than or equal to 1"):
+            MissionStatus(header=_h("map"), state="done", progress=1.5)
+        assert MissionStatus(header=_h("map"), state="done").state is MissionState.DONE
+
+
+class TestBadBytes:
+    """Every malformed input raises CodecError, and nothing else, naming the problem."""
+
+    data = encode(_cloud(50))
+
+    @pytest.mark.parametrize("cut", [0, 3, 10, 19, 25, 300, -1, -200])
+    def test_truncated(self, cut: int) -> None:
+        with pytest.raises(CodecError, match=r"truncated|not a bridgenav frame"):
+            decode(self.data[:cut], PointCloud)
+
+    def test_trailing_bytes(self) -> None:
+        with pytest.raises(CodecError, match="trailing bytes"):
+            decode(self.data + b"\0", PointCloud)
+
+    def test_not_a_frame(self) -> None:
+        with pytest.raises(CodecError, match="not a bridgenav frame"):
+            decode(b'{"kind": "point_cloud"}', PointCloud)
+
+    def test_corrupt_json_header(self) -> None:
+        bad = bytearray(self.data)
+        bad[24] ^= 0x20
+        with pytest.raises(CodecError, match="checksum"):
+            decode(bytes(bad))
+
+    def test_wrong_kind(self) -> None:
+        with pytest.raises(CodecError, match="expected 'robot_pose', got 'point_cloud'"):
+            decode(self.data, RobotPose)
+
+    def test_unknown_kind(self) -> None:
+        meta, body, buffers, _ = _frame(self.data)
+        with pytest.raises(CodecError, match="unknown message kind 'lidar'"):
+            decode(_reframe({**meta, "kind": "lidar"}, body, buffers))
+
+    def test_unknown_schema_version(self) -> None:
+        meta, body, buffers, _ = _frame(self.data)
+        with pytest.raises(CodecError, match="unknown schema version 2 of 'point_cloud'"):
+            decode(_reframe({**meta, "version": 2}, body, buffers), PointCloud)
+        body2 = body.replace(b'"schema_version":1', b'"schema_version":2')
+        with pytest.raises(CodecError, match="schema_version"):
+            decode(_reframe(meta, body2, buffers), PointCloud)
+
+    def test_unknown_layout_and_flags(self) -> None:
+        meta, body, buffers, _ = _frame(self.data)
+        with pytest.raises(CodecError, match="unknown frame layout 9"):
+            decode(_reframe(meta, body, buffers, layout=9))
+        with pytest.raises(CodecError, match="unsupported frame flags"):
+            decode(_reframe(meta, body, buffers, flags=1))
+
+    def test_foreign_schema(self) -> None:
+        meta, body, buffers, _ = _frame(self.data)
+        with pytest.raises(CodecError, match="unknown schema 'ros2'"):
+            decode(_reframe({**meta, "schema": "ros2"}, body, buffers))
+
+    @pytest.mark.parametrize(("descr", "match"), [
+        ([["<f4", [50, 3], 0, 599]], "claims 599 bytes"),
+        ([[">f4", [50, 3], 0, 600]], "bad descriptor"),
+        ([["<c8", [50, 3], 0, 600]], "bad descriptor"),
+        ([["<f4", [50, 3], 0]], "bad descriptor"),
+        ([["<f4", [-50, -3], 0, 600]], "claims 600 bytes"),
+        ("nope", "bad array table"),
+    ])
+    def test_bad_array_descriptor(self, descr, match: str) -> None:
+        meta, body, buffers, _ = _frame(self.data)
+        arrays = meta["arrays"]
+        table = descr if isinstance(descr, str) else [descr[0], *arrays[1:]]
+        with pytest.raises(CodecError, match=match):
+            decode(_reframe({**meta, "arrays": table}, body, buffers))
+
+    def test_array_shape_against_model(self) -> None:
+        meta, body, buffers, _ = _frame(self.data)
+        arrays = [["<f4", [75, 2], 0, 600], *meta["arrays"][1:]]
+        with pytest.raises(CodecError, match=r"points: Value error, expected an array \(N, 3\)"):
+            decode(_reframe({**meta, "arrays": arrays}, body, buffers))
+
+    def test_nan_in_buffer(self) -> None:
+        meta, body, buffers, _ = _frame(self.data)
+        bad = np.frombuffer(buffers[:600], np.float32).copy()
+        bad[7] = np.nan
+        with pytest.raises(CodecError, match="NaN or Inf"):
+            decode(_reframe(meta, body, bad.tobytes() + buffers[600:]), PointCloud)
+
+    def test_placeholder_out_of_range(self) -> None:
+        meta, body, buffers, _ = _frame(self.data)
+        with pytest.raises(CodecError, match="refers to no buffer"):
+            decode(_reframe(meta, body.replace(b'{"$array":0}', b'{"$array":5}'), buffers))
+
+    def test_not_bytes(self) -> None:
+        with pytest.raises(CodecError, match="cannot decode an object of type str"):
+            decode("BNAV")  # type: ignore[arg-type]
+
+    def test_encode_non_message(self) -> None:
+        with pytest.raises(CodecError, match="cannot encode an object of type Pose2D"):
+            encode(Pose2D(x_m=0, y_m=0, yaw_rad=0))  # type: ignore[arg-type]
+
+    def test_peek_kind_of_garbage(self) -> None:
+        with pytest.raises(CodecError, match="not a readable"):
+            peek_kind(b"xx")
+
+    def test_codec_error_is_a_bridgenav_invalid_input(self) -> None:
+        from bridgenav.errors import BridgenavError, InvalidInputError
+
+        assert issubclass(CodecError, InvalidInputError)
+        assert issubclass(CodecError, BridgenavError) and issubclass(CodecError, ValueError)
+
+
+class TestProperties:
+    @settings(max_examples=60, deadline=None)
+    @given(n=st.integers(0, 2000), seed=st.integers(0, 2**32 - 1))
+    def test_cloud_round_trip_is_exact(self, n: int, seed: int) -> None:
+        cloud = _cloud(n, seed)
+        back = decode(encode(cloud), PointCloud)
+        assert back == cloud
+        assert back.points.tobytes() == cloud.points.tobytes()
+
+    @settings(max_examples=200, deadline=None)
+    @given(msg=st.sampled_from(SAMPLES), data=st.data())
+    def test_damage_only_ever_raises_codec_error(self, msg, data) -> None:
+        frame = bytearray(encode(msg))
+        action = data.draw(st.sampled_from(["cut", "flip", "insert"]))
+        pos = data.draw(st.integers(0, len(frame) - 1))
+        if action == "cut":
+            frame = frame[:pos]
+        elif action == "flip":
+            frame[pos] ^= data.draw(st.integers(1, 255))
+        else:
+            frame[pos:pos] = data.draw(st.binary(min_size=1, max_size=8))
+        try:
+            out = decode(bytes(frame), type(msg))
+        except CodecError:
+            return
+        assert type(out) is type(msg)  # a flip inside an array buffer still decodes
+
+
+@pytest.mark.parametrize("module", ["bridgenav.msgs", "bridgenav.msgs.arrays",
+                                    "bridgenav.msgs.codec", "bridgenav.msgs.keys"])
+def test_docstring_examples(module: str) -> None:
+    # msgs/ installs as bridgenav.msgs, outside pytest's doctest paths: run them here.
+    result = doctest.testmod(importlib.import_module(module), optionflags=doctest.ELLIPSIS)
+    assert result.attempted > 0 and result.failed == 0
