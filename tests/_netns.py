@@ -334,6 +334,10 @@ class NetnsPair:
         self.procs.append(proc)
         return proc
 
+    def ip_exec_prefix(self, side: Side) -> list[str]:
+        """``ip netns exec <namespace>``: put it before an argv to run that inside ``side``."""
+        return [IP, "netns", "exec", self.netns[side]]
+
     def run(self, side: Side, argv: Sequence[str], *, timeout_s: float = 30.0,
             env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
         """Run ``argv`` to completion inside ``side``'s namespace (e.g. ``bridgenav status``)."""
@@ -351,6 +355,15 @@ class NetnsPair:
                                  "--connect", door, "--robot", robot_id, "--out", str(out),
                                  "--key", raw_key, *topics], name=name)
         proc.wait_for_log(r"recording ")
+        return Recording(out, proc)
+
+    def watch_status(self, side: Side, *, name: str = "status-watch",
+                     door: str = LOCAL_DOOR) -> Recording:
+        """Start polling ``side``'s door as ``bridgenav status`` does (rows of topic status)."""
+        out = self.workdir / f"{side}-{name}.jsonl"
+        proc = self.start(side, [sys.executable, str(Path(__file__).resolve()), "watch-status",
+                                 "--connect", door, "--out", str(out)], name=name)
+        proc.wait_for_log(r"watching status ")
         return Recording(out, proc)
 
 
@@ -544,6 +557,29 @@ def _publish(args: argparse.Namespace) -> int:
     return 0
 
 
+def _watch_status(args: argparse.Namespace) -> int:
+    """Ask the door who is alive, again and again, exactly as ``bridgenav status`` does."""
+    from bridgenav.services.hub import live_services
+
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    print(f"watching status through {args.connect}", file=sys.stderr, flush=True)
+    with Path(args.out).open("a", buffering=1) as out:
+        while not stop.is_set():
+            t0 = time.time_ns()
+            try:
+                report = live_services(args.connect, timeout_s=2.0)
+                row: dict[str, Any] = {"services": [s.name for s in report.services],
+                                       "errors": list(report.errors)}
+            except Exception as err:  # an unreachable door is a row too
+                row = {"services": None, "errors": [f"{type(err).__name__}: {err}"[:300]]}
+            row.update(topic="status", t0_ns=t0, recv_ns=time.time_ns())
+            out.write(json.dumps(row) + "\n")
+            stop.wait(args.period_s)
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """The in-namespace tool: ``record`` or ``publish`` (see the module docstring)."""
     parser = argparse.ArgumentParser(prog="_netns.py")
@@ -558,8 +594,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     pub.add_argument("--connect", required=True)
     pub.add_argument("--key", required=True)
     pub.add_argument("--rate-hz", type=float, default=20.0)
+    watch = sub.add_parser("watch-status", help="poll the door's live services as JSON lines")
+    watch.add_argument("--connect", required=True)
+    watch.add_argument("--out", required=True)
+    watch.add_argument("--period-s", type=float, default=0.02)
     args = parser.parse_args(argv)
-    return _record(args) if args.cmd == "record" else _publish(args)
+    return {"record": _record, "publish": _publish, "watch-status": _watch_status}[args.cmd](args)
 
 
 if __name__ == "__main__":
