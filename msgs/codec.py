@@ -39,6 +39,7 @@ from bridgenav.msgs.arrays import ARRAY_DTYPES, DECODE_CONTEXT, ENCODE_CONTEXT
 from bridgenav.msgs.models import (
     SCHEMA_NAME,
     SCHEMA_VERSION,
+    ControlProgress,
     ErrorEvent,
     MissionGoal,
     MissionStatus,
@@ -72,6 +73,7 @@ Message = Annotated[
     | VelocityCommand
     | MissionGoal
     | MissionStatus
+    | ControlProgress
     | ErrorEvent,
     Field(discriminator="kind"),
 ]
@@ -82,7 +84,7 @@ KINDS: dict[str, type[_Message]] = {
     cls.model_fields["kind"].default: cls
     for cls in (
         PointCloud, RobotPose, Structure, Route, Path, Trajectory, VelocityCommand,
-        MissionGoal, MissionStatus, ErrorEvent,
+        MissionGoal, MissionStatus, ControlProgress, ErrorEvent,
     )
 }
 #: Validates any message (a dict or JSON) through the discriminated union; built once.

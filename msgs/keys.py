@@ -9,6 +9,7 @@ Every key lives under ``bridgenav/<robot_id>/``::
     plan/path             Path               path_planner -> motion_controller, mission
     control/trajectory    Trajectory         motion_controller -> mission
     control/cmd_vel       VelocityCommand    motion_controller -> sim_robot
+    control/progress      ControlProgress    motion_controller -> mission
     mission/goal          MissionGoal        mission -> route_planner
     mission/status        MissionStatus      mission -> anyone
     health/<process>      liveliness token   each process
@@ -44,6 +45,7 @@ __all__ = [
     "parse_health",
     "path",
     "pose",
+    "progress",
     "robot_root",
     "route",
     "status",
@@ -65,6 +67,7 @@ TOPICS: dict[str, str] = {
     "plan/path": "path",
     "control/trajectory": "trajectory",
     "control/cmd_vel": "velocity_command",
+    "control/progress": "control_progress",
     "mission/goal": "mission_goal",
     "mission/status": "mission_status",
 }
@@ -128,6 +131,11 @@ def trajectory(robot_id: str = DEFAULT_ROBOT_ID) -> str:
 def cmd_vel(robot_id: str = DEFAULT_ROBOT_ID) -> str:
     """Velocity commands (:class:`~bridgenav.msgs.VelocityCommand`)."""
     return _topic(robot_id, "control/cmd_vel")
+
+
+def progress(robot_id: str = DEFAULT_ROBOT_ID) -> str:
+    """Tracking progress of the motion controller (:class:`~bridgenav.msgs.ControlProgress`)."""
+    return _topic(robot_id, "control/progress")
 
 
 def goal(robot_id: str = DEFAULT_ROBOT_ID) -> str:

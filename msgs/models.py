@@ -31,6 +31,7 @@ __all__ = [
     "SCHEMA_VERSION",
     "BarCoverage",
     "Cluster",
+    "ControlProgress",
     "ErrorEvent",
     "FrameId",
     "GraphEdge",
@@ -336,7 +337,9 @@ class Route(_Message):
     """The inspection route: a walk over the structure graph (vertex and edge ids).
 
     ``edge_walk[i]`` joins ``walk[i]`` and ``walk[i + 1]``; ``deadhead_m`` is the length
-    travelled more than once. ``plan_id`` is the id of the goal it answers.
+    travelled more than once. ``plan_id`` is the id of the goal it answers;
+    ``structure_stamp_ns`` the ``header.stamp_ns`` of the structure it was planned on (so a
+    consumer pairs the route with that structure, whatever order the two arrive in).
     """
 
     allowed_frames: ClassVar[frozenset[str]] = frozenset({"map"})
@@ -347,6 +350,7 @@ class Route(_Message):
     length_m: NonNegFloat
     deadhead_m: NonNegFloat
     method: Name
+    structure_stamp_ns: NonNegInt | None = None
 
     @model_validator(mode="after")
     def _check_walk(self) -> Route:
@@ -424,17 +428,20 @@ class VelocityCommand(_Message):
 class MissionGoal(_Message):
     """What the mission asks the planners for, in ``map``.
 
-    ``start``/``end`` are a structure-graph vertex id or a pose. ``required_edges`` (None:
-    every edge) restricts the route; ``inspected_bars`` lists cluster ids already inspected
-    in earlier frames. ``request_frame`` asks the robot for a fresh cloud before planning;
-    ``frame_index`` numbers the frames of a multi-frame mission.
+    ``start``/``end`` are a structure-graph vertex id or a pose (the nearest vertex is used);
+    ``end`` may also name a policy: ``"farthest"`` (the vertex farthest from the start along
+    the structure, where the next frame begins) or ``"start"`` (a closed tour).
+    ``required_edges`` (None: every edge) restricts the route; ``inspected_bars`` lists
+    cluster ids already inspected in earlier frames. ``request_frame`` asks the robot for a
+    fresh cloud before planning (the route planner then waits for a structure stamped after
+    the goal); ``frame_index`` numbers the frames of a multi-frame mission.
     """
 
     allowed_frames: ClassVar[frozenset[str]] = frozenset({"map"})
     kind: Literal["mission_goal"] = "mission_goal"
     goal_id: Id
     start: Id | Pose2D
-    end: Id | Pose2D
+    end: Id | Pose2D | Literal["farthest", "start"] = "farthest"
     required_edges: tuple[Id, ...] | None = None
     inspected_bars: tuple[Id, ...] = ()
     request_frame: bool = True
@@ -472,6 +479,27 @@ class MissionStatus(_Message):
     state: MissionState
     progress: Fraction = 0.0
     coverage: tuple[BarCoverage, ...] = ()
+    message: Annotated[str, Field(max_length=2000)] = ""
+
+
+class ControlProgress(_Message):
+    """The motion controller's progress along the trajectory of plan ``plan_id``.
+
+    ``state`` is ``tracking`` while commands flow, ``done`` once the end of the trajectory
+    is reached and a zero command sent, ``aborted`` when tracking stopped early (``message``
+    says why: no fresh pose, preempted by a new path, stopping). ``elapsed_s`` counts from
+    the trajectory's ``start_ns``; the errors are the reference point's distance from the
+    trajectory's reference, metres.
+    """
+
+    allowed_frames: ClassVar[frozenset[str]] = frozenset({"map"})
+    kind: Literal["control_progress"] = "control_progress"
+    plan_id: Id
+    state: Literal["tracking", "done", "aborted"]
+    elapsed_s: NonNegFloat
+    duration_s: NonNegFloat
+    max_error_m: NonNegFloat = 0.0
+    final_error_m: NonNegFloat = 0.0
     message: Annotated[str, Field(max_length=2000)] = ""
 
 

@@ -150,6 +150,7 @@ QOS: Mapping[str, Qos] = {
     "trajectory": Qos(),
     "mission_goal": Qos(zenoh.CongestionControl.BLOCK, zenoh.Priority.INTERACTIVE_LOW, True),
     "mission_status": Qos(),
+    "control_progress": Qos(),
     "error_event": Qos(zenoh.CongestionControl.DROP, zenoh.Priority.DATA, False),
 }
 
@@ -567,6 +568,7 @@ def run_function(run: Callable[[Any], None], settings: ServiceSettings) -> int:
     restarts the process); 130: interrupted by a second signal.
     """
     configure_logging(settings.log_level, settings.log_format)
+    zenoh.try_init_log_from_env()  # Zenoh's own log, when RUST_LOG asks for it
     name = settings.name
     try:
         run(settings)

@@ -12,6 +12,7 @@ TOPIC_FUNCS = {
     "sensor/cloud": keys.cloud, "state/pose": keys.pose,
     "perception/structure": keys.structure, "plan/route": keys.route, "plan/path": keys.path,
     "control/trajectory": keys.trajectory, "control/cmd_vel": keys.cmd_vel,
+    "control/progress": keys.progress,
     "mission/goal": keys.goal, "mission/status": keys.status,
 }
 PROCESSES = ["hub", "sim_robot", "perception", "route_planner", "path_planner",

@@ -21,6 +21,7 @@ from bridgenav.msgs import (
     BarCoverage,
     Cluster,
     CodecError,
+    ControlProgress,
     ErrorEvent,
     GraphEdge,
     GraphVertex,
@@ -100,6 +101,8 @@ def _samples() -> list:
                       message="driving leg 2 of 3"),
         ErrorEvent(header=_h("map"), service="perception", input_key="bridgenav/ara1/x",
                    error_type="CodecError", message="truncated", input_seq=9),
+        ControlProgress(header=_h("map"), plan_id=4, state="done", elapsed_s=31.5,
+                        duration_s=31.2, max_error_m=0.012, final_error_m=0.004),
     ]
 
 
