@@ -1,0 +1,184 @@
+"""The deployment files: systemd units, Zenoh JSON5 configs, the shared env file."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from bridgenav.config import ServiceSettings, load_settings
+from bridgenav.services import runner
+
+DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
+UNITS = DEPLOY / "systemd"
+ZENOH = DEPLOY / "zenoh"
+EXEC = "/opt/bridgenav/bin/bridgenav"
+
+# unit -> (service name given to `bridgenav run`, target, zenoh config)
+EXPECTED = {
+    "bridgenav-hub.service": ("hub", "robot", "robot-hub.json5"),
+    "bridgenav-sim-robot.service": ("sim_robot", "robot", "robot-service.json5"),
+    "bridgenav-perception.service": ("perception", "robot", "robot-service.json5"),
+    "bridgenav-motion-controller.service": ("motion_controller", "robot", "robot-service.json5"),
+    "bridgenav-mission.service": ("mission", "robot", "robot-service.json5"),
+    "bridgenav-route-planner.service": ("route_planner", "base", "base-service.json5"),
+    "bridgenav-path-planner.service": ("path_planner", "base", "base-service.json5"),
+}
+
+
+def _parse(path: Path) -> dict[str, dict[str, list[str]]]:
+    """A systemd unit as {section: {key: [values]}}; systemd keys may repeat."""
+    out: dict[str, dict[str, list[str]]] = {}
+    section = None
+    for raw in path.read_text().splitlines():
+        line = raw.strip()
+        if not line or line[0] in "#;":
+            continue
+        if line.startswith("[") and line.endswith("]"):
+            section = out.setdefault(line[1:-1], {})
+            continue
+        assert section is not None and "=" in line, f"{path.name}: stray line {raw!r}"
+        key, value = (x.strip() for x in line.split("=", 1))
+        section.setdefault(key, []).append(value)
+    return out
+
+
+class TestUnits:
+    def test_the_expected_units_exist(self) -> None:
+        found = {p.name for p in UNITS.glob("*.service")}
+        assert found == set(EXPECTED)
+        assert {p.name for p in UNITS.glob("*.target")} == {
+            "bridgenav-robot.target", "bridgenav-base.target"}
+
+    @pytest.mark.parametrize("unit", sorted(EXPECTED))
+    def test_service_unit(self, unit: str) -> None:
+        service, target, zconf = EXPECTED[unit]
+        u = _parse(UNITS / unit)
+        s = u["Service"]
+        assert s["Type"] == ["notify"] and s["NotifyAccess"] == ["main"]
+        assert s["Restart"] == ["on-failure"]
+        assert int(s["WatchdogSec"][0]) > 0
+        assert s["ExecStart"] == [f"{EXEC} run {service}"]
+        assert Path(EXEC).is_absolute()
+        assert s["EnvironmentFile"] == ["/etc/bridgenav/bridgenav.env", "-/etc/bridgenav/%N.env"]
+        assert s["Environment"] == [f"BRIDGENAV_ZENOH__CONFIG_FILE=/etc/bridgenav/zenoh/{zconf}"]
+        assert (ZENOH / zconf).is_file()
+        assert u["Unit"]["PartOf"] == [f"bridgenav-{target}.target"]
+        assert u["Install"]["WantedBy"] == [f"bridgenav-{target}.target"]
+        for dep in (*u["Unit"]["After"][0].split(), *u["Unit"]["Wants"][0].split()):
+            assert dep.endswith(".target") or (UNITS / dep).is_file(), dep
+        if target == "robot" and service != "hub":
+            assert "bridgenav-hub.service" in u["Unit"]["After"][0].split()
+
+    @pytest.mark.parametrize(("target", "members"), [
+        ("robot", {"hub", "sim-robot", "perception", "motion-controller", "mission"}),
+        ("base", {"route-planner", "path-planner"}),
+    ])
+    def test_targets(self, target: str, members: set[str]) -> None:
+        u = _parse(UNITS / f"bridgenav-{target}.target")
+        wants = set(u["Unit"]["Wants"][0].split())
+        assert wants == {f"bridgenav-{m}.service" for m in members}
+        assert all((UNITS / w).is_file() for w in wants)
+        assert u["Install"]["WantedBy"] == ["multi-user.target"]
+
+    def test_registered_services_have_units(self) -> None:
+        from bridgenav.services import SERVICES
+
+        names = {v[0] for v in EXPECTED.values()}
+        assert set(SERVICES) <= names
+
+    @pytest.mark.skipif(shutil.which("systemd-analyze") is None,
+                        reason="systemd-analyze is not installed; the parse tests stand")
+    def test_systemd_analyze_verify(self, tmp_path: Path) -> None:
+        # verify checks that ExecStart is executable: point it at the installed command.
+        exe = Path(sys.executable).with_name("bridgenav")
+        assert exe.is_file(), "the bridgenav console script is not installed beside python"
+        for unit in UNITS.iterdir():
+            text = unit.read_text().replace(EXEC, str(exe))
+            (tmp_path / unit.name).write_text(text)
+        files = sorted(str(p) for p in tmp_path.iterdir())
+        r = subprocess.run(["systemd-analyze", "verify", "--man=no", *files],
+                           capture_output=True, text=True, timeout=60)
+        # verify exits 0 on unknown keys and bad values, so any output is a failure too.
+        assert r.returncode == 0 and r.stderr.strip() == "" and r.stdout.strip() == "", (
+            r.stdout + r.stderr)
+
+    def test_verify_would_catch_a_typo(self, tmp_path: Path) -> None:
+        if shutil.which("systemd-analyze") is None:
+            pytest.skip("systemd-analyze is not installed")
+        bad = (UNITS / "bridgenav-hub.service").read_text().replace("WatchdogSec", "WatchdogSecc")
+        bad = bad.replace(EXEC, str(Path(sys.executable).with_name("bridgenav")))
+        (tmp_path / "bridgenav-hub.service").write_text(bad)
+        r = subprocess.run(["systemd-analyze", "verify", "--man=no",
+                            str(tmp_path / "bridgenav-hub.service")],
+                           capture_output=True, text=True, timeout=60)
+        assert "Unknown key 'WatchdogSecc'" in r.stderr
+
+
+def _get(conf: zenoh.Config, key: str) -> object:
+    return json.loads(conf.get_json(key))
+
+
+class TestZenohConfigs:
+    @pytest.mark.parametrize("path", sorted(ZENOH.glob("*.json5")), ids=lambda p: p.name)
+    def test_loads_with_explicit_endpoints_and_short_lease(self, path: Path) -> None:
+        conf = zenoh.Config.from_file(str(path))
+        assert _get(conf, "scouting/multicast/enabled") is False
+        assert _get(conf, "scouting/gossip/enabled") is False
+        assert _get(conf, "transport/link/tx/lease") == 1000
+        mode = _get(conf, "mode")
+        if mode == "router":
+            assert _get(conf, "listen/endpoints") and _get(conf, "connect/endpoints") == []
+        else:
+            assert mode == "client" and len(_get(conf, "connect/endpoints")) == 1
+            assert _get(conf, "connect/timeout_ms") == -1  # keep retrying the door
+
+    def test_robot_listens_on_the_door_and_services_connect_to_it(self) -> None:
+        hub = zenoh.Config.from_file(str(ZENOH / "robot-hub.json5"))
+        svc = zenoh.Config.from_file(str(ZENOH / "robot-service.json5"))
+        base = zenoh.Config.from_file(str(ZENOH / "base-service.json5"))
+        assert _get(hub, "listen/endpoints") == ["tcp/0.0.0.0:7447"]
+        assert _get(svc, "connect/endpoints") == ["tcp/127.0.0.1:7447"]
+        assert _get(base, "connect/endpoints") == ["tcp/192.0.2.10:7447"]  # the placeholder
+
+    def test_secure_variants(self) -> None:
+        hub = zenoh.Config.from_file(str(ZENOH / "robot-hub.secure.json5"))
+        base = zenoh.Config.from_file(str(ZENOH / "base-service.secure.json5"))
+        acl = _get(hub, "access_control")
+        assert acl["enabled"] is True and acl["default_permission"] == "deny"
+        assert _get(hub, "transport/link/tls/enable_mtls") is True
+        assert _get(base, "transport/link/tls/enable_mtls") is True
+        assert _get(hub, "transport/auth/usrpwd/dictionary_file")
+        assert _get(base, "transport/auth/usrpwd/user") == "base"
+        cmd_rules = [r for r in acl["rules"] if r["permission"] == "allow"
+                     and "ingress" in r["flows"] and "put" in r["messages"]
+                     and r["id"].startswith("base")]
+        assert cmd_rules and not any("cmd_vel" in k or "sensor" in k or k == "bridgenav/**"
+                                     for r in cmd_rules for k in r["key_exprs"])
+
+    @pytest.mark.parametrize("name", ["robot-hub.json5", "robot-service.json5",
+                                      "base-service.json5"])
+    def test_the_runner_loads_them(self, name: str) -> None:
+        s = load_settings(ServiceSettings, zenoh={"config_file": ZENOH / name})
+        conf = runner.zenoh_config(s.zenoh)
+        assert _get(conf, "transport/link/tx/lease") == 1000
+
+
+class TestEnvFile:
+    def test_every_variable_is_a_known_setting(self, monkeypatch: pytest.MonkeyPatch) -> None:
+        lines = (DEPLOY / "env" / "bridgenav.env").read_text().splitlines()
+        pairs = [line.split("=", 1) for line in lines if line.strip() and line[0] != "#"]
+        env = {k: v for k, v in pairs}
+        assert "BRIDGENAV_ZENOH__CONFIG_FILE" not in env  # each unit names its own
+        ours = {k for k in env if k.startswith("BRIDGENAV_")}
+        fields = {f"BRIDGENAV_{f.upper()}" for f in ServiceSettings.model_fields}
+        assert ours <= fields
+        for k, v in env.items():
+            monkeypatch.setenv(k, v)
+        s = load_settings(ServiceSettings)
+        assert s.robot_id == env["BRIDGENAV_ROBOT_ID"]
