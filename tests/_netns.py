@@ -5,10 +5,15 @@ The multi-host integration tests (``test_netns_mission.py``, ``test_link_loss.py
 can cut. :class:`NetnsPair` makes one per test::
 
     with NetnsPair(tmp_path) as net:             # robot and base namespaces + veth, lo up
-        hub = net.start("robot", [*BRIDGENAV, "run", "hub"], env=net.robot_hub_env())
-        ...
+        net.start_hub()                          # bridgenav run hub, robot-hub.json5
+        net.start_service("base", "route_planner")   # base-service.json5, over the link
+        poses = net.record("robot", ["pose", "cmd_vel"])
         net.link_down()                          # the radio link goes
     # every process killed, both namespaces deleted (also on a failure or Ctrl-C)
+
+The processes use the deployed Zenoh configs (``deploy/zenoh/``; :func:`deploy_configs`):
+the robot's hub listens, its services connect over loopback, and the base station's services
+connect to the robot's address over the link; nothing listens on the base station.
 
 What is made, and why it is safe on a shared machine:
 
@@ -31,11 +36,13 @@ run whose pid is dead are cleaned the same way.
 The same file is also a small command-line tool run *inside* a namespace (the test process
 itself lives in the host's namespace and cannot reach the namespaces' loopback doors)::
 
-    python tests/_netns.py record --connect tcp/127.0.0.1:7447 --out rec.jsonl pose cmd_vel
-    python tests/_netns.py publish --connect tcp/127.0.0.1:7447 --key bridgenav/ara1/x
+    python tests/_netns.py record --config Z.json5 --out rec.jsonl pose cmd_vel
+    python tests/_netns.py publish --config Z.json5 --key bridgenav/ara1/x
+    python tests/_netns.py watch-status --connect tcp/10.213.0.1:7447 --out status.jsonl
 
 ``record`` writes one JSON line per sample (receive time, key, the decoded fields that the
-tests measure); :class:`Recording` reads that file back as it grows.
+tests measure), ``watch-status`` one per ``hub.live_services`` query (what ``bridgenav
+status`` calls); :class:`Recording` reads such a file back as it grows.
 
 >>> ROBOT_ADDR, BASE_ADDR
 ('10.213.0.1', '10.213.0.2')
@@ -243,6 +250,7 @@ class NetnsPair:
         self.dev: dict[Side, str] = {"robot": f"bn{self.pid}x{n}r", "base": f"bn{self.pid}x{n}b"}
         self.addr: dict[Side, str] = {"robot": ROBOT_ADDR, "base": BASE_ADDR}
         self.procs: list[NsProc] = []
+        self.configs: dict[Role, Path] = {}
         self._closed = True
 
     # -- lifecycle ---------------------------------------------------------------------
@@ -256,6 +264,7 @@ class NetnsPair:
     def open(self) -> None:
         """Create both namespaces, the veth pair, the addresses; bring every link up."""
         remove_stale(tuple(self.netns.values()))
+        self.configs = deploy_configs(self.workdir)
         self._closed = False
         _open_pairs.append(self)
         try:
@@ -346,25 +355,66 @@ class NetnsPair:
                               capture_output=True, text=True, timeout=timeout_s,
                               env={**base, **(env or {})}, stdin=subprocess.DEVNULL)
 
+    # -- the deployed pattern: the robot's hub listens, everything else connects ----------
+    @staticmethod
+    def door(side: Side) -> str:
+        """The door as seen from ``side``: loopback on the robot, the link from the base."""
+        return LOCAL_DOOR if side == "robot" else ROBOT_LINK_DOOR
+
+    def zenoh_env(self, role: Role, **extra: str) -> dict[str, str]:
+        """Settings of a process in ``role``: its deployed Zenoh config file, plain logs."""
+        return common_env(BRIDGENAV_ZENOH__CONFIG_FILE=str(self.configs[role]), **extra)
+
+    def start_hub(self) -> NsProc:
+        """The robot's hub (``bridgenav run hub`` with ``robot-hub.json5``), once ready."""
+        hub = self.start("robot", [*bridgenav_cmd(), "run", "hub"],
+                         env=self.zenoh_env("robot-hub"), name="hub")
+        hub.wait_for_log(r"ready: bridgenav/\w+/health/hub")
+        return hub
+
+    def start_service(self, side: Side, name: str, *, argv: Sequence[str] | None = None,
+                      env: dict[str, str] | None = None) -> NsProc:
+        """``bridgenav run NAME`` (or ``argv``) on ``side`` with that side's deployed config."""
+        role: Role = "robot-service" if side == "robot" else "base-service"
+        return self.start(side, list(argv) if argv else [*bridgenav_cmd(), "run", name],
+                          env=self.zenoh_env(role, **(env or {})), name=name)
+
+    def _tool(self, side: Side, args: Sequence[str], name: str) -> NsProc:
+        role: Role = "robot-service" if side == "robot" else "base-service"
+        return self.start(side, [sys.executable, str(Path(__file__).resolve()), *args,
+                                 "--config", str(self.configs[role])], name=name)
+
     def record(self, side: Side, topics: Sequence[str], *, name: str = "recorder",
-               door: str = LOCAL_DOOR, robot_id: str = "ara1",
-               raw_key: str = "bridgenav/**") -> Recording:
+               robot_id: str = "ara1", raw_key: str = "bridgenav/**") -> Recording:
         """Start a recorder of ``topics`` (see :data:`RECORDABLE`, or ``raw``) inside ``side``."""
         out = self.workdir / f"{side}-{name}.jsonl"
-        proc = self.start(side, [sys.executable, str(Path(__file__).resolve()), "record",
-                                 "--connect", door, "--robot", robot_id, "--out", str(out),
-                                 "--key", raw_key, *topics], name=name)
+        proc = self._tool(side, ["record", "--robot", robot_id, "--out", str(out),
+                                 "--key", raw_key, *topics], name)
         proc.wait_for_log(r"recording ")
         return Recording(out, proc)
 
-    def watch_status(self, side: Side, *, name: str = "status-watch",
-                     door: str = LOCAL_DOOR) -> Recording:
-        """Start polling ``side``'s door as ``bridgenav status`` does (rows of topic status)."""
+    def publish(self, side: Side, key: str, *, rate_hz: float = 20.0,
+                name: str = "publisher") -> NsProc:
+        """Start publishing ``'<n> <time_ns>'`` on ``key`` inside ``side``."""
+        proc = self._tool(side, ["publish", "--key", key, "--rate-hz", str(rate_hz)], name)
+        proc.wait_for_log(r"publishing ")
+        return proc
+
+    def watch_status(self, side: Side, *, name: str = "status-watch") -> Recording:
+        """Poll the door from ``side`` as ``bridgenav status`` does (rows of topic status)."""
         out = self.workdir / f"{side}-{name}.jsonl"
         proc = self.start(side, [sys.executable, str(Path(__file__).resolve()), "watch-status",
-                                 "--connect", door, "--out", str(out)], name=name)
+                                 "--connect", self.door(side), "--out", str(out)], name=name)
         proc.wait_for_log(r"watching status ")
         return Recording(out, proc)
+
+    def status(self, side: Side) -> list[str]:
+        """The names ``bridgenav status --json`` lists, run inside ``side`` through its door."""
+        r = self.run(side, [*bridgenav_cmd(), "status", "--connect", self.door(side),
+                            "--json", "--timeout-s", "3"])
+        if r.returncode != 0:
+            raise AssertionError(f"bridgenav status failed in {side}: {r.stderr}")
+        return sorted(s["name"] for s in json.loads(r.stdout)["services"])
 
 
 @atexit.register
@@ -378,35 +428,70 @@ def _close_leftovers() -> None:  # pragma: no cover - only when a test process d
 # ---------------------------------------------------------------------------------------
 
 
+#: The deployed Zenoh configurations (``deploy/zenoh/``) and the documentation address
+#: (RFC 5737) they use for the robot, replaced by :data:`ROBOT_ADDR` in the test copies.
+DEPLOY_ZENOH = Path(__file__).resolve().parent.parent / "deploy" / "zenoh"
+DOC_ROBOT_ADDR = "192.0.2.10"
+Role = Literal["robot-hub", "robot-service", "base-service"]
+
+
+def deploy_configs(workdir: Path) -> dict[Role, Path]:
+    """The three Zenoh configs of the deployment, as the test uses them.
+
+    - ``robot-hub`` and ``robot-service`` are the deployed files *as they are*: inside the
+      robot namespace, ``tcp/0.0.0.0:7447`` means its loopback and its end of the link, and
+      ``tcp/127.0.0.1:7447`` its own private loopback.
+    - ``base-service`` is the deployed file with the robot's documentation address replaced
+      by :data:`ROBOT_ADDR`, and shared memory off: both namespaces share this machine's
+      ``/dev/shm``, so Zenoh would otherwise negotiate shared memory across the "radio
+      link", and large payloads would not travel over the veth as they must between two
+      machines.
+
+    Raises
+    ------
+    FileNotFoundError : a deployed config is missing.
+    ValueError : ``base-service.json5`` does not name the documentation address.
+    """
+    import zenoh
+
+    paths: dict[Role, Path] = {r: DEPLOY_ZENOH / f"{r}.json5"
+                               for r in ("robot-hub", "robot-service", "base-service")}
+    for path in paths.values():
+        if not path.is_file():
+            raise FileNotFoundError(f"deployed Zenoh config {path} is missing")
+    text = paths["base-service"].read_text()
+    if DOC_ROBOT_ADDR not in text:
+        raise ValueError(f"{paths['base-service']} does not connect to {DOC_ROBOT_ADDR}")
+    substituted = Path(workdir) / "base-service.addr.json5"
+    substituted.write_text(text.replace(DOC_ROBOT_ADDR, ROBOT_ADDR))
+    conf = zenoh.Config.from_file(str(substituted))
+    conf.insert_json5("transport/shared_memory/enabled", "false")
+    base = Path(workdir) / "base-service.json5"
+    base.write_text(str(conf))  # the full configuration, as JSON (a subset of JSON5)
+    return {**paths, "base-service": base}
+
+
 def common_env(**extra: str) -> dict[str, str]:
     return {"BRIDGENAV_LOG_FORMAT": "plain", "BRIDGENAV_ROBOT_ID": "ara1", **extra}
 
 
-def robot_hub_env(**extra: str) -> dict[str, str]:
-    """The robot's hub: a router listening on its local door and on its link address."""
-    return common_env(BRIDGENAV_ZENOH__LISTEN=json.dumps([LOCAL_DOOR, ROBOT_LINK_DOOR]),
-                      **extra)
+def idle_service_argv(name: str) -> list[str]:
+    """A runner-based process that only holds its liveliness token, named ``name``."""
+    return [sys.executable, "-c", _IDLE_SERVICE, name]
 
 
-def base_hub_env(**extra: str) -> dict[str, str]:
-    """The base station's hub: a router listening on its own local door, joined to the robot.
+_IDLE_SERVICE = """
+import sys
+from bridgenav.config import ServiceSettings, load_settings
+from bridgenav.services import runner
 
-    Shared memory is off on the base side: both namespaces share this machine's ``/dev/shm``,
-    so Zenoh would otherwise negotiate shared memory across the "radio link" and large
-    payloads would never travel over the veth as they must between two machines.
-    """
-    return common_env(BRIDGENAV_INSTANCE="hub_base",
-                      BRIDGENAV_ZENOH__LISTEN=json.dumps([LOCAL_DOOR]),
-                      BRIDGENAV_ZENOH__CONNECT=json.dumps([ROBOT_LINK_DOOR]),
-                      BRIDGENAV_ZENOH__SHARED_MEMORY="false", **extra)
+def run(settings):
+    with runner.service(settings) as svc:
+        svc.ready()
+        svc.wait()
 
-
-def service_env(side: Side, **extra: str) -> dict[str, str]:
-    """A service on ``side``: a client of that side's local door."""
-    env = common_env(BRIDGENAV_ZENOH__CONNECT=json.dumps([LOCAL_DOOR]), **extra)
-    if side == "base":
-        env.setdefault("BRIDGENAV_ZENOH__SHARED_MEMORY", "false")
-    return env
+sys.exit(runner.run_function(run, load_settings(ServiceSettings, instance=sys.argv[1])))
+"""
 
 
 def bridgenav_cmd() -> list[str]:
@@ -499,11 +584,10 @@ RECORDABLE = {
 }
 
 
-def _connect_config(connect: str) -> Any:
-    from bridgenav.config import ZenohSettings
-    from bridgenav.services.runner import zenoh_config
+def _connect_config(path: str) -> Any:
+    import zenoh
 
-    return zenoh_config(ZenohSettings(mode="client", connect=(connect,)))
+    return zenoh.Config.from_file(path)
 
 
 def _record(args: argparse.Namespace) -> int:
@@ -515,7 +599,7 @@ def _record(args: argparse.Namespace) -> int:
         signal.signal(sig, lambda *_: stop.set())
     # The session closes (no more callbacks) before the file does.
     with Path(args.out).open("a", buffering=1) as out, \
-            zenoh.open(_connect_config(args.connect)) as session:
+            zenoh.open(_connect_config(args.config)) as session:
 
         def writer(topic: str) -> Callable[[Any], None]:
             def on_sample(sample: Any) -> None:
@@ -534,7 +618,7 @@ def _record(args: argparse.Namespace) -> int:
         for topic in args.topics:
             key = args.key if topic == "raw" else f"bridgenav/{args.robot}/{RECORDABLE[topic]}"
             subs.append(session.declare_subscriber(key, writer(topic)))
-        print(f"recording {args.topics} through {args.connect}", file=sys.stderr, flush=True)
+        print(f"recording {args.topics} ({args.config})", file=sys.stderr, flush=True)
         stop.wait()
         for s in subs:
             s.undeclare()
@@ -547,9 +631,9 @@ def _publish(args: argparse.Namespace) -> int:
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
-    with zenoh.open(_connect_config(args.connect)) as session:
+    with zenoh.open(_connect_config(args.config)) as session:
         pub = session.declare_publisher(args.key)
-        print(f"publishing on {args.key} through {args.connect}", file=sys.stderr, flush=True)
+        print(f"publishing on {args.key} ({args.config})", file=sys.stderr, flush=True)
         n = 0
         while not stop.wait(1.0 / args.rate_hz):
             pub.put(f"{n} {time.time_ns()}".encode())
@@ -585,13 +669,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="_netns.py")
     sub = parser.add_subparsers(dest="cmd", required=True)
     rec = sub.add_parser("record", help="write received samples as JSON lines")
-    rec.add_argument("--connect", required=True)
+    rec.add_argument("--config", required=True, help="Zenoh JSON5 config file")
     rec.add_argument("--robot", default="ara1")
     rec.add_argument("--out", required=True)
     rec.add_argument("--key", default="bridgenav/**", help="the key of the 'raw' topic")
     rec.add_argument("topics", nargs="+", choices=[*RECORDABLE, "raw"])
     pub = sub.add_parser("publish", help="publish '<n> <time_ns>' at a fixed rate")
-    pub.add_argument("--connect", required=True)
+    pub.add_argument("--config", required=True, help="Zenoh JSON5 config file")
     pub.add_argument("--key", required=True)
     pub.add_argument("--rate-hz", type=float, default=20.0)
     watch = sub.add_parser("watch-status", help="poll the door's live services as JSON lines")

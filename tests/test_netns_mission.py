@@ -9,44 +9,23 @@ route_planner and path_planner on the base station.
 
 from __future__ import annotations
 
-import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
 from _netns import (
     BASE_ADDR,
-    LOCAL_DOOR,
     ROBOT_ADDR,
-    ROBOT_LINK_DOOR,
     NetnsPair,
-    base_hub_env,
-    bridgenav_cmd,
+    idle_service_argv,
     remove_stale,
     require_netns,
-    robot_hub_env,
     wait_until,
 )
 
 pytestmark = [pytest.mark.integration, pytest.mark.netns]
-
-
-def _status(net: NetnsPair, side: str, door: str = LOCAL_DOOR) -> list[str]:
-    r = net.run(side, [*bridgenav_cmd(), "status", "--connect", door, "--json",
-                       "--timeout-s", "3"])
-    assert r.returncode == 0, r.stderr
-    return sorted(s["name"] for s in json.loads(r.stdout)["services"])
-
-
-def _start_hubs(net: NetnsPair):
-    robot_hub = net.start("robot", [*bridgenav_cmd(), "run", "hub"], env=robot_hub_env(),
-                          name="hub")
-    base_hub = net.start("base", [*bridgenav_cmd(), "run", "hub"], env=base_hub_env(),
-                         name="hub_base")
-    robot_hub.wait_for_log(r"ready: bridgenav/ara1/health/hub")
-    base_hub.wait_for_log(r"ready: bridgenav/ara1/health/hub_base")
-    return robot_hub, base_hub
 
 
 class TestLink:
@@ -92,31 +71,40 @@ class TestLink:
         finally:
             subprocess.run(["ip", "netns", "del", stale], capture_output=True)
 
-    def test_hubs_join_over_the_link_status_and_pubsub_cross_it(self, tmp_path: Path) -> None:
+    def test_status_and_pubsub_cross_the_link_in_the_deployed_pattern(
+            self, tmp_path: Path) -> None:
         require_netns()
         with NetnsPair(tmp_path) as net:
-            _start_hubs(net)
-            # Each side's door shows both hubs: liveliness crosses the router-to-router link.
-            assert wait_until(lambda: _status(net, "robot") == ["hub", "hub_base"], 15)
-            assert _status(net, "base") == ["hub", "hub_base"]
-            # The base station can also look straight through the robot's door on the link.
-            assert _status(net, "base", ROBOT_LINK_DOOR) == ["hub", "hub_base"]
-            # Data both ways, between clients of the two local doors.
+            net.start_hub()
+            # A base-station client of the robot's door, over the link (base-service.json5).
+            net.start_service("base", "probe_base", argv=idle_service_argv("probe_base"))
+            net.start_service("robot", "probe_robot", argv=idle_service_argv("probe_robot"))
+            everyone = ["hub", "probe_base", "probe_robot"]
+            # `bridgenav status` on the robot (loopback door) and on the base (the link).
+            assert wait_until(lambda: net.status("robot") == everyone, 20)
+            assert net.status("base") == everyone
+            # Data both ways between a robot client and a base client, through the hub.
             key_up, key_down = "bridgenav/ara1/test/up", "bridgenav/ara1/test/down"
             at_robot = net.record("robot", ["raw"], name="rec", raw_key=key_up)
             at_base = net.record("base", ["raw"], name="rec", raw_key=key_down)
-            tool = str(Path(__file__).with_name("_netns.py"))
-            for side, key in (("base", key_up), ("robot", key_down)):
-                net.start(side, [sys.executable, tool, "publish", "--connect", LOCAL_DOOR,
-                                 "--key", key, "--rate-hz", "50"], name=f"pub-{key[-2:]}")
+            net.publish("base", key_up, rate_hz=50, name="pub-up")
+            net.publish("robot", key_down, rate_hz=50, name="pub-down")
             for rec in (at_robot, at_base):
-                assert rec.wait_for(lambda r: True, "raw", 15) is not None, rec.proc.stderr()
-            got = at_robot.wait_for(lambda r: int(r["payload"].split()[0]) >= 10, "raw", 10)
-            assert got is not None and got["key"] == key_up
+                got = rec.wait_for(lambda r: int(r["payload"].split()[0]) >= 10, "raw", 20)
+                assert got is not None, rec.proc.stderr()
+            assert {r["key"] for r in at_robot.rows("raw")} == {key_up}
             latency_ms = [(r["recv_ns"] - int(r["payload"].split()[1])) / 1e6
                           for r in at_robot.rows("raw")[-10:]]
-            # Loopback + veth + two routers: milliseconds, not the lease or a retry period.
+            # Loopback + veth through one router: milliseconds, not a lease or a retry.
             assert max(latency_ms) < 200, latency_ms
+            # The link is the only way: with it down nothing crosses; back up, data flows.
+            net.link_down()
+            assert not net.link_is_up("robot")  # the peer lost its carrier too
+            cut_ns = time.time_ns()
+            assert at_robot.wait_for(lambda r: True, "raw", 0.5, after_ns=cut_ns + 50_000_000
+                                     ) is None
+            net.link_up()
+            assert at_robot.wait_for(lambda r: True, "raw", 20, after_ns=time.time_ns())
 
 
 def _pids(ns: str) -> list[int]:
@@ -134,4 +122,5 @@ def _dead_pid() -> int:
     p = subprocess.Popen([sys.executable, "-c", "pass"])
     p.wait()
     return p.pid
+
 

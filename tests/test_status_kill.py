@@ -9,9 +9,9 @@ confirms the picture once (each call costs about a second of interpreter start-u
 time with).
 
 - On loopback: one door, real services; each killed one disappears, the others stay.
-- Across two machines (network namespaces, ``_netns``): a robot-side service seen disappearing
-  from the base station's door, base-side services from the robot's door, and the whole base
-  station (its hub killed) from the robot's door.
+- Across two machines (network namespaces, ``_netns``, the deployed Zenoh configs): a
+  robot-side service seen disappearing through the door from the base station, a base-side
+  service from the robot; then the link cut (no kill: the lease must do it).
 """
 
 from __future__ import annotations
@@ -19,29 +19,27 @@ from __future__ import annotations
 import json
 import signal
 import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
 
 import pytest
 from _netns import (
-    LOCAL_DOOR,
     NetnsPair,
     Recording,
-    base_hub_env,
     bridgenav_cmd,
+    idle_service_argv,
     require_netns,
-    robot_hub_env,
-    service_env,
     wait_until,
 )
 
 GONE_WITHIN_S = 2.0
+#: With the link cut nothing closes: the deployed ~1 s lease removes the token.
+LEASE_GONE_WITHIN_S = 2.5
 
 
-def _cli_status(argv_prefix: list[str], door: str) -> list[str]:
-    r = subprocess.run([*argv_prefix, *bridgenav_cmd(), "status", "--connect", door, "--json",
+def _cli_status(door: str) -> list[str]:
+    r = subprocess.run([*bridgenav_cmd(), "status", "--connect", door, "--json",
                         "--timeout-s", "3"], capture_output=True, text=True, timeout=30)
     assert r.returncode == 0, r.stderr
     return sorted(s["name"] for s in json.loads(r.stdout)["services"])
@@ -100,10 +98,10 @@ def test_killed_service_leaves_status_on_loopback(launch, free_port) -> None:
     hub = launch([*bridgenav_cmd(), "run", "hub"], name="hub",
                  env={**env, "BRIDGENAV_ZENOH__LISTEN": json.dumps([door])})
     hub.wait_for_log(r"ready: bridgenav/ara1/health/hub")
-    victims = {n: launch(_service_argv(n), env=env, name=n) for n in ("alpha", "beta")}
+    victims = {n: launch(idle_service_argv(n), env=env, name=n) for n in ("alpha", "beta")}
     for p in victims.values():
         p.wait_for_log(r"ready: bridgenav/ara1/health/")
-    assert _cli_status([], door) == ["alpha", "beta", "hub"]
+    assert _cli_status(door) == ["alpha", "beta", "hub"]
     watch = _Watch(door)
     try:
         assert wait_until(lambda: watch.rows, 10)
@@ -120,7 +118,7 @@ def test_killed_service_leaves_status_on_loopback(launch, free_port) -> None:
     assert gone_s is not None and gone_s < GONE_WITHIN_S, gone_s
     assert not _listed_again(watch.rows, "alpha", kill_ns + int(gone_s * 1e9))
     assert all("beta" in r["services"] for r in watch.rows)
-    assert _cli_status([], door) == ["beta", "hub"]
+    assert _cli_status(door) == ["beta", "hub"]
     print(f"\nloopback: alpha gone from status {gone_s * 1e3:.0f} ms after SIGKILL")
 
 
@@ -134,65 +132,48 @@ def test_killed_service_leaves_status_on_loopback(launch, free_port) -> None:
 def test_killed_services_leave_status_across_the_link(tmp_path: Path) -> None:
     require_netns()
     with NetnsPair(tmp_path) as net:
-        hubs = {"robot": net.start("robot", [*bridgenav_cmd(), "run", "hub"],
-                                   env=robot_hub_env(), name="hub"),
-                "base": net.start("base", [*bridgenav_cmd(), "run", "hub"],
-                                  env=base_hub_env(), name="hub_base")}
-        hubs["robot"].wait_for_log(r"ready: ")
-        hubs["base"].wait_for_log(r"ready: ")
+        net.start_hub()
         placement = {"robot_svc": "robot", "base_a": "base", "base_b": "base"}
-        procs = {n: net.start(side, _service_argv(n), env=service_env(side), name=n)
+        procs = {n: net.start_service(side, n, argv=idle_service_argv(n))
                  for n, side in placement.items()}
         for p in procs.values():
             p.wait_for_log(r"ready: bridgenav/ara1/health/")
-        everyone = sorted([*placement, "hub", "hub_base"])
-        in_robot = net.ip_exec_prefix("robot")
-        assert wait_until(lambda: _cli_status(in_robot, LOCAL_DOOR) == everyone, 20)
+        everyone = sorted([*placement, "hub"])
+        assert wait_until(lambda: net.status("robot") == everyone, 20)
         at_robot = net.watch_status("robot", name="watch")
         at_base = net.watch_status("base", name="watch")
         assert wait_until(lambda: at_robot.rows() and at_base.rows(), 15)
         figures: dict[str, float] = {}
         killed_at: dict[str, int] = {}
 
-        def kill_and_measure(name: str, proc, seen_from: Recording) -> None:
-            kill_ns = killed_at[name] = time.time_ns()
-            proc.signal(signal.SIGKILL)
-            assert wait_until(lambda: _gone_after_s(seen_from.rows(), name, kill_ns)
-                              is not None, GONE_WITHIN_S + 3), seen_from.rows()[-3:]
-            figures[name] = _gone_after_s(seen_from.rows(), name, kill_ns)
+        def measure(name: str, seen_from: Recording, within_s: float) -> None:
+            t0 = killed_at[name]
+            assert wait_until(lambda: _gone_after_s(seen_from.rows(), name, t0) is not None,
+                              within_s + 3), seen_from.rows()[-3:]
+            figures[name] = _gone_after_s(seen_from.rows(), name, t0)
 
         # A robot service seen from the base station, a base service seen from the robot.
-        kill_and_measure("robot_svc", procs["robot_svc"], at_base)
-        kill_and_measure("base_a", procs["base_a"], at_robot)
-        # The whole base station (its hub) goes: its remaining service with it.
-        kill_and_measure("base_b", hubs["base"], at_robot)
+        killed_at["robot_svc"] = time.time_ns()
+        procs["robot_svc"].signal(signal.SIGKILL)
+        measure("robot_svc", at_base, GONE_WITHIN_S)
+        killed_at["base_a"] = time.time_ns()
+        procs["base_a"].signal(signal.SIGKILL)
+        measure("base_a", at_robot, GONE_WITHIN_S)
+        # Not a kill but the link cut: nothing closes, the ~1 s lease of robot-hub.json5 and
+        # base-service.json5 is what removes the base station's service.
+        killed_at["base_b"] = time.time_ns()
+        net.link_down()
+        measure("base_b", at_robot, LEASE_GONE_WITHIN_S)
         for w in (at_robot, at_base):
             w.proc.signal(signal.SIGTERM)
             w.proc.wait(10)
-        assert _cli_status(in_robot, LOCAL_DOOR) == ["hub"]
+        assert net.status("robot") == ["hub"]
         for name, watch in (("robot_svc", at_base), ("base_a", at_robot),
                             ("base_b", at_robot)):
             gone_ns = killed_at[name] + int(figures[name] * 1e9)
             assert not _listed_again(watch.rows(), name, gone_ns), name
-    print("\nacross the link: gone from status after SIGKILL: "
+    print("\nacross the link, gone from status: "
           + ", ".join(f"{n} {s * 1e3:.0f} ms" for n, s in figures.items()))
-    assert all(s < GONE_WITHIN_S for s in figures.values()), figures
-
-
-def _service_argv(name: str) -> list[str]:
-    return [sys.executable, "-c", _IDLE_SERVICE, name]
-
-
-# A runner-based service that only holds its token (as every service does once ready).
-_IDLE_SERVICE = """
-import sys
-from bridgenav.config import ServiceSettings, load_settings
-from bridgenav.services import runner
-
-def run(settings):
-    with runner.service(settings) as svc:
-        svc.ready()
-        svc.wait()
-
-sys.exit(runner.run_function(run, load_settings(ServiceSettings, instance=sys.argv[1])))
-"""
+    assert figures["robot_svc"] < GONE_WITHIN_S and figures["base_a"] < GONE_WITHIN_S, figures
+    # Not before the lease (the link gave no sign), and not much after it.
+    assert 0.5 < figures["base_b"] < LEASE_GONE_WITHIN_S, figures
