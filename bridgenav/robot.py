@@ -101,7 +101,8 @@ class RobotModel:
         foot, each counter-clockwise from its rear-right corner."""
         hl, hw, hs = self.foot_length_m / 2, self.foot_width_m / 2, self.foot_spacing_m / 2
         foot = np.array([[-hl, -hw], [hl, -hw], [hl, hw], [-hl, hw]])
-        return np.vstack([[*foot, -hs, 0.0], [*foot, hs, 0.0]])
+        shift = np.array([[-hs, 0.0], [hs, 0.0]])
+        return (foot[None, :, :] + shift[:, None, :]).reshape(8, 2)
 
     @property
     def sweep_radius_m(self) -> float:
