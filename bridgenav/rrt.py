@@ -52,6 +52,7 @@ LegMethod = Literal["none", "straight", "rrt-connect"]
 _TWO_PI = 2.0 * math.pi
 _FREE = math.nan  # heading of a goal-tree root: any heading will do on arrival
 _TURN_COST_M_PER_RAD = 0.3
+_GOAL_SLACK_M = 0.02
 
 
 @dataclass(frozen=True, slots=True)
@@ -293,17 +294,19 @@ _TRAPPED, _ADVANCED, _REACHED = 0, 1, 2
 def _extend(
     chk: _Checker, tree: _Tree, q: NDArray[np.float64], step_m: float, *, tries: int = 3
 ) -> tuple[int, int]:
-    """One rotate-translate step of at most ``step_m`` towards ``q`` from the nearest node,
-    nearness counting the turn needed to face ``q`` (forwards or reverse) at 0.3 m per
-    radian; when that node is trapped the next nearest are tried."""
-    for i in tree.nearest(q, tries):
+    """One rotate-translate-rotate step of at most ``step_m`` towards the pose ``q`` from the
+    nearest node, nearness counting the turn needed to face ``q`` (forwards or reverse) at
+    0.3 m per radian; when that node is trapped the next nearest are tried. The new node takes
+    the heading of ``q`` when the turn to it is safe, else the heading it travelled with."""
+    qxy = q[:2]
+    for i in tree.nearest(qxy, tries):
         p = tree.xy[i]
-        d = q - p
+        d = qxy - p
         dist = math.hypot(d[0], d[1])
         if dist < 1e-9:
             return _REACHED, i
         status = _REACHED
-        target_xy = q
+        target_xy = qxy
         if dist > step_m + 1e-9:
             target_xy = p + d * (step_m / dist)
             status = _ADVANCED
@@ -317,10 +320,17 @@ def _extend(
             if not chk.translation_ok(p, target_xy, target):
                 continue
             if math.isnan(hp):
-                return status, tree.add(target_xy, target, i)
-            delta = chk.turn(p, hp, target)
-            if delta is not None:
-                return status, tree.add(target_xy, hp + delta, i)
+                h_new = target
+            else:
+                delta = chk.turn(p, hp, target)
+                if delta is None:
+                    continue
+                h_new = hp + delta
+            if not math.isnan(q[2]):
+                delta = chk.turn(target_xy, h_new, float(q[2]))
+                if delta is not None:
+                    h_new += delta
+            return status, tree.add(target_xy, h_new, i)
         if tries > 1 and not math.isnan(hp):
             # No turn is safe here (a foot flush with an edge): slide along the heading to
             # the point nearest q instead, where a turn may be possible.
@@ -368,11 +378,11 @@ def _rrt_connect(
             return None, it - 1
         if not batch:
             batch = list(_samples(chk.region, rng, bounds=(minx, miny, maxx, maxy),
-                                  centres=centres, spots=spots))
+                                  centres=centres, spots=spots, robot=chk.robot))
         q = batch.pop()
         status, ia = _extend(chk, ta, q, step_m)
         if status != _TRAPPED:
-            qa = ta.xy[ia]
+            qa = np.array([ta.xy[ia, 0], ta.xy[ia, 1], ta.h[ia]])
             status_b, ib = _connect(chk, tb, qa, step_m)
             if status_b == _REACHED:
                 start_tree, goal_tree = (ta, tb) if a_is_start else (tb, ta)
@@ -427,10 +437,11 @@ def _samples(
     bounds: tuple[float, float, float, float],
     centres: NDArray[np.float64],
     spots: NDArray[np.float64],
+    robot: RobotModel,
     n: int = 256,
 ) -> NDArray[np.float64]:
-    """A batch of sample positions on steel: half uniform over the leg's box, a quarter
-    around the leg's ends and a quarter on turning spots (jittered by 1 cm)."""
+    """A batch of (N, 3) sample poses, each safe: positions half uniform over the leg's box, a
+    quarter around the leg's ends and a quarter on turning spots (jittered by 1 cm)."""
     minx, miny, maxx, maxy = bounds
     n_uni, n_near = n // 2, n // 4
     n_spot = n - n_uni - n_near if len(spots) else 0
@@ -445,7 +456,15 @@ def _samples(
                      + rng.normal(0.0, 0.01, size=(n_spot, 2)))
     q = np.vstack(parts)
     q = q[rng.permutation(len(q))]
-    return q[region.points_on_steel(q)]
+    q = q[region.points_on_steel(q)]
+    # a heading for each: the first safe one of a few random draws (positions with none
+    # found are dropped: no pose there)
+    k = 6
+    yaw = rng.uniform(0.0, _TWO_PI, size=(len(q), k))
+    poses = np.column_stack([np.repeat(q, k, axis=0), yaw.ravel()])
+    safe = poses_safe(region, poses, robot).reshape(len(q), k)
+    has = safe.any(axis=1)
+    return np.column_stack([q[has], yaw[has, np.argmax(safe[has], axis=1)]])
 
 
 # ------------------------------------------------------------------------------ smoothing
@@ -509,14 +528,15 @@ def _shortcut(
 def _goal_position(
     chk: _Checker,
     waypoint: NDArray[np.float64],
-    towards: NDArray[np.float64],
+    towards: Sequence[NDArray[np.float64]],
     tolerance_m: float,
 ) -> NDArray[np.float64] | None:
     """The waypoint when some heading is safe on it; otherwise the nearest position with a
-    safe heading: first along the line back to ``towards`` (heading along the line: the free
-    end of a bar); failing that, on rings of growing radius (1 cm apart, headings every 10
-    degrees)."""
-    headings = np.linspace(0.0, _TWO_PI, 36, endpoint=False)
+    safe heading: first along the line back to each of ``towards`` in turn (heading along the
+    line: the free end of a bar, approached along the bar from its other vertex; then 2 cm
+    further, so that arrivals a few degrees off the line are safe too); failing
+    that, on rings of growing radius (1 cm apart, headings every 5 degrees)."""
+    headings = np.linspace(0.0, _TWO_PI, 72, endpoint=False)
 
     def any_safe(xy: NDArray[np.float64]) -> NDArray[np.bool_]:
         m = len(xy)
@@ -527,19 +547,21 @@ def _goal_position(
 
     if any_safe(waypoint[None])[0]:
         return waypoint
-    back = towards - waypoint
-    dist = math.hypot(back[0], back[1])
-    best = None
-    if dist > 1e-9:
+    for target in towards:
+        back = target - waypoint
+        dist = math.hypot(back[0], back[1])
+        if dist < 1e-9:
+            continue
         r = np.arange(0.005, min(tolerance_m, dist) + 1e-12, 0.005)
         xy = waypoint + r[:, None] * (back / dist)
         a = math.atan2(back[1], back[0])
         poses = np.column_stack([np.repeat(xy, 2, axis=0), np.tile([a, a + math.pi], len(r))])
         ok = np.flatnonzero(poses_safe(chk.region, poses, chk.robot).reshape(-1, 2).any(axis=1))
         if ok.size:
-            best = xy[ok[0]]
-    if best is not None:
-        return best
+            # back off a little more, so that arrivals a few degrees off the line are safe
+            # too (the first safe point has a foot exactly on the edge)
+            r_safe = min(r[ok[0]] + _GOAL_SLACK_M, dist)
+            return waypoint + r_safe * (back / dist)
     for radius in np.arange(0.01, tolerance_m + 1e-9, 0.01):
         n = max(8, math.ceil(_TWO_PI * radius / 0.01))
         ang = np.linspace(0.0, _TWO_PI, n, endpoint=False)
@@ -549,7 +571,7 @@ def _goal_position(
             ok = any_safe(on)
             if ok.any():
                 return on[np.flatnonzero(ok)[0]]
-    return best
+    return None
 
 
 # ---------------------------------------------------------------------------------- public
@@ -615,7 +637,8 @@ def plan_leg(
         goal, poses = via
         method: LegMethod = "straight" if len(poses) > 1 else "none"
         return _leg(index, wp, goal, poses, method, 0, t0)
-    goal = _goal_position(chk, wp, start[:2], goal_tolerance_m)
+    towards = [q for q in (None if previous_xy is None else prev, nxt) if q is not None]
+    goal = _goal_position(chk, wp, [*towards, start[:2]], goal_tolerance_m)
     if goal is None:
         raise NoPathError(
             f"{name}: no pose within {goal_tolerance_m} m of the waypoint has both feet on "
@@ -833,11 +856,12 @@ def plan_path(
     pose = as_poses(start_pose, name="start_pose")
     if len(pose) != 1:
         raise InvalidInputError(f"start_pose must be one (3,) pose, got {len(pose)}")
-    targets: Sequence[tuple[NDArray[np.float64], NDArray[np.float64]]] = [
+    # (route vertex the leg starts from, or None for the approach from the start pose; goal)
+    targets: Sequence[tuple[NDArray[np.float64] | None, NDArray[np.float64]]] = [
         (wps[k], wps[k + 1]) for k in range(len(wps) - 1)
     ]
     if math.hypot(*(wps[0] - pose[0, :2])) > 1e-9:
-        targets = [(pose[0, :2], wps[0]), *targets]
+        targets = [(None, wps[0]), *targets]
     streams = (
         [seed] * len(targets) if isinstance(seed, np.random.Generator)
         else [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(len(targets))]
