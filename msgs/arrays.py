@@ -103,6 +103,25 @@ class ArraySpec:
         Raises ``ValueError`` (pydantic reports it as a validation error) naming the problem.
         """
         want = self.np_dtype
+        if isinstance(value, np.ndarray) and value.dtype == want and value.flags.c_contiguous:
+            arr = value  # the decoder's buffers and most producers' arrays: no work
+        else:
+            arr = np.ascontiguousarray(self._cast(value, want))
+        shape = arr.shape
+        if len(shape) != len(self.shape) or any(
+            d is not None and d != n for d, n in zip(self.shape, shape, strict=True)
+        ):
+            raise ValueError(f"expected an array {self.describe()}, got shape {shape}")
+        if shape[0] < self.min_rows:
+            raise ValueError(
+                f"expected at least {self.min_rows} rows in an array {self.describe()}, "
+                f"got {shape[0]}"
+            )
+        if self.finite and want.kind == "f" and arr.size and not _all_finite(arr):
+            raise ValueError(f"array {self.describe()} holds NaN or Inf")
+        return arr
+
+    def _cast(self, value: Any, want: np.dtype) -> NDArray[Any]:
         from_list = not isinstance(value, np.ndarray)
         try:
             arr = np.asarray(value)
@@ -119,18 +138,7 @@ class ArraySpec:
             arr = arr.astype(want)
         if arr.size == 0 and arr.ndim == 1 and len(self.shape) > 1 and None not in self.shape[1:]:
             arr = arr.reshape((0, *self.shape[1:]))  # [] is an empty (0, 3) cloud
-        if arr.ndim != len(self.shape) or any(
-            d is not None and d != n for d, n in zip(self.shape, arr.shape, strict=True)
-        ):
-            raise ValueError(f"expected an array {self.describe()}, got shape {arr.shape}")
-        if arr.shape[0] < self.min_rows:
-            raise ValueError(
-                f"expected at least {self.min_rows} rows in an array {self.describe()}, "
-                f"got {arr.shape[0]}"
-            )
-        if self.finite and arr.dtype.kind == "f" and arr.size and not _all_finite(arr):
-            raise ValueError(f"array {self.describe()} holds NaN or Inf")
-        return np.ascontiguousarray(arr)
+        return arr
 
     @staticmethod
     def _serialize(value: NDArray[Any], info: Any) -> Any:
@@ -143,8 +151,17 @@ class ArraySpec:
 
 
 def _all_finite(arr: NDArray[np.floating]) -> bool:
-    # Measured on a 300k x 3 float32 cloud: isfinite().all() 0.07 ms, min()+max() 0.09 ms.
-    return bool(np.isfinite(arr).all())
+    flat = arr.reshape(-1)
+    if flat.size >= 4096:
+        # The sum of squares (one BLAS pass, no temporary) is finite only if every value is:
+        # NaN or +-Inf anywhere makes it NaN or Inf. 300k x 3 float32: 0.055 ms against
+        # 0.070 ms for isfinite().all(). A non-finite sum may also be a finite overflow
+        # (|x| > 1e19 in float32), so that case is decided exactly below.
+        with np.errstate(over="ignore", invalid="ignore"):
+            sum_sq = np.dot(flat, flat)
+        if np.isfinite(sum_sq):
+            return True
+    return bool(np.isfinite(flat).all())
 
 
 def _resolve_placeholder(value: dict[str, Any], info: core_schema.ValidationInfo) -> Any:

@@ -182,7 +182,7 @@ def decode(data: Any, expected: type[M] | None = None) -> _Message:
         raise CodecError(
             f"truncated frame: {len(view)} bytes, shorter than the {_PREFIX.size}-byte prefix"
         )
-    magic, layout, flags, _, meta_len, body_len, crc = _PREFIX.unpack_from(view)
+    _, layout, flags, _, meta_len, body_len, crc = _PREFIX.unpack_from(view)
     if layout != _LAYOUT:
         raise CodecError(f"unknown frame layout {layout} (this build reads {_LAYOUT})")
     if flags != 0:

@@ -67,7 +67,9 @@ NonNegInt = Annotated[int, Field(ge=0)]
 Id = Annotated[int, Field(ge=0, description="a non-negative integer id")]
 Name = Annotated[str, Field(pattern=r"^[A-Za-z][A-Za-z0-9_.-]{0,63}$")]
 
-Points3 = Annotated[NDArray[np.float32], ArraySpec("float32", (None, 3))]
+# NaN marks an invalid depth pixel, as depth cameras and organized PCD files give them:
+# clouds carry them as they are, and preprocessing drops and counts them (Inf too).
+Points3 = Annotated[NDArray[np.float32], ArraySpec("float32", (None, 3), finite=False)]
 Polygon2 = Annotated[NDArray[np.float64], ArraySpec("float64", (None, 2), min_rows=3)]
 Poses3 = Annotated[NDArray[np.float64], ArraySpec("float64", (None, 3), min_rows=1)]
 Samples6 = Annotated[NDArray[np.float64], ArraySpec("float64", (None, 6), min_rows=1)]
@@ -170,13 +172,13 @@ class RigidTransform(_Frozen):
     @model_validator(mode="after")
     def _check_rotation(self) -> RigidTransform:
         (a, b, c), (d, e, f), (g, h, i) = self.rotation.tolist()  # 9 floats: plain Python
-        rows = ((a, b, c), (d, e, f), (g, h, i))
-        gram_ok = all(
-            abs(sum(x * y for x, y in zip(rows[j], rows[k], strict=True)) - (j == k)) <= 1e-6
-            for j in range(3) for k in range(j, 3)
+        worst = max(  # R R^T = I, written out: numpy costs more than it saves at 3 x 3
+            abs(a * a + b * b + c * c - 1), abs(d * d + e * e + f * f - 1),
+            abs(g * g + h * h + i * i - 1), abs(a * d + b * e + c * f),
+            abs(a * g + b * h + c * i), abs(d * g + e * h + f * i),
         )
         det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
-        if not gram_ok or det < 0:
+        if worst > 1e-6 or det < 0:
             raise ValueError("rotation is not a proper rotation matrix")
         return self
 
@@ -198,7 +200,8 @@ class PointCloud(_Message):
 
     Attributes
     ----------
-    points : (N, 3) float32, metres in ``camera`` (N may be 0; the consumer decides).
+    points : (N, 3) float32, metres in ``camera`` (N may be 0; the consumer decides). NaN
+        marks an invalid depth pixel and is carried as it is.
     robot_pose : the robot pose ``map <- base_link`` at capture time.
     base_z_m : height in ``map`` of the ``base_link`` origin (the steel top surface).
     camera_extrinsic : the camera mounting ``base_link <- camera``.

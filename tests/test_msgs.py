@@ -229,8 +229,6 @@ class TestModels:
     @pytest.mark.parametrize(("points", "match"), [
         (np.zeros((4, 2), np.float32), r"expected an array \(N, 3\) float32, got shape"),
         (np.zeros(4, np.float32), "got shape"),
-        (np.array([[0, 0, np.nan]], np.float32), "NaN or Inf"),
-        (np.array([[0, 0, np.inf]], np.float32), "NaN or Inf"),
         (np.array([["a", "b", "c"]]), "expected dtype float32"),
         ([[1, 2, 3], [4, 5]], "expected an array"),
         (np.zeros((2, 3), np.complex64), "expected dtype float32"),
@@ -238,6 +236,25 @@ class TestModels:
     def test_bad_points(self, points, match: str) -> None:
         with pytest.raises(ValidationError, match=match):
             PointCloud.model_validate({**_cloud(3).model_dump(), "points": points})
+
+    def test_invalid_depth_pixels_travel_as_nan(self) -> None:
+        pts = np.array([[0, 0, np.nan], [1, 2, 3], [np.inf, 0, 0]], np.float32)
+        cloud = PointCloud.model_validate({**_cloud(3).model_dump(), "points": pts})
+        back = decode(encode(cloud), PointCloud)
+        assert back.points.tobytes() == pts.tobytes()  # bit for bit; preprocess drops them
+
+    @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+    def test_poses_must_be_finite(self, bad: float) -> None:
+        poses = np.zeros((5000, 3))
+        poses[4321, 2] = bad  # past the size where the fast sum-of-squares check applies
+        with pytest.raises(ValidationError, match="NaN or Inf"):
+            Path(header=_h("map"), plan_id=0, poses=poses, length_m=1.0)
+        with pytest.raises(ValidationError, match="NaN or Inf"):
+            Path(header=_h("map"), plan_id=0, poses=poses[4000:], length_m=1.0)
+
+    def test_huge_finite_values_are_finite(self) -> None:
+        poses = np.full((5000, 3), 1e300)  # the sum of squares overflows: decided exactly
+        assert Path(header=_h("map"), plan_id=0, poses=poses, length_m=1.0).poses[0, 0] == 1e300
 
     def test_arrays_are_readonly_after_validation(self) -> None:
         pts = np.zeros((3, 3), np.float32)
@@ -377,11 +394,12 @@ class TestBadBytes:
             decode(_reframe({**meta, "arrays": arrays}, body, buffers))
 
     def test_nan_in_buffer(self) -> None:
-        meta, body, buffers, _ = _frame(self.data)
-        bad = np.frombuffer(buffers[:600], np.float32).copy()
+        path = next(m for m in SAMPLES if isinstance(m, Path))
+        meta, body, buffers, _ = _frame(encode(path))
+        bad = np.frombuffer(buffers, np.float64).copy()
         bad[7] = np.nan
-        with pytest.raises(CodecError, match="NaN or Inf"):
-            decode(_reframe(meta, body, bad.tobytes() + buffers[600:]), PointCloud)
+        with pytest.raises(CodecError, match=r"poses: Value error, array .* holds NaN or Inf"):
+            decode(_reframe(meta, body, bad.tobytes()), Path)
 
     def test_placeholder_out_of_range(self) -> None:
         meta, body, buffers, _ = _frame(self.data)
