@@ -379,6 +379,33 @@ class NetnsPair:
         return self.start(side, list(argv) if argv else [*bridgenav_cmd(), "run", name],
                           env=self.zenoh_env(role, **(env or {})), name=name)
 
+    def start_stack(self, placement: dict[str, Side], *, shape: str = "cross", seed: int = 0,
+                    overrides: dict[str, dict[str, Any]] | None = None) -> dict[str, NsProc]:
+        """Start bridgenav services where ``placement`` says, with the demo's settings.
+
+        Each service gets a TOML settings file: the demo's settings for it
+        (:func:`bridgenav.services.demo.demo_settings`), then ``overrides[name]``, and the
+        deployed Zenoh config of its side (the hub: ``robot-hub.json5``). One BLAS thread
+        each, as the demo does: many processes share few cores.
+        """
+        from bridgenav.services.demo import demo_settings, toml_text
+
+        demo = demo_settings(shape, seed)
+        procs = {}
+        for name, side in placement.items():
+            role: Role = ("robot-hub" if name == "hub" else
+                          "robot-service" if side == "robot" else "base-service")
+            if name == "hub" and side != "robot":
+                raise ValueError("the hub (the door) runs on the robot")
+            values = {"robot_id": "ara1", "log_format": "plain", **demo.get(name, {}),
+                      **(overrides or {}).get(name, {}),
+                      "zenoh": {"config_file": str(self.configs[role])}}
+            toml = self.workdir / f"{side}-{name}.toml"
+            toml.write_text(toml_text(values))
+            procs[name] = self.start(side, [*bridgenav_cmd(), "run", name, "--config", str(toml)],
+                                     env=dict(_ONE_THREAD), name=name)
+        return procs
+
     def _tool(self, side: Side, args: Sequence[str], name: str) -> NsProc:
         role: Role = "robot-service" if side == "robot" else "base-service"
         return self.start(side, [sys.executable, str(Path(__file__).resolve()), *args,
@@ -399,6 +426,13 @@ class NetnsPair:
         proc = self._tool(side, ["publish", "--key", key, "--rate-hz", str(rate_hz)], name)
         proc.wait_for_log(r"publishing ")
         return proc
+
+    def send_goal(self, side: Side, goal_id: int, pose: Sequence[float], *,
+                  timeout_s: float = 60.0) -> NsProc:
+        """Publish a mission goal from ``side`` (an operator's re-issued goal)."""
+        x, y, yaw = (str(float(v)) for v in pose)
+        return self._tool(side, ["goal", "--goal-id", str(goal_id), "--x", x, "--y", y,
+                                 "--yaw", yaw, "--timeout-s", str(timeout_s)], f"goal{goal_id}")
 
     def watch_status(self, side: Side, *, name: str = "status-watch") -> Recording:
         """Poll the door from ``side`` as ``bridgenav status`` does (rows of topic status)."""
@@ -427,6 +461,8 @@ def _close_leftovers() -> None:  # pragma: no cover - only when a test process d
 # Zenoh settings for the two sides (the deploy pattern: the robot listens, the base connects)
 # ---------------------------------------------------------------------------------------
 
+
+_ONE_THREAD = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 #: The deployed Zenoh configurations (``deploy/zenoh/``) and the documentation address
 #: (RFC 5737) they use for the robot, replaced by :data:`ROBOT_ADDR` in the test copies.
@@ -544,6 +580,8 @@ class Recording:
 
 def _summary(topic: str, payload: bytes) -> dict[str, Any]:
     from bridgenav.msgs import (
+        ControlProgress,
+        ErrorEvent,
         MissionStatus,
         Path,
         RobotPose,
@@ -557,7 +595,8 @@ def _summary(topic: str, payload: bytes) -> dict[str, Any]:
     if topic == "raw":
         return {"payload": payload.decode(errors="replace")[:200]}
     kind = {"pose": RobotPose, "cmd_vel": VelocityCommand, "path": Path, "route": Route,
-            "status": MissionStatus, "structure": Structure, "trajectory": Trajectory}[topic]
+            "status": MissionStatus, "structure": Structure, "trajectory": Trajectory,
+            "progress": ControlProgress, "events": ErrorEvent}[topic]
     msg: Any = decode(payload, kind)
     row: dict[str, Any] = {"stamp_ns": msg.header.stamp_ns, "seq": msg.header.seq}
     if topic == "pose":
@@ -568,6 +607,11 @@ def _summary(topic: str, payload: bytes) -> dict[str, Any]:
                    plan_id=msg.plan_id)
     elif topic in ("path", "route", "trajectory"):
         row.update(plan_id=msg.plan_id)
+    elif topic == "events":
+        row.update(service=msg.service, error_type=msg.error_type, message=msg.message)
+    elif topic == "progress":
+        row.update(plan_id=msg.plan_id, state=msg.state, elapsed_s=msg.elapsed_s,
+                   duration_s=msg.duration_s, message=msg.message)
     elif topic == "status":
         row.update(state=str(msg.state), progress=msg.progress, goal_id=msg.goal_id,
                    message=msg.message,
@@ -580,7 +624,7 @@ def _summary(topic: str, payload: bytes) -> dict[str, Any]:
 RECORDABLE = {
     "pose": "state/pose", "cmd_vel": "control/cmd_vel", "path": "plan/path",
     "route": "plan/route", "status": "mission/status", "structure": "perception/structure",
-    "trajectory": "control/trajectory",
+    "trajectory": "control/trajectory", "progress": "control/progress", "events": "events/*",
 }
 
 
@@ -641,6 +685,38 @@ def _publish(args: argparse.Namespace) -> int:
     return 0
 
 
+def _goal(args: argparse.Namespace) -> int:
+    """Publish one mission goal (as an operator would), wait for its route."""
+    import zenoh
+
+    from bridgenav.msgs import Header, MissionGoal, Pose2D, Route, decode, encode, keys
+
+    with zenoh.open(_connect_config(args.config)) as session:
+        routes = session.declare_subscriber(keys.route(args.robot),
+                                            zenoh.handlers.FifoChannel(64))
+        pub = session.declare_publisher(keys.goal(args.robot),
+                                        congestion_control=zenoh.CongestionControl.BLOCK)
+        if not wait_until(lambda: pub.matching_status.matching, args.timeout_s):
+            print("no subscriber of the goal key", file=sys.stderr, flush=True)
+            return 1
+        pub.put(encode(MissionGoal(
+            header=Header(stamp_ns=time.time_ns(), frame_id="map", seq=0),
+            goal_id=args.goal_id, start=Pose2D(x_m=args.x, y_m=args.y, yaw_rad=args.yaw),
+            end="farthest", request_frame=True)))
+        print(f"goal {args.goal_id} published", file=sys.stderr, flush=True)
+        deadline = time.monotonic() + args.timeout_s
+        while time.monotonic() < deadline:
+            sample = routes.try_recv()
+            if sample is None:
+                time.sleep(0.01)
+                continue
+            if decode(sample.payload.to_bytes(), Route).plan_id == args.goal_id:
+                print(f"route of goal {args.goal_id} seen", file=sys.stderr, flush=True)
+                return 0
+    print(f"no route of goal {args.goal_id} within {args.timeout_s} s", file=sys.stderr)
+    return 1
+
+
 def _watch_status(args: argparse.Namespace) -> int:
     """Ask the door who is alive, again and again, exactly as ``bridgenav status`` does."""
     from bridgenav.services.hub import live_services
@@ -682,8 +758,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     watch.add_argument("--connect", required=True)
     watch.add_argument("--out", required=True)
     watch.add_argument("--period-s", type=float, default=0.02)
+    goal = sub.add_parser("goal", help="publish one mission goal and wait for its route")
+    goal.add_argument("--config", required=True, help="Zenoh JSON5 config file")
+    goal.add_argument("--robot", default="ara1")
+    goal.add_argument("--goal-id", type=int, required=True)
+    for name in ("x", "y", "yaw"):
+        goal.add_argument(f"--{name}", type=float, required=True)
+    goal.add_argument("--timeout-s", type=float, default=60.0)
     args = parser.parse_args(argv)
-    return {"record": _record, "publish": _publish, "watch-status": _watch_status}[args.cmd](args)
+    tools = {"record": _record, "publish": _publish, "watch-status": _watch_status,
+             "goal": _goal}
+    return tools[args.cmd](args)
 
 
 if __name__ == "__main__":

@@ -1,10 +1,11 @@
 """The stack split across two machines: a robot and a base station in two network namespaces.
 
-First the link itself (``_netns.NetnsPair``): namespaces made and removed, the two hubs joined
-over the veth pair in the deployed pattern (the robot listens, the base station connects),
-``bridgenav status`` and a pub/sub crossing the link both ways. Then the mission of issue 6
-split across the two: sim_robot, perception, motion_controller and mission on the robot;
-route_planner and path_planner on the base station.
+First the link itself (``_netns.NetnsPair``): namespaces made and removed (also when the test
+fails, and when a dead run left some), the deployed pattern over the veth pair (the robot's
+hub listens, the base station's processes connect to it), ``bridgenav status`` from both
+sides and a pub/sub crossing the link both ways, stopped by a cut and resumed. Then issue 6,
+test 2: the mission split across the two, sim_robot, perception, motion_controller and
+mission on the robot, route_planner and path_planner on the base station.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from _netns import (
     BASE_ADDR,
@@ -24,6 +26,10 @@ from _netns import (
     require_netns,
     wait_until,
 )
+
+from bridgenav.pibc import poses_safe
+from bridgenav.robot import RobotModel
+from bridgenav.sim.structures import make_structure
 
 pytestmark = [pytest.mark.integration, pytest.mark.netns]
 
@@ -105,6 +111,53 @@ class TestLink:
                                      ) is None
             net.link_up()
             assert at_robot.wait_for(lambda r: True, "raw", 20, after_ns=time.time_ns())
+
+
+#: Issue 6, test 2: what runs where. The robot carries the robot (simulated), perception,
+#: the controller and the executive, and is the door; the base station plans.
+SPLIT = {"hub": "robot", "sim_robot": "robot", "perception": "robot",
+         "motion_controller": "robot", "mission": "robot",
+         "route_planner": "base", "path_planner": "base"}
+SHAPE, SEED = "cross", 0
+MISSION_TIMEOUT_S = 150.0
+
+
+class TestSplitMission:
+    def test_mission_across_the_link(self, tmp_path: Path) -> None:
+        require_netns()
+        with NetnsPair(tmp_path) as net:
+            procs = net.start_stack(SPLIT, shape=SHAPE, seed=SEED)
+            rec = net.record("robot", ["status", "pose", "path", "route", "events"])
+            final = rec.wait_for(lambda r: r["state"] in ("done", "failed", "stopped"),
+                                 "status", MISSION_TIMEOUT_S)
+            dead = {n: p.popen.returncode for n, p in procs.items() if not p.alive()}
+            logs = {n: p.stderr()[-1500:] for n, p in procs.items()}
+            base_pids = _pids(net.netns["base"])
+            statuses = rec.rows("status")
+            poses = rec.rows("pose")
+            paths, routes, events = rec.rows("path"), rec.rows("route"), rec.rows("events")
+        assert not dead, (dead, logs)
+        assert final is not None, (statuses[-1:] or "no status", logs)
+        assert final["state"] == "done", (final["message"], events[-5:])
+        # The planners really ran on the base station, and their plans crossed the link.
+        assert {procs["route_planner"].pid, procs["path_planner"].pid} <= set(base_pids)
+        assert routes and paths
+        # Every bar the mission perceived is inspected, and there was at least one bar.
+        assert final["bars"] and sorted(final["inspected"]) == sorted(final["bars"]), final
+        # The feet never left the steel: no OffSteelError from the simulator, and
+        # independently, every recorded pose safe on the true steel.
+        assert not [e for e in events if e["error_type"] == "OffSteelError"], events
+        assert len(poses) > 100
+        xyyaw = np.array([[r["x_m"], r["y_m"], r["yaw_rad"]] for r in poses])
+        truth = make_structure(SHAPE, seed=SEED).steel
+        safe = poses_safe(truth, xyyaw, RobotModel())
+        assert safe.all(), f"{(~safe).sum()} of {len(safe)} poses off the steel"
+        travelled_m = float(np.hypot(*np.diff(xyyaw[:, :2], axis=0).T).sum())
+        goal_ns = next(r["stamp_ns"] for r in statuses if r["state"] != "idle")
+        mission_s = (final["stamp_ns"] - goal_ns) / 1e9
+        print(f"\nsplit mission ({SHAPE}, seed {SEED}): done in {mission_s:.1f} s from the "
+              f"goal, {len(final['bars'])} bars inspected, {travelled_m:.2f} m driven, "
+              f"{len(poses)} poses all on steel")
 
 
 def _pids(ns: str) -> list[int]:
