@@ -7,8 +7,8 @@ Three tables:
    the simulated depth camera (``bridgenav.sim.camera``) when it is installed: a flat steel
    plate filling the view (about 400 000 points, the largest frame the default sensor makes),
    the same plate from the default mast mount (the most voxels), and the view-pose frames of
-   the truss deck and the cross. A synthetic frame is always added: a tilted noisy plane of
-   400 000 points with 1 % stray points and 5 % NaN, in a camera frame 1.2 m above it.
+   the truss deck and the cross. A synthetic frame is always added (it needs no simulator):
+   a 400 000-pixel depth image of a plate with noise, 5 % NaN dropouts and 0.1 % strays.
 2. The voxel step against a comparison-sort baseline on the same points: ``np.unique`` with
    ``return_inverse`` and ``np.bincount`` centroids.
 3. Read and write of the 400 000-point frame as PCD (binary, binary_compressed, ascii), PLY
@@ -47,8 +47,6 @@ from bridgenav.preprocess import (
 )
 from bridgenav.transform import Transform
 
-N_SYNTHETIC = 400_000
-
 
 @dataclass(frozen=True)
 class Case:
@@ -69,17 +67,34 @@ def _timed(fn: Callable[[], object], repeat: int, warmup: int = 1) -> list[float
 
 
 def synthetic_frame(seed: int) -> Case:
-    """A 3 m x 2.4 m steel plate at z = 0 of base_link with 3 mm noise, 1 % strays, 5 % NaN,
-    seen by a camera 1.2 m up, pitched 60 degrees down and rolled 5 degrees."""
+    """A depth image of a flat plate without the simulator: an 800 x 500 pinhole camera
+    (87 x 58 degrees) 1.2 m above z = 0 of base_link, 60 degrees down and rolled 5 degrees;
+    depth noise 0.5 mm + 1.5 mm/m^2 z^2 along each ray; 5 % dropouts kept as NaN (an organized
+    cloud) and 0.1 % stray returns at a random depth. 400 000 points in pixel order."""
     rng = np.random.default_rng(seed)
-    xy = rng.uniform([0.2, -1.2], [3.2, 1.2], (N_SYNTHETIC, 2))
-    base = np.column_stack([xy, rng.normal(0.0, 0.003, N_SYNTHETIC)])
-    stray = rng.random(N_SYNTHETIC) < 0.01
-    base[stray] += rng.normal(0.0, 0.3, (int(stray.sum()), 3))
-    base[rng.random(N_SYNTHETIC) < 0.05] = np.nan
-    t_base_cam = Transform.from_xyz_rpy([0.0, 0.0, 1.2], [math.radians(5), math.radians(60), 0.0])
-    cam = t_base_cam.inverse().apply(base).astype(np.float32)
-    return Case("synthetic tilted plane, 1% strays, 5% NaN", cam, t_base_cam)
+    width, height = 800, 500
+    u = np.tan(math.radians(87 / 2)) * np.linspace(-1.0, 1.0, width)
+    v = np.tan(math.radians(58 / 2)) * np.linspace(-1.0, 1.0, height)
+    rays = np.stack(np.broadcast_arrays(u[None, :], v[:, None], 1.0), -1).reshape(-1, 3)
+    body_optical = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+    pose = Transform.from_xyz_rpy([0.0, 0.0, 1.2], [math.radians(5), math.radians(60), 0.0])
+    t_base_cam = Transform(pose.rotation @ body_optical, pose.translation)
+    down = rays @ t_base_cam.rotation.T  # ray directions in base_link, per unit depth
+    depth = -t_base_cam.translation[2] / down[:, 2]  # depth at which each ray meets z = 0
+    depth += rng.standard_normal(len(depth)) * (0.0005 + 0.0015 * depth**2)
+    stray = rng.random(len(depth)) < 0.001
+    depth[stray] = rng.uniform(0.3, 3.0, int(stray.sum()))
+    depth[rng.random(len(depth)) < 0.05] = np.nan
+    cam = (rays * depth[:, None]).astype(np.float32)
+    return Case("synthetic depth image of a plate (no simulator)", cam, t_base_cam)
+
+
+def looking_down(*, height_m: float, pitch_down_deg: float) -> Transform:
+    """``base_link <- camera`` of an optical camera (z forward, x right, y down) above the
+    origin, looking forward and ``pitch_down_deg`` below the horizontal."""
+    body_optical = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+    pitch = Transform.from_xyz_rpy([0.0, 0.0, height_m], [0.0, math.radians(pitch_down_deg), 0])
+    return Transform(pitch.rotation @ body_optical, pitch.translation)
 
 
 def sim_frames(seed: int, quick: bool) -> list[Case]:
@@ -96,9 +111,7 @@ def sim_frames(seed: int, quick: bool) -> list[Case]:
         name="plate", seed=0, members=(), junctions=(), graph=StructureGraph((), ()),
         steel=shapely.box(-20.0, -20.0, 20.0, 20.0), view_pose=np.zeros(3),
     )  # fmt: skip
-    down = cam.CameraConfig(
-        extrinsic=cam._looking((0.0, 0.0, 1.2), yaw_rad=0.0, pitch_down_rad=math.radians(75))
-    )
+    down = cam.CameraConfig(extrinsic=looking_down(height_m=1.2, pitch_down_deg=75.0))
     shots = [("sim plate, full view (1.2 m up, 75 deg down)", cam.DepthCamera(down), plate,
               np.zeros(3))]  # fmt: skip
     if not quick:
@@ -118,9 +131,11 @@ def bench_preprocess(cases: list[Case], repeat: int) -> None:
     print("\n## 1. preprocess(points, transform=T_base_link_camera), default PreprocessConfig")
     cfg = PreprocessConfig()
     print(f"voxel {cfg.voxel_m} m, k = {cfg.outlier_neighbours}, std ratio "
-          f"{cfg.outlier_std_ratio}, RANSAC {cfg.plane_hypotheses} hypotheses scored on "
-          f"{cfg.plane_score_points} points, {cfg.plane_distance_m} m; {repeat} runs each\n")
-    head = ["input", "N raw", "M voxels", "on plane", "median ms", "best ms", *steps]
+          f"{cfg.outlier_std_ratio}, RANSAC {cfg.plane_hypotheses} hypotheses (the best 32 "
+          f"scored again on {cfg.plane_score_points} points), {cfg.plane_distance_m} m; "
+          f"{repeat} runs each\n")
+    head = ["input", "N raw", "M voxels", "on plane", "median ms", "best ms",
+            *(s.removesuffix("_s") + " ms" for s in steps)]  # fmt: skip
     print("| " + " | ".join(head) + " |")
     print("|" + "---|" * len(head))
     for case in cases:
@@ -139,7 +154,8 @@ def bench_preprocess(cases: list[Case], repeat: int) -> None:
                f"{statistics.median(times) * 1e3:.1f}", f"{min(times) * 1e3:.1f}",
                *(f"{v * 1e3:.1f}" for v in per_step)]  # fmt: skip
         print("| " + " | ".join(row) + " |")
-    print("\nsteps (ms): " + ", ".join(steps) + " (each step's median over the runs)")
+    print("\n(a step's column is its median over the runs; the steps need not add up to the "
+          "median of the whole)")  # fmt: skip
 
 
 def bench_voxel(case: Case, repeat: int) -> None:

@@ -16,10 +16,10 @@ of step 5 is the costliest step per point, which is why it runs after the voxel 
 
 Default voxel size: 0.02 m. Perception downstream segments 2-D points of flanges 0.50–0.70 m
 wide (25–35 voxels across) and needs their borders, not the sensor's 3–5 mm pixel spacing; a
-centroid lies at most half a voxel inside a true edge, and averaging the ~20–40 raw points per
-voxel also cuts the depth noise. At 0.01 m the voxel cloud is four times larger and the
-outlier filter alone takes longer than the whole 60 ms budget on the 2-core target machine
-(``bench/preprocess.py``).
+centroid lies at most half a voxel inside a true edge, and averaging the ~25–45 raw points per
+voxel of a 400k-point frame also cuts the depth noise. At 0.01 m the synthetic 400k-point
+frame of ``bench/preprocess.py`` gave 5.7 times as many voxels (90 870 against 16 012) and
+the outlier filter alone took 103 ms, beyond the whole 60 ms budget on the 2-core machine.
 """
 
 from __future__ import annotations
@@ -53,6 +53,8 @@ __all__ = [
 ]
 
 _INF: Final = math.inf
+_PRESCORE_POINTS: Final = 128  # first RANSAC round: every hypothesis on this many points
+_FINALISTS: Final = 32  # second round: the best this many, on score_points points
 _EZ: Final = np.array([0.0, 0.0, 1.0])
 
 
@@ -292,11 +294,11 @@ class PreprocessConfig:
         a few mm of it at 1–3 m; 0.02 m keeps them and still rejects a parallel surface a
         flange thickness below.
     plane_hypotheses : int
-        RANSAC hypotheses, all scored at once. 512 finds a plane holding 30 % of the points
-        with probability 1 - 8e-7.
+        RANSAC hypotheses, all scored at once. 2048 draw a triple of plane points with
+        probability 1 - 7e-8 when the plane holds 20 % of the points.
     plane_score_points : int
-        Size of the random subsample the hypotheses are scored on (1024: a plane holding
-        20 % of the points has about 200 of them, far above any wrong hypothesis).
+        Subsample on which the 32 best hypotheses of a first round (on 128 points) are scored
+        again to pick the winner.
     plane_refine_iterations : int
         Least-squares refits on the inliers after RANSAC.
     min_plane_fraction : float
@@ -316,8 +318,8 @@ class PreprocessConfig:
     outlier_neighbours: int = 8
     outlier_std_ratio: float = 2.0
     plane_distance_m: float = 0.02
-    plane_hypotheses: int = 512
-    plane_score_points: int = 1024
+    plane_hypotheses: int = 2048
+    plane_score_points: int = 2048
     plane_refine_iterations: int = 3
     min_plane_fraction: float = 0.2
     min_plane_points: int = 50
@@ -609,8 +611,8 @@ def fit_plane(
     points: ArrayLike,
     *,
     distance_m: float = 0.02,
-    hypotheses: int = 512,
-    score_points: int = 1024,
+    hypotheses: int = 2048,
+    score_points: int = 2048,
     refine_iterations: int = 3,
     min_fraction: float = 0.2,
     min_points: int = 50,
@@ -627,7 +629,8 @@ def fit_plane(
     hypotheses : int
         Planes through random point triples, all scored at once.
     score_points : int
-        Hypotheses are scored on a random subsample of this many points (all if fewer).
+        The 32 best hypotheses on a first subsample of 128 points are scored again on a
+        subsample of this many points (all of them if fewer) to pick the best.
     refine_iterations : int
         Least-squares refits (plane through the inliers' centroid, normal = direction of
         least variance), each followed by a new inlier set; stops early when it is stable.
@@ -651,9 +654,12 @@ def fit_plane(
 
     Notes
     -----
-    Scoring is one matrix product: |S N^T - d| for the (s, 3) subsample S and the (h, 3)
+    Scoring is one matrix product: |S N^T - d| for an (s, 3) subsample S and the (h, 3)
     hypothesis normals N, counted against ``distance_m`` — O(s h) work with no Python loop.
-    The best hypothesis is refined on all M points: O(M) per refit.
+    It runs twice, as in preemptive RANSAC: every hypothesis on 128 points (a true plane's
+    hypotheses stand out by far already), then the 32 best on ``score_points`` points. That
+    scores 2048 hypotheses for the price of ~300 on a single large subsample. The winner is
+    refined on all M points: O(M) per refit.
 
     Examples
     --------
@@ -706,13 +712,12 @@ def _fit_plane(
     normals = normals[ok] / area2[ok, None]
     offsets = np.einsum("ij,ij->i", normals, a[ok])
 
-    sample = pc if m <= score_points else pc[rng.choice(m, size=score_points, replace=False)]
-    # einsum, not BLAS: a threaded BLAS product this small waits for the second core; on the
-    # busy shared 2-core machine its median for 1024 x 512 was 7.1 ms against einsum's 2.5 ms.
-    resid = np.einsum("ij,kj->ik", sample.astype(np.float32), normals.astype(np.float32))
-    resid -= offsets.astype(np.float32)
-    score = np.count_nonzero(np.abs(resid) <= distance_m, axis=0)
-    best = int(np.argmax(score))
+    first = _count_within(_subsample(pc, _PRESCORE_POINTS, rng), normals, offsets, distance_m)
+    finalists = np.argsort(-first, kind="stable")[:_FINALISTS]
+    final = _count_within(
+        _subsample(pc, score_points, rng), normals[finalists], offsets[finalists], distance_m
+    )
+    best = int(finalists[int(np.argmax(final))])
     normal, offset = normals[best], float(offsets[best])
 
     inliers = np.abs(pc @ normal - offset) <= distance_m
@@ -742,6 +747,23 @@ def _fit_plane(
     rms = float(np.sqrt(np.mean(np.square(pc[inliers] @ normal - offset))))
     plane = Plane(normal / np.linalg.norm(normal), offset + float(normal @ centre), n_in, rms)
     return PlaneFit(plane, inliers, fraction, int(np.count_nonzero(ok)))
+
+
+def _subsample(pc: NDArray[np.float64], n: int, rng: np.random.Generator) -> NDArray[np.float32]:
+    pick = pc if len(pc) <= n else pc[rng.choice(len(pc), size=n, replace=False)]
+    return pick.astype(np.float32)
+
+
+def _count_within(
+    sample: NDArray[np.float32], normals: NDArray[np.float64], offsets: NDArray[np.float64],
+    distance_m: float,
+) -> NDArray[np.intp]:
+    """For each plane, how many sample points lie within ``distance_m`` of it."""
+    # einsum, not BLAS: a threaded BLAS product this small waits for the second core; on the
+    # busy shared 2-core machine its median for 1024 x 512 was 7.1 ms against einsum's 2.5 ms.
+    resid = np.einsum("ij,kj->ik", sample, normals.astype(np.float32))
+    resid -= offsets.astype(np.float32)
+    return np.count_nonzero(np.abs(resid) <= distance_m, axis=0)
 
 
 def _orientation(normal: NDArray[np.float64]) -> float:
@@ -828,7 +850,9 @@ def preprocess(
     if n_finite == 0:
         raise InvalidInputError(f"every one of the {n_input} points is NaN or Inf")
     if transform is not None:
-        q = transform.rotation.astype(q.dtype) @ q
+        # einsum, not BLAS (R @ q): threaded BLAS stalls when the other core is busy; on the
+        # shared 2-core machine its median for 400k points was 13.9 ms against einsum's 1.6 ms.
+        q = np.einsum("ij,jn->in", transform.rotation.astype(q.dtype), q)
         q += transform.translation.astype(q.dtype)[:, None]
     keep = _crop_soa(q, config.crop_min_m, config.crop_max_m, finite)
     n_box = int(np.count_nonzero(keep))

@@ -65,6 +65,14 @@ class TestFitPlane:
         assert fit.plane.rms_m < 0.008
         assert np.linalg.norm(fit.plane.normal) == pytest.approx(1.0)
 
+    @pytest.mark.parametrize("seed", range(10))
+    def test_finds_a_plane_holding_a_quarter_of_the_points(self, seed):
+        pts, normal = tilted_plane(4000, tilt_deg=40, azimuth_deg=120, offset_m=0.2,
+                                   noise_m=0.003, outlier_fraction=0.75, seed=seed)  # fmt: skip
+        fit = fit_plane(pts, seed=seed)
+        assert angle_deg(fit.plane.normal, normal) < 1.0
+        assert fit.plane.n_inliers >= 1000
+
     def test_normal_points_up(self):
         pts, normal = tilted_plane(2000, tilt_deg=30, azimuth_deg=0, offset_m=-1.0,
                                    noise_m=0.001, outlier_fraction=0.0, seed=1)  # fmt: skip
