@@ -47,7 +47,9 @@ from __future__ import annotations
 import io
 import os
 import struct
+from collections.abc import Mapping
 from pathlib import Path
+from types import MappingProxyType
 from typing import Final
 
 import lzf
@@ -60,11 +62,13 @@ from bridgenav.errors import CloudFormatError, InvalidInputError
 
 __all__ = ["ENCODINGS", "read", "write"]
 
-ENCODINGS: Final[dict[str, tuple[str, ...]]] = {
-    ".pcd": ("binary", "ascii", "binary_compressed"),
-    ".ply": ("binary_little_endian", "ascii", "binary_big_endian", "binary"),
-    ".npy": ("binary",),
-}
+ENCODINGS: Final[Mapping[str, tuple[str, ...]]] = MappingProxyType(
+    {
+        ".pcd": ("binary", "ascii", "binary_compressed"),
+        ".ply": ("binary_little_endian", "ascii", "binary_big_endian", "binary"),
+        ".npy": ("binary",),
+    }
+)
 """Valid ``encoding`` values per suffix; the first one is the default."""
 
 _PCD_KEYS: Final = frozenset(
@@ -104,10 +108,10 @@ def read(path: str | os.PathLike[str]) -> NDArray[np.float32]:
 
     Examples
     --------
-    >>> import tempfile, numpy as np
-    >>> path = Path(tempfile.mkdtemp()) / "c.pcd"
-    >>> write(path, np.array([[1.0, 2.0, 3.0]]), encoding="binary_compressed")
-    >>> read(path).tolist()
+    >>> import tempfile
+    >>> with tempfile.TemporaryDirectory() as tmp:
+    ...     write(Path(tmp) / "c.pcd", [[1.0, 2.0, 3.0]], encoding="binary_compressed")
+    ...     read(Path(tmp) / "c.pcd").tolist()
     [[1.0, 2.0, 3.0]]
     """
     p = Path(path)
