@@ -192,8 +192,13 @@ def _latency(mode: str, *, n: int, seed: int, rounds: int) -> dict[str, list[flo
             while acks.try_recv() is not None:
                 pass
             out: dict[str, list[float]] = {v: [] for v in _VARIANTS}
-            for seq in range(1, len(_VARIANTS) * rounds + 1):
-                what = _VARIANTS[seq % len(_VARIANTS)]
+            # Blocks of ten of one variant, the variants in turn: drift in the machine's
+            # load is shared, and a variant does not pay for the one sent just before it
+            # (message after message, as a real stream is).
+            block = 10
+            order = [_VARIANTS[(i // block) % len(_VARIANTS)]
+                     for i in range(len(_VARIANTS) * max(rounds, block))]
+            for seq, what in enumerate(order, start=1):
                 att = what.encode() + seq.to_bytes(8, "little")
                 if what == "msg":
                     msg = cloud.model_copy(update={"header": Header(
@@ -204,7 +209,7 @@ def _latency(mode: str, *, n: int, seed: int, rounds: int) -> dict[str, list[flo
                     t0 = time.monotonic_ns()
                     pub.put(cloud.points.tobytes(), attachment=att)
                 else:
-                    payload = bytes(raw)
+                    payload = bytes(bytearray(raw))  # a fresh object (bytes(b) is b itself)
                     t0 = time.monotonic_ns()
                     pub.put(payload, attachment=att)
                 while True:
