@@ -64,7 +64,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -566,10 +566,22 @@ class Recording:
         return [r for r in self._rows if topic is None or r["topic"] == topic]
 
     def wait_for(self, predicate: Callable[[dict[str, Any]], bool], topic: str,
-                 timeout_s: float, *, after_ns: int = 0) -> dict[str, Any] | None:
-        """The first row of ``topic`` received after ``after_ns`` satisfying ``predicate``."""
+                 timeout_s: float, *, after_ns: int = 0,
+                 alive: Iterable[NsProc] = ()) -> dict[str, Any] | None:
+        """The first row of ``topic`` received after ``after_ns`` satisfying ``predicate``.
+
+        None at the deadline. Fails at once, with its log, when one of the ``alive``
+        processes exits meanwhile (no point waiting for a mission whose robot died).
+        """
+        import pytest
+
+        watched = list(alive)
 
         def find() -> dict[str, Any] | None:
+            for p in watched:
+                if not p.alive():
+                    pytest.fail(f"{p.side}/{p.name} exited with {p.popen.returncode} while "
+                                f"waiting on {topic}\n--- stderr ---\n{p.stderr()[-3000:]}")
             for r in self.rows(topic):
                 if r["recv_ns"] > after_ns and predicate(r):
                     return r

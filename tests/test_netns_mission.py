@@ -129,7 +129,7 @@ class TestSplitMission:
             procs = net.start_stack(SPLIT, shape=SHAPE, seed=SEED)
             rec = net.record("robot", ["status", "pose", "path", "route", "events"])
             final = rec.wait_for(lambda r: r["state"] in ("done", "failed", "stopped"),
-                                 "status", MISSION_TIMEOUT_S)
+                                 "status", MISSION_TIMEOUT_S, alive=procs.values())
             dead = {n: p.popen.returncode for n, p in procs.items() if not p.alive()}
             logs = {n: p.stderr()[-1500:] for n, p in procs.items()}
             base_pids = _pids(net.netns["base"])

@@ -1,0 +1,146 @@
+"""Issue 6, test 4: losing the link stops the robot; only a fresh plan moves it again.
+
+Where each process runs decides what a cut link cuts. In the deployed placement (test 2) the
+motion controller runs on the robot: its velocity commands never cross the link, so a cut
+base-station link stops *planning*, while the robot goes on executing the path it already has
+(which is safe: the path was checked against the steel, and the controller still sees the
+robot's pose). For the commands' expiry to be what stops the robot, the commands must cross
+the link, so this test puts the motion controller on the base station, as an off-board
+controller would be:
+
+- robot: hub (the door), sim_robot, perception, mission;
+- base station: route_planner, path_planner, motion_controller (poses come to it over the
+  link; its commands go back over the link).
+
+While the robot drives, the base station's end of the veth pair is set down. What is measured,
+all from a recorder inside the robot's namespace (the same hub sim_robot listens to) and all on
+this machine's one wall clock:
+
+- the last velocity command that reached the robot and its ``expires_ns``;
+- the robot's stop: the stamp of the first pose after the last moving one (sim_robot publishes
+  the velocities it applies; they are exactly zero once no command is fresh);
+- stop - expiry < 0.5 s (issue 6), with the robot still moving up to the expiry (else some
+  other cause stopped it and the figure would mean nothing).
+
+Then the link comes back. The controller has aborted its trajectory (no fresh pose for
+``pose_timeout_s``), so nothing moves the robot: no fresh non-zero command arrives and the
+pose stays put, however long the base station has been back. A new goal, sent from the base
+station as an operator would, goes through the whole pipeline (a fresh frame, perception,
+route, path over the link); only after that fresh path has reached the robot does it move,
+under the new plan's commands.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from _netns import NetnsPair, require_netns
+
+pytestmark = [pytest.mark.integration, pytest.mark.netns]
+
+LINK_LOSS = {"hub": "robot", "sim_robot": "robot", "perception": "robot", "mission": "robot",
+             "route_planner": "base", "path_planner": "base", "motion_controller": "base"}
+BASE_SERVICES = ("route_planner", "path_planner", "motion_controller")
+SHAPE, SEED = "cross", 0
+STOP_WITHIN_S = 0.5
+FRESH_GOAL_ID = 1000
+
+
+def _moving(r: dict[str, Any]) -> bool:
+    return abs(r["v_mps"]) > 0.02 or abs(r["omega_radps"]) > 0.05
+
+
+def _still(r: dict[str, Any]) -> bool:
+    return r["v_mps"] == 0.0 and r["omega_radps"] == 0.0
+
+
+def _fresh_nonzero(cmd: dict[str, Any]) -> bool:
+    """A command that could move the robot when it arrived: not yet expired, not zero."""
+    return cmd["expires_ns"] >= cmd["recv_ns"] and (cmd["v_mps"] != 0 or cmd["omega_radps"] != 0)
+
+
+def test_link_loss_stops_the_robot_and_only_a_fresh_plan_moves_it(tmp_path: Path) -> None:
+    require_netns()
+    with NetnsPair(tmp_path) as net:
+        procs = net.start_stack(LINK_LOSS, shape=SHAPE, seed=SEED)
+        rec = net.record("robot", ["pose", "cmd_vel", "path", "progress", "status"])
+        watch = net.watch_status("robot")
+
+        # -- driving, with the commands coming over the link --------------------------------
+        first = rec.wait_for(_moving, "pose", 150, alive=procs.values())
+        assert first is not None, {n: p.stderr()[-800:] for n, p in procs.items()}
+        assert rec.wait_for(_moving, "pose", 10, after_ns=first["recv_ns"] + 1_000_000_000)
+        cut_ns = time.time_ns()
+        net.link_down()
+
+        # -- cut: wait for the base station to be gone from the robot's view (the ~1 s lease)
+        # and the controller to have given up; by then the robot must long have stopped.
+        gone = watch.wait_for(lambda r: r["services"] is not None
+                              and "motion_controller" not in r["services"], "status", 5,
+                              after_ns=cut_ns)
+        assert gone is not None, watch.rows()[-2:]
+        procs["motion_controller"].wait_for_log(r"aborted: no pose", 5)
+        # A second of poses after the lease: the robot stays stopped while the link is down.
+        assert rec.wait_for(lambda r: True, "pose", 5, after_ns=gone["recv_ns"] + 1_000_000_000)
+        up_ns = time.time_ns()
+        down_poses = [r for r in rec.rows("pose") if cut_ns < r["stamp_ns"] < up_ns]
+        cmds_in = [c for c in rec.rows("cmd_vel") if c["recv_ns"] < up_ns]
+        net.link_up()
+
+        # -- back: the base station's services return, the robot does not move ------------
+        back = watch.wait_for(lambda r: r["services"] is not None
+                              and all(n in r["services"] for n in BASE_SERVICES), "status", 20,
+                              after_ns=up_ns)
+        assert back is not None, watch.rows()[-2:]
+        # A second of poses with everything reconnected and no new plan.
+        assert rec.wait_for(lambda r: True, "pose", 5, after_ns=back["recv_ns"] + 1_000_000_000)
+        here = rec.rows("pose")[-1]
+        goal = net.send_goal("base", FRESH_GOAL_ID, (here["x_m"], here["y_m"], here["yaw_rad"]))
+        fresh = rec.wait_for(lambda r: r["plan_id"] == FRESH_GOAL_ID, "path", 90, after_ns=up_ns,
+                             alive=procs.values())
+        assert fresh is not None, (goal.stderr(), procs["path_planner"].stderr()[-1500:])
+        moved = rec.wait_for(_moving, "pose", 30, after_ns=up_ns)
+        assert moved is not None, procs["motion_controller"].stderr()[-1500:]
+        poses, cmds = rec.rows("pose"), rec.rows("cmd_vel")
+
+    # -- the stop ----------------------------------------------------------------------
+    last_cmd = max(cmds_in, key=lambda c: c["recv_ns"])
+    assert last_cmd["v_mps"] != 0 or last_cmd["omega_radps"] != 0, last_cmd
+    expiry_ns = last_cmd["expires_ns"]
+    moving_idx = [i for i, r in enumerate(down_poses) if not _still(r)]
+    assert moving_idx, "the robot was not moving when the link was cut"
+    last_moving = down_poses[moving_idx[-1]]
+    assert moving_idx[-1] + 1 < len(down_poses), "the robot never stopped while the link was down"
+    stop = down_poses[moving_idx[-1] + 1]
+    delay_s = (stop["stamp_ns"] - expiry_ns) / 1e9
+    drove_until_s = (last_moving["stamp_ns"] - expiry_ns) / 1e9
+    after_stop = down_poses[moving_idx[-1] + 1:]
+    assert all(_still(r) for r in after_stop)
+    drift_m = float(np.hypot(after_stop[-1]["x_m"] - stop["x_m"],
+                             after_stop[-1]["y_m"] - stop["y_m"]))
+    print(f"\nlink cut: last command expired {(expiry_ns - cut_ns) / 1e9:.3f} s after the cut; "
+          f"robot stopped {delay_s * 1e3:.0f} ms after that expiry (last moving pose "
+          f"{drove_until_s * 1e3:+.0f} ms from it); still for "
+          f"{(after_stop[-1]['stamp_ns'] - stop['stamp_ns']) / 1e9:.1f} s, drift "
+          f"{drift_m * 1e3:.1f} mm; base station back in status "
+          f"{(back['recv_ns'] - up_ns) / 1e9:.2f} s after the link came up")
+    assert delay_s < STOP_WITHIN_S, delay_s
+    # It was the expiry that stopped it: it kept moving until (one pose period before) then.
+    assert drove_until_s > -0.1, drove_until_s
+    assert drift_m < 1e-6
+
+    # -- nothing moved it until the fresh plan reached the robot -----------------------
+    waiting = [r for r in poses if stop["stamp_ns"] <= r["stamp_ns"] < fresh["recv_ns"]]
+    assert waiting and all(_still(r) for r in waiting)
+    assert not [c for c in cmds if stop["stamp_ns"] < c["recv_ns"] < fresh["recv_ns"]
+                and _fresh_nonzero(c)]
+    assert moved["stamp_ns"] > fresh["recv_ns"]
+    driving = [c for c in cmds if c["recv_ns"] > fresh["recv_ns"] and _fresh_nonzero(c)]
+    assert driving and {c["plan_id"] for c in driving} == {FRESH_GOAL_ID}
+    print(f"fresh plan {FRESH_GOAL_ID} reached the robot "
+          f"{(fresh['recv_ns'] - up_ns) / 1e9:.1f} s after the link came up; the robot moved "
+          f"{(moved['stamp_ns'] - fresh['recv_ns']) / 1e9:.2f} s after it")
