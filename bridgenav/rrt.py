@@ -379,6 +379,8 @@ def _rrt_connect(
         if not batch:
             batch = list(_samples(chk.region, rng, bounds=(minx, miny, maxx, maxy),
                                   centres=centres, spots=spots, robot=chk.robot))
+            if not batch:  # no safe pose drawn (very narrow steel): try again
+                continue
         q = batch.pop()
         status, ia = _extend(chk, ta, q, step_m)
         if status != _TRAPPED:
@@ -866,6 +868,12 @@ def plan_path(
         [seed] * len(targets) if isinstance(seed, np.random.Generator)
         else [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(len(targets))]
     )
+    if not poses_safe(region, pose, robot)[0]:
+        first_goal = targets[0][1] if targets else wps[0]
+        raise NoPathError(
+            f"{_leg_name(0, pose[0, :2], first_goal)}: the start pose ({pose[0, 0]:.3f}, "
+            f"{pose[0, 1]:.3f}, {pose[0, 2]:.3f}) does not have both feet on steel"
+        )
     current = pose[0]
     legs: list[Leg] = []
     chunks = [pose]

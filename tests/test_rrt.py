@@ -1,0 +1,208 @@
+"""Tests for bridgenav.rrt: footprint-safe rotate-translate paths along a route."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import shapely
+
+from bridgenav.errors import InvalidInputError, NoPathError, TurnImpossibleError
+from bridgenav.pibc import motion_safe, poses_safe, prepare_steel
+from bridgenav.robot import RobotModel
+from bridgenav.rrt import Path, path_length_m, plan_path
+
+
+def bar(width: float = 0.6, length: float = 2.0) -> shapely.Geometry:
+    return shapely.box(0.0, -width / 2, length, width / 2)
+
+
+def ell(width: float, arm: float = 1.5) -> shapely.Geometry:
+    h = width / 2
+    return shapely.union_all([shapely.box(-h, -h, arm, h), shapely.box(-h, -h, h, arm)])
+
+
+def tee(width: float = 0.6, arm: float = 1.5) -> shapely.Geometry:
+    h = width / 2
+    return shapely.union_all([shapely.box(-arm, -h, arm, h), shapely.box(-h, -h, h, arm)])
+
+
+def cross(width: float = 0.6, arm: float = 1.5) -> shapely.Geometry:
+    h = width / 2
+    return shapely.union_all([shapely.box(-arm, -h, arm, h), shapely.box(-h, -arm, h, arm)])
+
+
+def assert_rotate_translate(poses: np.ndarray) -> None:
+    """Each step turns in place or moves along the heading (either sense), never sideways."""
+    d = np.diff(poses, axis=0)
+    moved = np.hypot(d[:, 0], d[:, 1]) > 1e-9
+    assert np.all(np.abs(d[moved, 2]) < 1e-12), "a move also turned"
+    h = poses[:-1][moved, 2]
+    lateral = d[moved, 0] * np.sin(h) - d[moved, 1] * np.cos(h)
+    assert np.all(np.abs(lateral) < 1e-9), "a move went sideways"
+
+
+def assert_safe(steel: shapely.Geometry, path: Path, margin_m: float = 0.0) -> None:
+    """Safe under PIBC on a dense resampling (0.5 cm, 1 degree), with the planning margin."""
+    assert motion_safe(steel, path.poses, margin_m=margin_m, max_step_m=0.005,
+                       max_step_rad=np.radians(1.0))
+    assert_rotate_translate(path.poses)
+
+
+class TestStraightLegs:
+    def test_straight_bar(self) -> None:
+        path = plan_path(bar(), [[0.5, 0.0], [1.5, 0.0]], [0.5, 0.0, 0.0])
+        assert [leg.method for leg in path.legs] == ["straight"]
+        assert path.length_m == pytest.approx(1.0)
+        assert path.turning_rad == pytest.approx(0.0)
+        assert path.poses[-1] == pytest.approx([1.5, 0.0, 0.0])
+        assert_safe(bar(), path)
+
+    def test_dead_end_is_left_in_reverse(self) -> None:
+        # to the free end (the body overhangs there, so the leg stops short) and back
+        path = plan_path(bar(), [[0.5, 0.0], [2.0, 0.0], [0.5, 0.0]], [0.5, 0.0, 0.0])
+        end = path.legs[0].goal_xy
+        assert end[0] == pytest.approx(2.0 - 0.29 - 0.02, abs=0.006) and end[1] == 0.0
+        assert path.legs[0].goal_offset_m == pytest.approx(2.0 - end[0])
+        assert path.turning_rad == pytest.approx(0.0)  # no turn: back out in reverse
+        assert path.poses[-1] == pytest.approx([0.5, 0.0, 0.0])
+        assert_safe(bar(), path)
+
+    def test_start_pose_turns_in_place_first(self) -> None:
+        path = plan_path(cross(), [[0.0, 0.0], [1.0, 0.0]], [0.0, 0.0, np.pi / 2 - 0.3])
+        assert path.poses[0] == pytest.approx([0.0, 0.0, np.pi / 2 - 0.3])
+        assert path.poses[1, :2] == pytest.approx([0.0, 0.0])  # the turn comes first
+        assert np.cos(path.poses[1, 2] - 0.0) ** 2 == pytest.approx(1.0)  # along the bar
+        assert_safe(cross(), path)
+
+    def test_turns_at_a_cross_centre(self) -> None:
+        wps = [[-1.0, 0.0], [0.0, 0.0], [0.0, 1.0], [0.0, 0.0], [1.0, 0.0]]
+        path = plan_path(cross(), wps, [-1.0, 0.0, 0.0])
+        assert {leg.method for leg in path.legs} == {"straight"}
+        assert path.length_m == pytest.approx(4.0)
+        assert_safe(cross(), path)
+
+    def test_first_leg_from_off_route_start(self) -> None:
+        path = plan_path(bar(), [[1.0, 0.0], [1.5, 0.0]], [0.6, 0.0, 0.0])
+        assert len(path.legs) == 2
+        assert path.legs[0].poses[-1, :2] == pytest.approx([1.0, 0.0])
+        assert path.legs[1].first_pose == len(path.legs[0].poses) - 1
+        assert path.length_m == pytest.approx(0.9)
+
+
+class TestTurns:
+    @pytest.mark.parametrize("width", [0.7, 0.6, 0.55, 0.5])
+    def test_l_corner(self, width: float) -> None:
+        steel = ell(width)
+        path = plan_path(steel, [[1.2, 0.0], [0.0, 0.0], [0.0, 1.2]], [1.2, 0.0, np.pi],
+                         time_budget_s=3.0)
+        assert_safe(steel, path)
+        # the path passes within the inspection tolerance of the corner vertex
+        assert np.hypot(*path.poses[:, :2].T).min() < 0.1
+        assert path.poses[-1, :2] == pytest.approx([0.0, 1.2])
+
+    def test_tee_junction_both_ways(self) -> None:
+        wps = [[-1.2, 0.0], [0.0, 0.0], [0.0, 1.2], [0.0, 0.0], [1.2, 0.0]]
+        path = plan_path(tee(0.55), wps, [-1.2, 0.0, 0.0])
+        assert_safe(tee(0.55), path)
+        assert len(path.legs) == 4
+
+    def test_straight_segment_unsafe_needs_search(self) -> None:
+        # the waypoints see each other across the inside of the L: off steel
+        steel = ell(0.6)
+        path = plan_path(steel, [[1.2, 0.0], [0.0, 1.2]], [1.2, 0.0, np.pi], seed=3)
+        assert path.legs[0].method == "rrt-connect"
+        assert path.legs[0].iterations > 0
+        assert_safe(steel, path)
+        assert path.length_m < 3.0
+
+    def test_same_seed_same_path(self) -> None:
+        steel = ell(0.5)
+        args = (steel, [[1.2, 0.0], [0.0, 0.0], [0.0, 1.2]], [1.2, 0.0, np.pi])
+        a = plan_path(*args, seed=5, time_budget_s=5.0)
+        b = plan_path(*args, seed=5, time_budget_s=5.0)
+        assert np.array_equal(a.poses, b.poses)
+
+    def test_margin_is_respected(self) -> None:
+        steel = cross(0.6)
+        region = prepare_steel(steel, margin_m=0.02)
+        wps = [[-1.2, 0.0], [0.0, 0.0], [0.0, 1.2]]
+        path = plan_path(region, wps, [-1.0, 0.0, 0.0])
+        assert path.margin_m == 0.02
+        assert_safe(steel, path, margin_m=0.02)
+
+
+class TestInfeasible:
+    def test_bar_narrower_than_a_foot(self) -> None:
+        steel = shapely.union_all([bar(0.6, 1.0), shapely.box(1.0, -0.075, 2.5, 0.075)])
+        with pytest.raises(NoPathError, match=r"leg 0 \(waypoint 0 -> 1.*narrower than a foot"):
+            plan_path(steel, [[0.5, 0.0], [2.2, 0.0]], [0.5, 0.0, 0.0], time_budget_s=0.3)
+
+    def test_narrow_bar_is_not_called_a_turn_problem(self) -> None:
+        # wide plates joined by a 0.15 m bar: both ends have safe poses, the bar cannot be
+        # driven at all
+        steel = shapely.union_all([bar(0.6, 1.0), shapely.box(1.0, -0.075, 2.0, 0.075),
+                                   shapely.box(2.0, -0.3, 3.0, 0.3)])
+        with pytest.raises(NoPathError) as info:
+            plan_path(steel, [[0.5, 0.0], [2.5, 0.0]], [0.5, 0.0, 0.0], time_budget_s=0.3)
+        assert not isinstance(info.value, TurnImpossibleError)
+        assert "leg 0" in str(info.value) and "(0.500, 0.000) -> (2.500, 0.000)" in str(
+            info.value)
+
+    def test_turn_impossible_at_a_narrow_l(self) -> None:
+        # 0.30 m flanges: wide enough to drive along (a foot is 0.22 m), too narrow to turn
+        with pytest.raises(TurnImpossibleError, match=r"leg 1 \(waypoint 1 -> 2: \(0\.000"):
+            plan_path(ell(0.30), [[1.2, 0.0], [0.0, 0.0], [0.0, 1.2]], [1.2, 0.0, np.pi],
+                      time_budget_s=0.3)
+
+    def test_multi_point_turn_at_a_0_4_m_l(self) -> None:
+        # Narrower than the 0.50 m a search with single turns in place needs (DESIGN.md):
+        # the planner turns in several small steps, moving between them.
+        steel = ell(0.40)
+        path = plan_path(steel, [[1.2, 0.0], [0.0, 0.0], [0.0, 1.2]], [1.2, 0.0, np.pi],
+                         time_budget_s=2.0)
+        assert motion_safe(steel, path.poses, max_step_m=0.002, max_step_rad=np.radians(0.25))
+
+    def test_unsafe_start_pose(self) -> None:
+        with pytest.raises(NoPathError, match="start pose"):
+            plan_path(bar(), [[1.0, 0.0]], [1.0, 0.0, np.pi / 2 - 0.5], margin_m=0.0)
+
+    @pytest.mark.parametrize(("kw", "match"), [
+        ({"waypoints_xy": [[0.0, 0.0, 0.0]]}, "waypoints_xy"),
+        ({"waypoints_xy": np.zeros((0, 2))}, "waypoints_xy"),
+        ({"waypoints_xy": [[np.nan, 0.0]]}, "waypoints_xy"),
+        ({"start_pose": [1.0, 0.0]}, "start_pose"),
+        ({"time_budget_s": 0.0}, "time_budget_s"),
+        ({"max_iterations": 0}, "max_iterations"),
+    ])
+    def test_bad_input(self, kw: dict, match: str) -> None:
+        args = {"waypoints_xy": [[0.5, 0.0], [1.5, 0.0]], "start_pose": [0.5, 0.0, 0.0]}
+        args.update(kw)
+        wps, start = args.pop("waypoints_xy"), args.pop("start_pose")
+        with pytest.raises(InvalidInputError, match=match):
+            plan_path(bar(), wps, start, **args)
+
+
+class TestPathProperties:
+    @pytest.mark.parametrize("seed", range(4))
+    def test_random_routes_on_a_cross_are_safe(self, seed: int) -> None:
+        rng = np.random.default_rng(seed)
+        ends = np.array([[1.1, 0.0], [-1.1, 0.0], [0.0, 1.1], [0.0, -1.1]])
+        walk = [ends[0]]
+        for k in rng.integers(0, 4, size=4):
+            walk += [np.zeros(2), ends[k]]
+        steel = cross(float(rng.uniform(0.5, 0.7)))
+        region = prepare_steel(steel, margin_m=0.01)
+        path = plan_path(region, np.array(walk), [1.1, 0.0, np.pi], seed=seed)
+        assert_safe(steel, path, margin_m=0.01)
+        assert poses_safe(region, path.poses).all()
+        assert path.length_m == pytest.approx(path_length_m(path.poses))
+        assert path.poses.flags.writeable is False
+
+    def test_robot_model_is_used(self) -> None:
+        # a shorter robot fits a turn in place on a bar a default robot cannot turn on
+        small = RobotModel(foot_spacing_m=0.2, foot_length_m=0.1, foot_width_m=0.1)
+        steel = bar(0.45)
+        path = plan_path(steel, [[1.0, 0.0]], [1.0, 0.0, np.pi / 2], robot=small)
+        assert path.poses[0, 2] == pytest.approx(np.pi / 2)
+        with pytest.raises(NoPathError):
+            plan_path(steel, [[1.0, 0.0]], [1.0, 0.0, np.pi / 2])
