@@ -134,6 +134,57 @@ def status(
 
 @app.command()
 @_exit_codes
+def demo(
+    shape: Annotated[str, typer.Option(help="L | T | cross | K | I | truss | grid")] = "cross",
+    json_out: Annotated[
+        Path | None, typer.Option("--json", help="write the report JSON here")
+    ] = None,
+    figure: Annotated[
+        Path | None, typer.Option(help="draw the executed path over the structure (.png)")
+    ] = None,
+    seed: Annotated[int, typer.Option(min=0, help="structure seed (0 = nominal shape)")] = 0,
+    timeout_s: Annotated[
+        float, typer.Option("--timeout-s", min=1.0, help="deadline of the whole mission [s]")
+    ] = 110.0,
+    door: Annotated[
+        str, typer.Option(help="the hub's endpoint, tcp/HOST:PORT")
+    ] = "tcp/127.0.0.1:7447",
+    free_port: Annotated[
+        bool, typer.Option(help="if the door's port is taken, use a free one instead")
+    ] = False,
+) -> None:
+    """Run one inspection mission: hub + six services as processes on loopback, a simulated
+    robot on a built-in structure; progress on stderr, report JSON and figure.
+
+    Exit code 0 only when the mission is DONE with every bar inspected and no off-steel
+    pose; 3 when it is not; 1 when it cannot run (the door's port taken, a bad option).
+    """
+    import signal
+
+    from bridgenav.services import demo as demo_mod  # lazy: starts processes, imports zenoh
+
+    def on_term(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, on_term)
+    try:
+        result = demo_mod.run_demo(shape=shape, seed=seed, door=door, free_port=free_port,
+                                   timeout_s=timeout_s, json_path=json_out,
+                                   figure_path=figure)
+    except KeyboardInterrupt:
+        typer.echo("demo interrupted; every process stopped", err=True)
+        raise typer.Exit(130) from None
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    typer.echo(json.dumps({k: result[k] for k in ("success", "mission", "off_steel_poses")}
+                          | {"coverage": {k: v for k, v in result["coverage"].items()
+                                          if k.endswith(("_inspected", "_total"))}}))
+    if not result["success"]:
+        raise typer.Exit(3)
+
+
+@app.command()
+@_exit_codes
 def show(
     cloud_path: Annotated[
         Path, typer.Argument(metavar="CLOUD", help="a .pcd, .ply or .npy point cloud")

@@ -36,6 +36,7 @@ from bridgenav.errors import InvalidInputError
 
 __all__ = [
     "DOOR",
+    "Feet",
     "HubSettings",
     "HubZenoh",
     "MissionSettings",
@@ -199,13 +200,52 @@ class Limits(_Group):
     max_jerk_mps3: Annotated[float, Field(gt=0, le=50, description="limit on |jerk|")] = 1.5
 
 
+class Feet(_Group):
+    """The two magnetic feet (DESIGN.md, "The robot")."""
+
+    foot_spacing_m: Annotated[
+        float, Field(gt=0, le=5, description="distance between the foot centres")
+    ] = 0.40
+    foot_length_m: Annotated[float, Field(gt=0, le=2, description="foot size along x")] = 0.18
+    foot_width_m: Annotated[float, Field(gt=0, le=2, description="foot size across")] = 0.22
+
+
+Shape = Literal["L", "T", "cross", "K", "I", "truss", "grid"]
+
+
 class SimRobotSettings(ServiceSettings):
     """The simulated robot: structure, camera and kinematics."""
 
     service_name: ClassVar[str] = "sim_robot"
-    cloud_rate_hz: Annotated[float, Field(gt=0, le=30, description="clouds per second")] = 1.0
+    shape: Shape = Field("cross", description="simulated structure (bridgenav.sim.structures)")
+    structure_seed: Annotated[int, Field(ge=0)] = Field(
+        0, description="structure seed: 0 the nominal shape, others draw widths and angles"
+    )
+    start_pose: tuple[float, float, float] | None = Field(
+        None, description="initial pose x_m, y_m, yaw_rad in map; default the view pose"
+    )
+    cloud_rate_hz: Annotated[float, Field(ge=0, le=30)] = Field(
+        0.0, description="clouds per second; 0: only on request (a goal with request_frame)"
+    )
     pose_rate_hz: Annotated[float, Field(gt=0, le=500, description="poses per second")] = 50.0
+    step_rate_hz: Annotated[float, Field(ge=100, le=2000)] = Field(
+        200.0, description="kinematics steps per second; command expiry is checked each step"
+    )
+    camera_mount: Literal["mast", "paper"] = Field("mast", description="camera extrinsic")
+    slip_v: Annotated[float, Field(gt=0.5, le=1.5)] = Field(
+        0.97, description="achieved / commanded linear velocity (wheel slip)"
+    )
+    slip_omega: Annotated[float, Field(gt=0.5, le=1.5)] = Field(
+        0.97, description="achieved / commanded yaw rate"
+    )
+    noise_v_mps: Annotated[float, Field(ge=0, le=0.5)] = Field(
+        0.005, description="standard deviation of the achieved linear velocity per step"
+    )
+    noise_omega_radps: Annotated[float, Field(ge=0, le=1)] = Field(
+        0.01, description="standard deviation of the achieved yaw rate per step"
+    )
     seed: Annotated[int, Field(ge=0, description="seed of the simulated sensor noise")] = 0
+    feet: Feet = Feet()
 
 
 class PerceptionSettings(ServiceSettings):
@@ -218,12 +258,28 @@ class RoutePlannerSettings(ServiceSettings):
     """Route planner: structure + goal -> route."""
 
     service_name: ClassVar[str] = "route_planner"
+    method: Literal["exact", "paper"] = Field("exact", description="postman solver")
+    structure_wait_s: Annotated[float, Field(gt=0, le=600)] = Field(
+        60.0, description="how long a goal waits for its structure before it is an error"
+    )
 
 
 class PathPlannerSettings(ServiceSettings):
     """Path planner: route + structure -> path."""
 
     service_name: ClassVar[str] = "path_planner"
+    margin_m: Annotated[float, Field(ge=0, le=0.2)] = Field(
+        0.03, description="feet stay this far inside the perceived steel (perception and "
+        "tracking errors)"
+    )
+    time_budget_s: Annotated[float, Field(gt=0, le=60)] = Field(
+        2.0, description="search time per leg"
+    )
+    seed: Annotated[int, Field(ge=0, description="seed of RRT-Connect and the smoother")] = 0
+    structure_wait_s: Annotated[float, Field(gt=0, le=600)] = Field(
+        10.0, description="how long a route waits for the structure it was planned on"
+    )
+    feet: Feet = Feet()
 
 
 class MotionControllerSettings(ServiceSettings):
@@ -234,13 +290,49 @@ class MotionControllerSettings(ServiceSettings):
     command_ttl_s: Annotated[
         float, Field(gt=0, le=5, description="a command expires this long after it is sent")
     ] = 0.2
+    pose_timeout_s: Annotated[float, Field(gt=0, le=10)] = Field(
+        0.5, description="tracking aborts (zero command) when the pose is older than this"
+    )
+    settle_s: Annotated[float, Field(ge=0, le=60)] = Field(
+        3.0, description="time allowed after the trajectory's end to reach its last pose"
+    )
+    goal_tolerance_m: Annotated[float, Field(gt=0, le=1)] = Field(
+        0.03, description="the end is reached within this distance of the last pose"
+    )
+    progress_rate_hz: Annotated[float, Field(gt=0, le=50)] = Field(
+        2.0, description="control/progress messages per second while tracking"
+    )
+    limit_fraction: Annotated[float, Field(gt=0, le=1)] = Field(
+        0.9, description="trajectories use this fraction of every limit, so the tracker "
+        "keeps authority to catch up (wheel slip)"
+    )
     limits: Limits = Limits()
+    feet: Feet = Feet()
 
 
 class MissionSettings(ServiceSettings):
     """The mission executive."""
 
     service_name: ClassVar[str] = "mission"
+    services: tuple[Annotated[str, Field(pattern=_NAME)], ...] = Field(
+        ("sim_robot", "perception", "route_planner", "path_planner", "motion_controller"),
+        description="services whose liveliness tokens must be present before a mission",
+    )
+    autostart: bool = Field(True, description="start a mission once every service is live")
+    end: Literal["farthest", "start"] = Field("farthest", description="where a route ends")
+    services_timeout_s: Annotated[float, Field(gt=0, le=3600)] = 30.0
+    frame_timeout_s: Annotated[float, Field(gt=0, le=3600)] = Field(
+        30.0, description="from the goal to the structure of the requested frame"
+    )
+    route_timeout_s: Annotated[float, Field(gt=0, le=3600)] = 20.0
+    path_timeout_s: Annotated[float, Field(gt=0, le=3600)] = 90.0
+    trajectory_timeout_s: Annotated[float, Field(gt=0, le=3600)] = 20.0
+    execution_slack_s: Annotated[float, Field(ge=0, le=3600)] = Field(
+        20.0, description="execution may take the trajectory's duration x 1.5 plus this"
+    )
+    status_rate_hz: Annotated[float, Field(gt=0, le=50)] = Field(
+        2.0, description="mission/status messages per second"
+    )
 
 
 S = TypeVar("S", bound=ServiceSettings)

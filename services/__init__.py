@@ -21,4 +21,15 @@ class ServiceEntry(NamedTuple):
 
 SERVICES: dict[str, ServiceEntry] = {
     "hub": ServiceEntry("bridgenav.services.hub:run", "bridgenav.config:HubSettings"),
+    "sim_robot": ServiceEntry("bridgenav.services.sim_robot:run",
+                              "bridgenav.config:SimRobotSettings"),
+    "perception": ServiceEntry("bridgenav.services.perception:run",
+                               "bridgenav.config:PerceptionSettings"),
+    "route_planner": ServiceEntry("bridgenav.services.route_planner:run",
+                                  "bridgenav.config:RoutePlannerSettings"),
+    "path_planner": ServiceEntry("bridgenav.services.path_planner:run",
+                                 "bridgenav.config:PathPlannerSettings"),
+    "motion_controller": ServiceEntry("bridgenav.services.motion_controller:run",
+                                      "bridgenav.config:MotionControllerSettings"),
+    "mission": ServiceEntry("bridgenav.services.mission:run", "bridgenav.config:MissionSettings"),
 }

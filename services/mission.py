@@ -1,0 +1,201 @@
+"""The mission process: the executive that drives one inspection frame end to end.
+
+It waits (with a deadline) for the liveliness token of every service in ``services``,
+reporting which are missing; then, from the robot's current pose, publishes a
+``mission/goal`` that asks for a fresh frame, and follows the frame through structure,
+route, path, trajectory and execution, each with a deadline. Coverage is measured from the
+executed poses (``state/pose``) over the perceived structure's bars
+(:func:`bridgenav.coverage.inspected_bars`, through :class:`bridgenav.mission.MissionExecutive`).
+``mission/status`` reports the phase, the progress, the coverage of every bar and a message:
+DONE when every bar is inspected and the controller reports the trajectory complete, FAILED
+with the reason otherwise (a deadline, a typed error event from the service of the current
+stage, the feet off the steel, a bar missed). The logic is pure and lives in
+:mod:`bridgenav.mission`; this module only moves messages in and out.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+import time
+
+import numpy as np
+import zenoh
+
+from bridgenav.config import MissionSettings
+from bridgenav.mission import Deadlines, MissionExecutive, Phase
+from bridgenav.msgs import (
+    BarCoverage,
+    ControlProgress,
+    ErrorEvent,
+    MissionGoal,
+    MissionState,
+    MissionStatus,
+    Path,
+    Pose2D,
+    RobotPose,
+    Route,
+    Structure,
+    Trajectory,
+    keys,
+)
+from bridgenav.services import runner
+from bridgenav.services.common import drain
+from bridgenav.services.runner import Service, TypedPublisher
+
+__all__ = ["run"]
+
+_TICK_S = 0.05
+
+
+class _Alive:
+    """Live liveliness tokens under ``health/*`` (a history subscriber, callback-light)."""
+
+    def __init__(self, session: zenoh.Session, robot_id: str) -> None:
+        self._lock = threading.Lock()
+        self._alive: set[str] = set()
+        self._sub = session.liveliness().declare_subscriber(
+            keys.health_all(robot_id), self._on_sample, history=True
+        )
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        name = str(sample.key_expr).rsplit("/", 1)[-1]
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._alive.add(name)
+            else:
+                self._alive.discard(name)
+
+    def missing(self, names: tuple[str, ...]) -> list[str]:
+        with self._lock:
+            return [n for n in names if n not in self._alive]
+
+
+def _status(out: TypedPublisher[MissionStatus], ex: MissionExecutive) -> MissionStatus:
+    r = ex.report
+    return MissionStatus(
+        header=out.header("map"), goal_id=r.goal_id, state=MissionState(r.phase.value),
+        progress=min(1.0, max(0.0, r.progress)),
+        coverage=tuple(BarCoverage(bar_id=b.bar_id, inspected=b.inspected,
+                                   fraction=min(1.0, max(0.0, b.fraction))) for b in r.bars),
+        message=r.message[:2000],
+    )
+
+
+class _Mission:
+    def __init__(self, svc: Service, settings: MissionSettings) -> None:
+        self.svc = svc
+        self.settings = settings
+        rid = svc.robot_id
+        self.ex = MissionExecutive(
+            Deadlines(frame_s=settings.frame_timeout_s, route_s=settings.route_timeout_s,
+                      path_s=settings.path_timeout_s,
+                      trajectory_s=settings.trajectory_timeout_s,
+                      execution_slack_s=settings.execution_slack_s),
+            end=settings.end,
+        )
+        self.poses = svc.subscriber(keys.pose(rid), RobotPose, capacity=256)
+        self.inputs = [
+            (svc.subscriber(keys.structure(rid), Structure), Structure, self._structure),
+            (svc.subscriber(keys.route(rid), Route), Route, self._route),
+            (svc.subscriber(keys.path(rid), Path), Path, self._path),
+            (svc.subscriber(keys.trajectory(rid), Trajectory), Trajectory, self._trajectory),
+            (svc.subscriber(keys.progress(rid), ControlProgress), ControlProgress,
+             self._progress),
+            (svc.subscriber(keys.events_all(rid), ErrorEvent), ErrorEvent, self._event),
+        ]
+        self.goal_out = svc.publisher(keys.goal(rid), MissionGoal)
+        self.status_out = svc.publisher(keys.status(rid), MissionStatus)
+        self.alive = _Alive(svc.session, rid)
+        self.pose: np.ndarray | None = None
+        self.started_s = time.monotonic()
+        self.changed = True
+
+    # -- inputs ------------------------------------------------------------------------
+    def _structure(self, msg: Structure, now: float) -> bool:
+        bars = [c.id for c in msg.clusters if c.kind == "bar"]
+        return self.ex.on_structure(now, msg.header.stamp_ns, msg.to_graph(), bars)
+
+    def _route(self, msg: Route, now: float) -> bool:
+        return self.ex.on_route(now, msg.plan_id, msg.length_m)
+
+    def _path(self, msg: Path, now: float) -> bool:
+        return self.ex.on_path(now, msg.plan_id, msg.length_m)
+
+    def _trajectory(self, msg: Trajectory, now: float) -> bool:
+        return self.ex.on_trajectory(now, msg.plan_id, msg.duration_s)
+
+    def _progress(self, msg: ControlProgress, now: float) -> bool:
+        return self.ex.on_progress(now, msg.plan_id, msg.state, msg.message)
+
+    def _event(self, msg: ErrorEvent, now: float) -> bool:
+        if msg.service == self.svc.name:
+            return False
+        return self.ex.on_error(now, msg.service, msg.error_type, msg.message)
+
+    # -- the loop ----------------------------------------------------------------------
+    def tick(self, now: float) -> None:
+        for pose in drain(self.svc, self.poses, RobotPose):
+            self.pose = pose.pose.as_array()
+            self.ex.on_pose(self.pose)
+        for sub, kind, handle in self.inputs:
+            key = str(sub.key_expr)
+            for msg in drain(self.svc, sub, kind):
+                with self.svc.guard(key, msg):
+                    self.changed |= handle(msg, now)
+        if self.ex.phase is Phase.IDLE:
+            self._maybe_start(now)
+        self.changed |= self.ex.tick(now)
+
+    def _maybe_start(self, now: float) -> None:
+        missing = self.alive.missing(self.settings.services)
+        waiting = (f"waiting for services: {', '.join(missing)}" if missing
+                   else "waiting for a robot pose" if self.pose is None else "")
+        if waiting and now - self.started_s > self.settings.services_timeout_s:
+            self.changed |= self.ex.fail(
+                f"{waiting} (none after {self.settings.services_timeout_s:g} s)")
+            return
+        if waiting:
+            if waiting != self.ex.message:
+                self.ex.message = waiting
+                self.changed = True
+            return
+        if not self.settings.autostart or self.pose is None:
+            return
+        header = self.goal_out.header("map")
+        goal = self.ex.start(now, self.pose, goal_stamp_ns=header.stamp_ns)
+        x, y, yaw = (float(v) for v in goal.start_pose)
+        self.goal_out.put(MissionGoal(
+            header=header, goal_id=goal.goal_id, start=Pose2D(x_m=x, y_m=y, yaw_rad=yaw),
+            end=goal.end, inspected_bars=goal.inspected_bars, request_frame=True,
+            frame_index=goal.frame_index,
+        ))
+        self.svc.log.info("goal %d: frame %d requested from (%.3f, %.3f, %.3f)",
+                          goal.goal_id, goal.frame_index, x, y, yaw)
+        self.changed = True
+
+    def publish(self) -> None:
+        msg = _status(self.status_out, self.ex)
+        self.status_out.put(msg)
+        if self.changed:
+            self.svc.log.info("%s %.0f%%: %s", msg.state.value, 100 * msg.progress, msg.message)
+        self.changed = False
+
+
+def run(settings: MissionSettings) -> None:
+    """Serve until SIGTERM/SIGINT."""
+    with runner.service(settings) as svc:
+        mission = _Mission(svc, settings)
+        svc.ready()
+        period = 1.0 / settings.status_rate_hz
+        last = -period
+        last_phase = None
+        for _ in svc.every(_TICK_S):
+            now = time.monotonic()
+            mission.tick(now)
+            if mission.changed or now - last >= period or mission.ex.phase != last_phase:
+                mission.publish()
+                last, last_phase = now, mission.ex.phase
+        mission.ex.stop("the mission service is stopping")
+        with contextlib.suppress(zenoh.ZError):
+            mission.publish()

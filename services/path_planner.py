@@ -1,0 +1,93 @@
+"""The path planner process: a route + the structure it was planned on -> a footprint-safe path.
+
+Inputs: ``plan/route`` (every route counts), ``perception/structure`` (the last few kept, so
+a route finds the structure it names by ``structure_stamp_ns`` whatever order the two
+arrive in) and ``state/pose`` (the newest). The waypoints are the route walk's vertex
+positions; :func:`bridgenav.rrt.plan_path` plans from the robot's current pose over the
+perceived steel shrunk by ``margin_m``; the result goes out on ``plan/path`` with the
+route's ``plan_id``.
+
+An infeasible leg is a typed error (``NoPathError`` or ``TurnImpossibleError``, naming the
+leg) on ``events/path_planner``, which the mission turns into a FAILED status with that
+reason; a route whose structure or a fresh pose does not arrive in time is a
+``MissingInputError``. Nothing is ever silently dropped.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+
+import numpy as np
+
+from bridgenav.config import PathPlannerSettings
+from bridgenav.msgs import Path, RobotPose, Route, Structure, keys
+from bridgenav.rrt import plan_path
+from bridgenav.services import runner
+from bridgenav.services.common import Latest, MissingInputError, drain, robot_model, steel_of
+from bridgenav.services.common import walk_xy as route_xy
+
+__all__ = ["run"]
+
+_POLL_S = 0.02
+_KEEP_STRUCTURES = 8
+_POSE_FRESH_S = 1.0
+
+
+def run(settings: PathPlannerSettings) -> None:
+    """Serve until SIGTERM/SIGINT."""
+    robot = robot_model(settings.feet)
+    with runner.service(settings) as svc:
+        rid = svc.robot_id
+        routes = svc.subscriber(keys.route(rid), Route)
+        structures = svc.subscriber(keys.structure(rid), Structure)
+        pose = Latest(svc, keys.pose(rid), RobotPose)
+        out = svc.publisher(keys.path(rid), Path)
+        route_key = str(routes.key_expr)
+        recent: deque[Structure] = deque(maxlen=_KEEP_STRUCTURES)
+        pending: list[tuple[Route, float]] = []
+        svc.ready()
+        for _ in svc.every(_POLL_S):
+            recent.extend(drain(svc, structures, Structure))
+            pose.poll()
+            now = time.monotonic()
+            pending.extend((r, now) for r in drain(svc, routes, Route))
+            still: list[tuple[Route, float]] = []
+            for route, since in pending:
+                with svc.guard(route_key, route):
+                    structure = _structure_for(route, recent)
+                    fresh = pose.value is not None and pose.age_s() < _POSE_FRESH_S
+                    if structure is None or not fresh:
+                        if now - since > settings.structure_wait_s:
+                            what = ("no structure stamped "
+                                    f"{route.structure_stamp_ns}" if structure is None
+                                    else f"no pose on {pose.key} for {pose.age_s():.1f} s")
+                            raise MissingInputError(
+                                f"route {route.plan_id}: {what} within "
+                                f"{settings.structure_wait_s:g} s"
+                            )
+                        still.append((route, since))
+                        continue
+                    assert pose.value is not None
+                    start = pose.value.pose.as_array()
+                    t0 = time.perf_counter()
+                    path = plan_path(
+                        steel_of(structure), route_xy(structure, route.walk), start,
+                        robot=robot, seed=settings.seed, time_budget_s=settings.time_budget_s,
+                        margin_m=settings.margin_m,
+                    )
+                    took = time.perf_counter() - t0
+                    out.put(Path(header=out.header("map"), plan_id=route.plan_id,
+                                 poses=np.ascontiguousarray(path.poses), length_m=path.length_m))
+                    methods = [leg.method for leg in path.legs]
+                    svc.log.info("route %d: path of %d poses, %.2f m, %d legs (%d searched), "
+                                 "%.2f s", route.plan_id, len(path.poses), path.length_m,
+                                 len(path.legs), methods.count("rrt-connect"), took)
+            pending = still
+
+
+def _structure_for(route: Route, recent: deque[Structure]) -> Structure | None:
+    if route.structure_stamp_ns is None:
+        return recent[-1] if recent else None
+    return next((s for s in reversed(recent)
+                 if s.header.stamp_ns == route.structure_stamp_ns), None)

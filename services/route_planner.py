@@ -1,0 +1,100 @@
+"""The route planner process: a mission goal + its structure -> the inspection route.
+
+Inputs: ``mission/goal`` (every goal counts) and ``perception/structure`` (the last few are
+kept). A goal that asks for a fresh frame (``request_frame``) is answered with the first
+structure stamped at or after the goal; otherwise with the newest structure. The route
+starts at the vertex nearest the goal's start and ends per the goal's ``end`` (a vertex,
+a position, ``"farthest"`` or ``"start"``, :func:`bridgenav.mission.route_endpoints`);
+edges of bars already inspected are not required (:func:`bridgenav.mission.required_edges`).
+The route is :func:`bridgenav.postman.inspection_route`, published on ``plan/route`` with the
+goal id as ``plan_id`` and the structure's stamp.
+
+A goal whose structure does not come within ``structure_wait_s``, or that has no route, is
+a typed error on ``events/route_planner``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+
+from bridgenav.config import RoutePlannerSettings
+from bridgenav.mission import required_edges, route_endpoints
+from bridgenav.msgs import MissionGoal, Pose2D, Route, Structure, keys
+from bridgenav.postman import inspection_route
+from bridgenav.services import runner
+from bridgenav.services.common import MissingInputError, drain
+
+__all__ = ["plan_route", "run"]
+
+_POLL_S = 0.02
+_KEEP_STRUCTURES = 8
+
+
+def plan_route(goal: MissionGoal, structure: Structure, *, method: str = "exact"
+               ) -> tuple[Route, float]:
+    """The route answering ``goal`` on ``structure`` (header to be set) and the planning
+    time in seconds. Raises what :func:`inspection_route` raises."""
+    graph = structure.to_graph()
+
+    def where(x: int | Pose2D | str) -> object:
+        return x.as_array() if isinstance(x, Pose2D) else x
+
+    start, end = route_endpoints(graph, where(goal.start), where(goal.end))  # type: ignore[arg-type]
+    required = required_edges(graph, inspected_bars=goal.inspected_bars,
+                              required=goal.required_edges)
+    t0 = time.perf_counter()
+    every = len(required) == len(graph.edges)
+    route = inspection_route(graph, start, end, method=method,  # type: ignore[arg-type]
+                             required=None if every else required)
+    return route, time.perf_counter() - t0
+
+
+def run(settings: RoutePlannerSettings) -> None:
+    """Serve until SIGTERM/SIGINT."""
+    with runner.service(settings) as svc:
+        rid = svc.robot_id
+        goals = svc.subscriber(keys.goal(rid), MissionGoal)
+        structures = svc.subscriber(keys.structure(rid), Structure)
+        out = svc.publisher(keys.route(rid), Route)
+        goal_key, structure_key = str(goals.key_expr), str(structures.key_expr)
+        recent: deque[Structure] = deque(maxlen=_KEEP_STRUCTURES)
+        pending: list[tuple[MissionGoal, float]] = []
+        svc.ready()
+        for _ in svc.every(_POLL_S):
+            recent.extend(drain(svc, structures, Structure))
+            now = time.monotonic()
+            pending.extend((g, now) for g in drain(svc, goals, MissionGoal))
+            still: list[tuple[MissionGoal, float]] = []
+            for goal, since in pending:
+                with svc.guard(goal_key, goal):
+                    structure = _structure_for(goal, recent)
+                    if structure is None:
+                        if now - since > settings.structure_wait_s:
+                            raise MissingInputError(
+                                f"goal {goal.goal_id}: no structure on {structure_key} within "
+                                f"{settings.structure_wait_s:g} s"
+                                + (" of the goal (frame requested)" if goal.request_frame
+                                   else "")
+                            )
+                        still.append((goal, since))
+                        continue
+                    route, took_s = plan_route(goal, structure, method=settings.method)
+                    out.put(Route(
+                        header=out.header("map"), plan_id=goal.goal_id, walk=route.walk,
+                        edge_walk=route.edge_walk, length_m=route.length_m,
+                        deadhead_m=route.deadhead_m, method=route.method,
+                        structure_stamp_ns=structure.header.stamp_ns,
+                    ))
+                    svc.log.info("goal %d: route %d -> %d over %d edges, %.2f m (%.2f m "
+                                 "deadhead), %.1f ms", goal.goal_id, route.start, route.end,
+                                 len(route.edge_walk), route.length_m, route.deadhead_m,
+                                 1e3 * took_s)
+            pending = still
+
+
+def _structure_for(goal: MissionGoal, recent: deque[Structure]) -> Structure | None:
+    if goal.request_frame:
+        fresh = [s for s in recent if s.header.stamp_ns >= goal.header.stamp_ns]
+        return fresh[0] if fresh else None
+    return recent[-1] if recent else None

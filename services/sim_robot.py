@@ -1,0 +1,176 @@
+"""The simulated robot process: a steel structure, a depth camera and the robot's kinematics.
+
+It stands in for the robot's driver, with the same keys:
+
+- ``control/cmd_vel`` in: the newest command is applied while it is fresh. Expiry is checked
+  at every kinematics step (``step_rate_hz``), so the robot stops within one step of the
+  last command's ``expires_ns`` when commands stop coming (a lost link, a dead controller).
+- ``state/pose`` out at ``pose_rate_hz`` (the executed velocities with it).
+- ``sensor/cloud`` out: a frame of :class:`bridgenav.sim.camera.DepthCamera` from the current
+  pose, with the pose and the camera extrinsic, every ``1 / cloud_rate_hz`` and whenever a
+  ``mission/goal`` asks for a frame (``request_frame``). Frames are ray-cast in a thread of
+  their own, so the kinematics never wait for the camera.
+
+It alone knows the ground truth: every kinematics step checks both feet against the true
+steel (PIBC), and each time the robot goes from on-steel to off-steel it publishes an
+``OffSteelError`` on ``events/sim_robot`` (pose and count in the message). The demo counts
+off-steel poses itself, independently, from the published poses and the same ground truth.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+
+from bridgenav.config import SimRobotSettings
+from bridgenav.errors import BridgenavError
+from bridgenav.msgs import (
+    MissionGoal,
+    PointCloud,
+    Pose2D,
+    RigidTransform,
+    RobotPose,
+    VelocityCommand,
+    keys,
+)
+from bridgenav.pibc import poses_safe, prepare_steel
+from bridgenav.services import runner
+from bridgenav.services.common import Latest, robot_model
+from bridgenav.services.runner import Service, TypedPublisher
+from bridgenav.sim.camera import CameraConfig, DepthCamera, mount
+from bridgenav.sim.robot import SimRobot
+from bridgenav.sim.structures import SteelStructure, make_structure
+
+__all__ = ["OffSteelError", "run"]
+
+#: The longest step integrated at once: after a stall (CPU starved) the robot does not jump.
+_MAX_STEP_S = 0.05
+
+
+class OffSteelError(BridgenavError):
+    """The simulated robot's feet left the steel (ground truth)."""
+
+
+class _Camera(threading.Thread):
+    """Captures and publishes a frame on request or on a period, off the kinematics loop."""
+
+    def __init__(self, svc: Service, settings: SimRobotSettings, structure: SteelStructure,
+                 out: TypedPublisher[PointCloud], pose: _SharedPose) -> None:
+        super().__init__(name="sim-camera", daemon=True)
+        self.svc = svc
+        self.structure = structure
+        self.out = out
+        self.pose = pose
+        self.camera = DepthCamera(CameraConfig(extrinsic=mount(settings.camera_mount)))
+        self.extrinsic = RigidTransform.from_transform(self.camera.config.extrinsic)
+        self.period_s = 1.0 / settings.cloud_rate_hz if settings.cloud_rate_hz > 0 else None
+        self.seed = settings.seed
+        self.requested = threading.Event()
+        self.request_key = keys.goal(svc.robot_id)
+
+    def run(self) -> None:
+        frame = 0
+        while not self.svc.stopping:
+            asked = self.requested.wait(self.period_s if self.period_s is not None else 0.5)
+            if self.svc.stopping:
+                return
+            if not asked and self.period_s is None:
+                continue
+            self.requested.clear()
+            with self.svc.guard(self.request_key):
+                self._capture(frame)
+            frame += 1
+
+    def _capture(self, frame: int) -> None:
+        stamp = time.time_ns()
+        pose = self.pose.get()
+        shot = self.camera.capture(self.structure, pose, seed=self.seed + frame)
+        self.out.put(PointCloud(
+            header=self.out.header("camera", stamp_ns=stamp),
+            points=np.ascontiguousarray(shot.points),
+            robot_pose=Pose2D(x_m=float(pose[0]), y_m=float(pose[1]), yaw_rad=float(pose[2])),
+            base_z_m=self.structure.top_z_m, camera_extrinsic=self.extrinsic,
+        ))
+        self.svc.log.info("frame %d: %d points from (%.3f, %.3f, %.3f)", frame,
+                          len(shot.points), *pose)
+
+
+class _SharedPose:
+    """The current pose, written by the kinematics loop, read by the camera thread."""
+
+    def __init__(self, pose: np.ndarray) -> None:
+        self._lock = threading.Lock()
+        self._pose = np.array(pose, dtype=np.float64)
+
+    def set(self, pose: np.ndarray) -> None:
+        with self._lock:
+            self._pose = np.array(pose, dtype=np.float64)
+
+    def get(self) -> np.ndarray:
+        with self._lock:
+            return self._pose.copy()
+
+
+def run(settings: SimRobotSettings) -> None:
+    """Serve until SIGTERM/SIGINT."""
+    structure = make_structure(settings.shape, seed=settings.structure_seed)
+    robot = robot_model(settings.feet)
+    truth = prepare_steel(structure.steel)
+    start = (np.asarray(settings.start_pose, dtype=np.float64) if settings.start_pose
+             else np.array(structure.view_pose))
+    sim = SimRobot(start, rate_hz=settings.step_rate_hz, slip_v=settings.slip_v,
+                   slip_omega=settings.slip_omega, noise_v_mps=settings.noise_v_mps,
+                   noise_omega_radps=settings.noise_omega_radps, seed=settings.seed)
+    shared = _SharedPose(start)
+    with runner.service(settings) as svc:
+        rid = svc.robot_id
+        cmd = Latest(svc, keys.cmd_vel(rid), VelocityCommand)
+        goals = svc.subscriber(keys.goal(rid), MissionGoal)
+        poses = svc.publisher(keys.pose(rid), RobotPose)
+        camera = _Camera(svc, settings, structure, svc.publisher(keys.cloud(rid), PointCloud),
+                         shared)
+
+        def listen_for_requests() -> None:
+            for goal in svc.messages(goals, MissionGoal):
+                if goal.request_frame:
+                    camera.requested.set()
+
+        threading.Thread(target=listen_for_requests, name="sim-goals", daemon=True).start()
+        camera.start()
+        svc.ready()
+        svc.log.info("%s (seed %d) from pose (%.3f, %.3f, %.3f)", structure.name,
+                     structure.seed, *start)
+        off_steel = 0
+        was_safe = True
+        pose_every = max(1, round(settings.step_rate_hz / settings.pose_rate_hz))
+        last = time.monotonic()
+        for tick in svc.every(1.0 / settings.step_rate_hz):
+            now = time.monotonic()
+            dt, last = min(now - last, _MAX_STEP_S), now
+            cmd.poll()
+            c = cmd.value
+            v, omega = 0.0, 0.0
+            if c is not None and c.is_fresh(time.time_ns()):
+                v, omega = c.v_mps, c.omega_radps
+                sim.step(v, omega, dt)
+            # else: no fresh command, the robot stands still (brakes on, no velocity noise)
+            pose = np.asarray(sim.pose, dtype=np.float64)
+            shared.set(pose)
+            safe = bool(poses_safe(truth, pose[None], robot)[0])
+            if not safe:
+                off_steel += 1
+                if was_safe:
+                    svc.report(OffSteelError(
+                        f"feet off the steel at ({pose[0]:.3f}, {pose[1]:.3f}, "
+                        f"{pose[2]:.3f}); {off_steel} off-steel steps so far"
+                    ), input_key=cmd.key)
+            was_safe = safe
+            if tick % pose_every == 0:
+                poses.put(RobotPose(
+                    header=poses.header("map"),
+                    x_m=float(pose[0]), y_m=float(pose[1]), yaw_rad=float(pose[2]),
+                    v_mps=float(v), omega_radps=float(omega),
+                ))
+        svc.log.info("stopped after %d off-steel steps", off_steel)

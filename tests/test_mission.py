@@ -1,0 +1,259 @@
+"""The mission executive's pure logic: endpoints, required edges, centrelines, progress,
+and the state machine (deadlines, typed errors, coverage, done)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bridgenav.errors import InvalidInputError, NoRouteError
+from bridgenav.mission import (
+    Deadlines,
+    InspectionProgress,
+    MissionExecutive,
+    Phase,
+    bar_centrelines,
+    required_edges,
+    route_endpoints,
+)
+from bridgenav.sim.structures import make_structure
+from bridgenav.structure_graph import Edge, StructureGraph, Vertex
+
+
+def _star() -> StructureGraph:
+    """A T: centre 0 at the origin, ends 1 (2 m east), 2 (1 m north), 3 (3 m west)."""
+    return StructureGraph(
+        (Vertex(0, 0.0, 0.0, "centre"), Vertex(1, 2.0, 0.0, "end"),
+         Vertex(2, 0.0, 1.0, "end"), Vertex(3, -3.0, 0.0, "end"), Vertex(9, 9.0, 9.0, "end")),
+        (Edge(0, 0, 1, 2.0, 10), Edge(1, 0, 2, 1.0, 11), Edge(2, 0, 3, 3.0, 12)),
+    )
+
+
+class TestRouteEndpoints:
+    def test_nearest_start_and_farthest_end(self) -> None:
+        # vertex 9 has no edge, so it is never chosen although the pose is next to it
+        assert route_endpoints(_star(), (1.9, 0.1)) == (1, 3)
+        assert route_endpoints(_star(), (8.0, 8.0, 1.0)) == (1, 3)
+
+    def test_farthest_from_a_vertex_is_along_the_structure(self) -> None:
+        # from end 3: end 1 is 5 m away, end 2 only 4 m
+        assert route_endpoints(_star(), 3) == (3, 1)
+
+    def test_explicit_end_and_start_policy(self) -> None:
+        assert route_endpoints(_star(), 2, 1) == (2, 1)
+        assert route_endpoints(_star(), 2, (-2.5, 0.2)) == (2, 3)
+        assert route_endpoints(_star(), (0.1, 0.9), "start") == (2, 2)
+
+    def test_on_a_simulated_structure_the_ends_are_the_two_far_arms(self) -> None:
+        s = make_structure("L")
+        start, end = route_endpoints(s.graph, s.view_pose)
+        kinds = {v.id: v.kind for v in s.graph.vertices}
+        assert kinds[start] in ("end", "junction") and kinds[end] == "end" and start != end
+
+    def test_errors(self) -> None:
+        with pytest.raises(InvalidInputError, match="vertex 42 is not in the graph"):
+            route_endpoints(_star(), 42)
+        with pytest.raises(InvalidInputError, match="end policy 'middle'"):
+            route_endpoints(_star(), 0, "middle")  # type: ignore[arg-type]
+        with pytest.raises(InvalidInputError, match="finite"):
+            route_endpoints(_star(), (np.nan, 0.0))
+        empty = StructureGraph((Vertex(0, 0.0, 0.0, "end"),), ())
+        with pytest.raises(InvalidInputError, match="no edges"):
+            route_endpoints(empty, 0)
+
+
+class TestRequiredEdges:
+    def test_inspected_bars_are_dropped(self) -> None:
+        assert required_edges(_star()) == (0, 1, 2)
+        assert required_edges(_star(), inspected_bars=[11]) == (0, 2)
+        assert required_edges(_star(), inspected_bars=[10], required=[0, 1]) == (1,)
+
+    def test_errors(self) -> None:
+        with pytest.raises(InvalidInputError, match=r"required edges \[7\]"):
+            required_edges(_star(), required=[0, 7])
+        with pytest.raises(NoRouteError, match="already inspected"):
+            required_edges(_star(), inspected_bars=[10, 11, 12])
+
+
+class TestBarCentrelines:
+    def test_a_perceived_bar_runs_from_its_free_end_inwards(self) -> None:
+        g = StructureGraph(
+            (Vertex(0, 0.0, 0.0, "border"), Vertex(1, 1.0, 0.0, "centre"),
+             Vertex(2, 2.0, 0.1, "end"), Vertex(3, 0.0, -1.0, "centre")),
+            (Edge(0, 0, 1, 1.0, 5), Edge(1, 1, 2, 1.0, 5), Edge(2, 3, 0, 1.0, 6)),
+        )
+        lines = bar_centrelines(g, [5])
+        assert lines[5].tolist() == [[2.0, 0.1], [1.0, 0.0], [0.0, 0.0]]
+        assert not lines[5].flags.writeable
+
+    def test_errors(self) -> None:
+        with pytest.raises(InvalidInputError, match="bar 99 has no edge"):
+            bar_centrelines(_star(), [99])
+        branched = StructureGraph(_star().vertices, tuple(
+            Edge(e.id, e.u, e.v, e.length_m, 1) for e in _star().edges))
+        with pytest.raises(InvalidInputError, match="one simple path"):
+            bar_centrelines(branched, [1])
+
+
+class TestInspectionProgress:
+    def test_a_next_frame_finds_the_bars_already_done(self) -> None:
+        p = InspectionProgress().with_frame([[[0.0, 0.0], [3.0, 0.0]]])
+        assert p.frames == 1
+        bars = {
+            1: [[0.2, 0.08], [2.8, 0.08]],    # the same bar, seen 8 cm off
+            2: [[2.0, 0.0], [5.0, 0.0]],      # overlaps by a third only
+            3: [[0.0, 2.0], [3.0, 2.0]],      # elsewhere
+        }
+        assert p.inspected_in(bars) == (1,)
+        assert p.inspected_in(bars, min_fraction=0.3) == (1, 2)
+        assert InspectionProgress().inspected_in(bars) == ()
+
+    def test_errors(self) -> None:
+        p = InspectionProgress().with_frame([[[0.0, 0.0], [3.0, 0.0]]])
+        with pytest.raises(InvalidInputError, match="finite"):
+            p.inspected_in({1: [[0.0, 0.0]]})
+        with pytest.raises(InvalidInputError, match="tolerance_m"):
+            p.inspected_in({1: [[0.0, 0.0], [1.0, 0.0]]}, tolerance_m=0.0)
+
+
+# ---------------------------------------------------------------------------------------
+# The state machine
+# ---------------------------------------------------------------------------------------
+
+# Two bars meeting at a corner: bar 0 from the free end (0, 0) to (2, 0), bar 1 on to the
+# free end (2, 2).
+GRAPH = StructureGraph(
+    (Vertex(0, 0.0, 0.0, "end"), Vertex(1, 2.0, 0.0, "border"), Vertex(2, 2.0, 2.0, "end")),
+    (Edge(0, 0, 1, 2.0, 0), Edge(1, 1, 2, 2.0, 1)),
+)
+BARS = (0, 1)
+
+
+def _walk(n: int = 200) -> np.ndarray:
+    """Poses driving along both bars: (0,0) -> (2,0) -> (2,2)."""
+    a = np.column_stack([np.linspace(0, 2, n), np.zeros(n), np.zeros(n)])
+    b = np.column_stack([np.full(n, 2.0), np.linspace(0, 2, n), np.full(n, np.pi / 2)])
+    return np.vstack([a, b])
+
+
+def _to_executing(ex: MissionExecutive, t: float = 0.0) -> int:
+    goal = ex.start(t, [0.0, 0.0, 0.0], goal_stamp_ns=100)
+    assert ex.on_structure(t + 1, 150, GRAPH, BARS)
+    assert ex.on_route(t + 2, goal.goal_id, 4.0)
+    assert ex.on_path(t + 3, goal.goal_id, 4.0)
+    assert ex.on_trajectory(t + 4, goal.goal_id, 30.0)
+    assert ex.phase is Phase.EXECUTING
+    return goal.goal_id
+
+
+class TestMissionExecutive:
+    def test_a_frame_goes_through_every_phase_to_done(self) -> None:
+        ex = MissionExecutive()
+        gid = _to_executing(ex)
+        for pose in _walk():
+            ex.on_pose(pose)
+        assert ex.tick(10.0)  # coverage changed
+        assert [b.inspected for b in ex.report.bars] == [True, True]
+        assert ex.on_progress(35.0, gid, "done")
+        r = ex.report
+        assert (r.phase, r.progress, r.goal_id) == (Phase.DONE, 1.0, gid)
+        assert ex.progress.frames == 1 and len(ex.progress.centrelines) == 2
+        # the next frame starts with the progress kept and a new goal id
+        nxt = ex.start(40.0, [2.0, 2.0, 0.0], goal_stamp_ns=500)
+        assert (nxt.goal_id, nxt.frame_index) == (gid + 1, 1)
+
+    def test_a_structure_from_before_the_goal_is_not_the_frame(self) -> None:
+        ex = MissionExecutive()
+        ex.start(0.0, [0, 0, 0], goal_stamp_ns=100)
+        assert not ex.on_structure(0.5, 99, GRAPH, BARS)
+        assert ex.phase is Phase.WAITING_FOR_FRAME
+        assert ex.on_structure(0.6, 100, GRAPH, BARS)
+
+    def test_messages_of_another_plan_are_ignored(self) -> None:
+        ex = MissionExecutive()
+        goal = ex.start(0.0, [0, 0, 0], goal_stamp_ns=0)
+        ex.on_structure(1.0, 0, GRAPH, BARS)
+        assert not ex.on_route(2.0, goal.goal_id + 7, 1.0)
+        assert ex.phase is Phase.PLANNING_ROUTE
+
+    def test_bars_missed_fail_the_frame(self) -> None:
+        ex = MissionExecutive()
+        gid = _to_executing(ex)
+        for pose in _walk()[:200]:  # only the first bar
+            ex.on_pose(pose)
+        assert ex.on_progress(35.0, gid, "done")
+        r = ex.report
+        assert r.phase is Phase.FAILED and "bars [1] not inspected" in r.message
+        assert ex.progress.frames == 0  # nothing is recorded as done
+
+    @pytest.mark.parametrize(
+        ("phase_steps", "t_fail", "reason"),
+        [(0, 31.0, "no structure"), (1, 22.0, "no route"), (2, 93.0, "no path"),
+         (3, 24.0, "no trajectory")],
+    )
+    def test_every_wait_has_a_deadline(self, phase_steps: int, t_fail: float,
+                                       reason: str) -> None:
+        ex = MissionExecutive(Deadlines())
+        goal = ex.start(0.0, [0, 0, 0], goal_stamp_ns=0)
+        steps = [lambda: ex.on_structure(1.0, 0, GRAPH, BARS),
+                 lambda: ex.on_route(2.0, goal.goal_id, 1.0),
+                 lambda: ex.on_path(3.0, goal.goal_id, 1.0)]
+        for step in steps[:phase_steps]:
+            assert step()
+        assert not ex.tick(t_fail - 1.5)
+        assert ex.tick(t_fail)
+        assert ex.phase is Phase.FAILED and ex.report.message.startswith(f"goal 0: {reason}")
+
+    def test_execution_deadline_follows_the_trajectory(self) -> None:
+        ex = MissionExecutive(Deadlines(execution_factor=1.5, execution_slack_s=20.0))
+        _to_executing(ex, t=0.0)  # a 30 s trajectory received at t = 4
+        assert not ex.tick(4.0 + 45.0 + 19.0)
+        assert ex.tick(4.0 + 45.0 + 21.0)
+        assert "execution not finished" in ex.report.message
+
+    def test_an_error_of_the_current_stage_fails_with_its_reason(self) -> None:
+        ex = MissionExecutive()
+        goal = ex.start(0.0, [0, 0, 0], goal_stamp_ns=0)
+        ex.on_structure(1.0, 0, GRAPH, BARS)
+        ex.on_route(2.0, goal.goal_id, 1.0)
+        # an error of another stage's service does not
+        assert not ex.on_error(2.5, "perception", "SegmentationError", "no bar")
+        assert ex.on_error(3.0, "path_planner", "TurnImpossibleError", "leg 3: needs inch-worm")
+        r = ex.report
+        assert r.phase is Phase.FAILED
+        assert r.message == ("goal 0: path_planner reported TurnImpossibleError: leg 3: needs "
+                             "inch-worm")
+
+    def test_feet_off_the_steel_fail_at_any_stage(self) -> None:
+        ex = MissionExecutive()
+        _to_executing(ex)
+        assert ex.on_error(5.0, "sim_robot", "OffSteelError", "feet off the steel")
+        assert ex.phase is Phase.FAILED
+
+    def test_the_controller_aborting_fails_the_frame(self) -> None:
+        ex = MissionExecutive()
+        gid = _to_executing(ex)
+        assert ex.on_progress(6.0, gid, "aborted", "no pose for 0.6 s")
+        assert "aborted: no pose" in ex.report.message
+
+    def test_start_only_when_idle_or_done(self) -> None:
+        ex = MissionExecutive()
+        ex.start(0.0, [0, 0, 0], goal_stamp_ns=0)
+        with pytest.raises(InvalidInputError, match="while waiting_for_frame"):
+            ex.start(1.0, [0, 0, 0], goal_stamp_ns=0)
+        with pytest.raises(InvalidInputError, match="pose"):
+            MissionExecutive().start(0.0, [0, np.nan, 0], goal_stamp_ns=0)
+
+    def test_bad_configuration(self) -> None:
+        with pytest.raises(InvalidInputError, match="frame_s"):
+            Deadlines(frame_s=0.0)
+        with pytest.raises(InvalidInputError, match="end policy"):
+            MissionExecutive(end="nowhere")  # type: ignore[arg-type]
+
+    def test_stop_and_fail_are_final(self) -> None:
+        ex = MissionExecutive()
+        ex.start(0.0, [0, 0, 0], goal_stamp_ns=0)
+        assert ex.stop("shutting down")
+        assert ex.phase is Phase.STOPPED
+        assert not ex.fail("later")
+        assert not ex.tick(1e6)
