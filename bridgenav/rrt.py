@@ -687,6 +687,14 @@ def _straight_via(
     order = np.argsort(dist[keep], kind="stable")
     cands = np.vstack([wp, wp + offsets[keep][order]])
     cands = cands[chk.region.points_on_steel(cands)]
+    # one vectorised PIBC call keeps only candidates where the robot can stand after driving
+    # straight there (forwards or reverse); a free end's candidates all go here at once
+    d = cands - start[:2]
+    a = np.arctan2(d[:, 1], d[:, 0])
+    arrive = np.column_stack([np.repeat(cands, 2, axis=0), np.column_stack([a, a + np.pi]).ravel()])
+    standing = poses_safe(chk.region, arrive, chk.robot).reshape(-1, 2).any(axis=1)
+    standing |= np.hypot(d[:, 0], d[:, 1]) < 1e-9
+    cands = cands[standing]
     h0 = float(start[2])
     for p in cands:
         pts = [start[:2], p]
