@@ -5,21 +5,31 @@ by straight moves along the heading (forwards or in reverse) with turns in place
 vertices. :func:`plan_path` plans one leg per pair of consecutive route waypoints, each from the
 pose where the previous leg ended:
 
-1. the straight move (the graph edge), with the best turn in place at the start;
-2. if that is unsafe, RRT-Connect over positions whose edges are such rotate-translate motions;
-3. shortcut smoothing of the found polyline (vertex to vertex, then between random points).
+1. the straight move (the graph edge), with the best turn in place at the start. The leg may
+   stop up to ``via_radius_m`` short of its waypoint when that is where the turn towards the
+   next waypoint can be made (an L corner narrower than the 0.58 m body has no safe heading
+   on its vertex at all); a free bar end, where the body would overhang, is approached to the
+   nearest safe position;
+2. if no straight move is safe, RRT-Connect in (x, y, yaw) whose edges are such
+   rotate-translate(-rotate) motions, with samples biased to the leg's ends and to *turning
+   spots* (positions where a turn in place through >= 100 degrees is safe, found by one
+   vectorised PIBC call), and a slide along the heading where no turn is possible;
+3. shortcut smoothing of the found polyline (vertex to vertex, then between random points
+   along it, then vertex to vertex again).
 
 Every candidate path is checked by PIBC (:mod:`bridgenav.pibc`) along its whole motion, sampled
 at <= 1 cm and <= 2 degrees, and the headings along a polyline are chosen by a small dynamic
 programme (forwards or reverse per segment, clockwise or counter-clockwise per turn, least total
 turning) so that a dead-end bar is left in reverse and a turn goes round the side that is on
-steel.
+steel. Where two trees meet, the same programme decides whether their branches join safely.
 
 Why RRT-Connect rather than RRT*: legs are short and mostly straight, so what matters is
 finding a feasible turn quickly and then straightening it; two trees growing from both ends
 with greedy connection find the narrow turning spots at junctions in milliseconds, and
-shortcutting brings the length to within a few percent of the optimum, where RRT* would
-spend about a second per leg converging (PAPER-NOTES.md) for the same result.
+shortcutting brings the length to the optimum on the bars, where RRT* would spend about a
+second per leg converging (PAPER-NOTES.md) for the same result. The search also finds
+multi-point turns (several small turns with short moves between them): on a 0.40 m L corner,
+narrower than the 0.50 m a single turn in place needs, it still finds a way round.
 """
 
 from __future__ import annotations
@@ -61,10 +71,12 @@ class Leg:
 
     Attributes
     ----------
-    index : leg number (0 = from the start pose to ``waypoints_xy[1]``... see :func:`plan_path`).
+    index : leg number, in order (see :func:`plan_path` for which waypoints a leg joins).
     waypoint_xy : (2,) the route vertex this leg goes to (``map``, metres).
-    goal_xy : (2,) where the reference point stops: the waypoint, or the nearest safe position
-        to it when no heading is safe on the waypoint itself (a free bar end).
+    goal_xy : (2,) where the reference point stops: the waypoint; or up to ``via_radius_m``
+        from it where that lets the robot arrive straight and turn towards the next waypoint;
+        or, when no heading is safe on the waypoint itself (a free bar end), the nearest safe
+        position, 2 cm further in.
     poses : (P, 3) the leg's rotate-translate poses, first = the leg's start pose.
     first_pose : index of ``poses[0]`` in :attr:`Path.poses`.
     length_m : travelled (x, y) length.
