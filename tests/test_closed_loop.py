@@ -42,7 +42,7 @@ def route_waypoints(structure) -> np.ndarray:
 def test_closed_loop_route(shape: str, seed: int) -> None:
     structure = make_structure(shape, seed=seed)
     path = plan_path(structure.steel, route_waypoints(structure), structure.view_pose,
-                     margin_m=0.01, seed=seed, time_budget_s=2.0)
+                     margin_m=0.01, seed=seed, time_budget_s=20.0)
     truth = prepare_steel(structure.steel)
     assert motion_safe(truth, path.poses)
     traj = time_parameterize(path, ROBOT, limit_fraction=0.9)

@@ -1,4 +1,8 @@
-"""Tests for bridgenav.rrt: footprint-safe rotate-translate paths along a route."""
+"""Tests for bridgenav.rrt: footprint-safe rotate-translate paths along a route.
+
+Legs expected to succeed get a generous time budget (they finish in well under a second), so
+the clock never ends a search early and results repeat for a seed even on a loaded machine.
+"""
 
 from __future__ import annotations
 
@@ -94,7 +98,7 @@ class TestTurns:
     def test_l_corner(self, width: float) -> None:
         steel = ell(width)
         path = plan_path(steel, [[1.2, 0.0], [0.0, 0.0], [0.0, 1.2]], [1.2, 0.0, np.pi],
-                         time_budget_s=3.0)
+                         time_budget_s=20.0)
         assert_safe(steel, path)
         # the path passes within the inspection tolerance of the corner vertex
         assert np.hypot(*path.poses[:, :2].T).min() < 0.1
@@ -118,8 +122,8 @@ class TestTurns:
     def test_same_seed_same_path(self) -> None:
         steel = ell(0.5)
         args = (steel, [[1.2, 0.0], [0.0, 0.0], [0.0, 1.2]], [1.2, 0.0, np.pi])
-        a = plan_path(*args, seed=5, time_budget_s=5.0)
-        b = plan_path(*args, seed=5, time_budget_s=5.0)
+        a = plan_path(*args, seed=5, time_budget_s=20.0)
+        b = plan_path(*args, seed=5, time_budget_s=20.0)
         assert np.array_equal(a.poses, b.poses)
 
     def test_margin_is_respected(self) -> None:
@@ -159,7 +163,7 @@ class TestInfeasible:
         # the planner turns in several small steps, moving between them.
         steel = ell(0.40)
         path = plan_path(steel, [[1.2, 0.0], [0.0, 0.0], [0.0, 1.2]], [1.2, 0.0, np.pi],
-                         time_budget_s=2.0)
+                         time_budget_s=20.0)
         assert motion_safe(steel, path.poses, max_step_m=0.002, max_step_rad=np.radians(0.25))
 
     def test_unsafe_start_pose(self) -> None:
