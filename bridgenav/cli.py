@@ -223,6 +223,120 @@ def show(
     typer.echo(f"wrote {out}: {len(pts)} of {total} finite points")
 
 
+@app.command()
+@_exit_codes
+def perceive(
+    cloud_path: Annotated[
+        Path, typer.Argument(metavar="CLOUD", help="a .pcd, .ply or .npy point cloud")
+    ],
+    json_out: Annotated[
+        Path | None, typer.Option("--json", help="write the perception JSON here")
+    ] = None,
+    figure: Annotated[
+        Path | None, typer.Option(help="picture: cloud, segmentation, polygons and graph")
+    ] = None,
+    truth: Annotated[
+        Path | None,
+        typer.Option(help="truth JSON of `bridgenav synth`: its pose and extrinsic bring the "
+                     "cloud into map (else the cloud's own frame is used)"),
+    ] = None,
+    selection: Annotated[
+        str, typer.Option(help="segmentation rule: geometric | paper | paper-sqrt")
+    ] = "geometric",
+    seed: Annotated[int, typer.Option(help="seed of the EM-GMM (paper rules)")] = 0,
+) -> None:
+    """Perceive the steel structure in CLOUD: bars, junctions, their polygons and the graph.
+
+    The steel must be the dominant plane of the cloud. Coordinates are those of the plane
+    (the target frame's x, y when the plane is level at z = 0: the map frame with --truth).
+    """
+    import numpy as np
+
+    from bridgenav import cloud
+    from bridgenav.pipeline import PerceptionConfig
+    from bridgenav.pipeline import perceive as run_perception
+    from bridgenav.segmentation import SegmentationConfig
+    from bridgenav.transform import Transform
+
+    pts = cloud.read(cloud_path)
+    transform = None
+    if truth is not None:
+        try:
+            frame = json.loads(truth.read_text())["frame"]
+            matrix = np.asarray(frame["extrinsic"]["matrix"], dtype=np.float64)
+            x, y, yaw = (float(v) for v in frame["pose"])
+            extrinsic = Transform(matrix[:3, :3], matrix[:3, 3])
+            transform = Transform.from_pose2d(x, y, yaw, z_m=float(frame.get("top_z_m", 0.0)))
+            transform = transform @ extrinsic
+        except (OSError, ValueError, KeyError, TypeError) as err:
+            raise InvalidInputError(f"--truth {truth}: no usable frame pose/extrinsic ({err})") \
+                from err
+    config = PerceptionConfig(segmentation=SegmentationConfig(selection=selection, seed=seed))
+    structure = run_perception(pts, config, transform=transform)
+    record = structure.to_dict()
+    record["frame_id"] = "map" if transform is not None else "input"
+    text = json.dumps(record, indent=1) + "\n"
+    try:
+        if json_out is not None:
+            json_out.write_text(text)
+        if figure is not None:
+            _perception_figure(structure, pts, transform).savefig(figure, dpi=120)
+    except (OSError, ValueError) as err:  # ValueError: a suffix matplotlib cannot write
+        raise InvalidInputError(f"cannot write output: {err}") from err
+    kinds = [c.kind for c in structure.clusters]
+    d = structure.diagnostics
+    typer.echo(
+        f"{cloud_path.name}: {kinds.count('bar')} bars, {kinds.count('junction')} junctions, "
+        f"{len(structure.graph.vertices)} vertices, {len(structure.graph.edges)} edges "
+        f"({d.selection}, {1e3 * d.timings_s['total']:.0f} ms)"
+    )
+    if json_out is None and figure is None:
+        typer.echo(text, nl=False)
+
+
+def _perception_figure(structure: Any, raw: Any, transform: Any) -> Any:
+    """Three panels as the paper's figure rows: the cloud from above, the segmentation
+    (points coloured by cluster), the polygons with the numbered graph."""
+    import numpy as np
+    from matplotlib import colormaps
+    from matplotlib.figure import Figure
+
+    pts = np.asarray(raw, dtype=np.float64)
+    pts = pts[np.isfinite(pts).all(axis=1)]
+    if transform is not None:
+        pts = transform.apply(pts)
+    pts = pts[np.linspace(0, len(pts) - 1, min(len(pts), 100_000)).astype(np.intp)]
+    cmap = colormaps["tab20"]
+    fig = Figure(figsize=(18.0, 6.5), layout="constrained")
+    ax_cloud, ax_seg, ax_graph = fig.subplots(1, 3, sharex=True, sharey=True)
+    ax_cloud.scatter(pts[:, 0], pts[:, 1], c=pts[:, 2], s=0.3, linewidths=0, rasterized=True)
+    ax_cloud.set_title(f"cloud ({len(raw)} points), coloured by z")
+    xy, lab = structure.points_xy, structure.labels
+    ax_seg.scatter(xy[:, 0], xy[:, 1], c=[cmap(k % 20) if k >= 0 else (0.7, 0.7, 0.7, 1.0)
+                                         for k in lab], s=1.0, linewidths=0, rasterized=True)
+    ax_seg.set_title(f"segmentation: {structure.diagnostics.chosen_count} clusters "
+                     f"({structure.diagnostics.selection})")
+    for c in structure.clusters:
+        ring = np.asarray(c.polygon.exterior.coords)
+        ax_graph.fill(ring[:, 0], ring[:, 1], color=cmap(c.id % 20), alpha=0.35,
+                      hatch="//" if c.kind == "junction" else None)
+        ax_graph.plot(ring[:, 0], ring[:, 1], color="k", lw=0.6)
+    g = structure.graph
+    for e in g.edges:
+        u, v = g.vertex(e.u), g.vertex(e.v)
+        ax_graph.plot([u.x_m, v.x_m], [u.y_m, v.y_m], color="tab:red", lw=1.5)
+    marker = {"centre": "o", "border": "s", "end": "^", "junction": "D"}
+    for v in g.vertices:
+        ax_graph.plot(v.x_m, v.y_m, marker[v.kind], color="k", ms=4)
+        ax_graph.annotate(str(v.id), (v.x_m, v.y_m), xytext=(3, 3), textcoords="offset points",
+                          fontsize=7)
+    ax_graph.set_title("polygons (junctions hatched) and graph (o centre, s border, ^ end)")
+    for ax in (ax_cloud, ax_seg, ax_graph):
+        ax.set_aspect("equal")
+        ax.set(xlabel="x [m]", ylabel="y [m]")
+    return fig
+
+
 def main() -> None:
     logging.basicConfig(
         level=logging.INFO, stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s"
