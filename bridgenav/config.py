@@ -269,7 +269,7 @@ class PathPlannerSettings(ServiceSettings):
 
     service_name: ClassVar[str] = "path_planner"
     margin_m: Annotated[float, Field(ge=0, le=0.2)] = Field(
-        0.03, description="feet stay this far inside the perceived steel (perception and "
+        0.02, description="feet stay this far inside the perceived steel (perception and "
         "tracking errors)"
     )
     time_budget_s: Annotated[float, Field(gt=0, le=60)] = Field(

@@ -65,6 +65,9 @@ __all__ = [
     "Observer",
     "ServiceProcess",
     "Stack",
+    "demo_settings",
+    "door_is_free",
+    "free_door",
     "run_demo",
     "toml_text",
 ]
@@ -149,9 +152,10 @@ _DIE_WITH_PARENT = (
 
 @dataclass
 class ServiceProcess:
-    """One started process: its name, ``Popen``, settings file and log (stderr) file."""
+    """One started process: its name, robot id, ``Popen``, settings file and log file."""
 
     name: str
+    robot_id: str
     popen: subprocess.Popen[bytes]
     config_path: Path
     log_path: Path
@@ -256,7 +260,7 @@ class Stack:
                 argv, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT, env=env,
                 start_new_session=True,
             )
-        proc = ServiceProcess(name, popen, cfg, log_path)
+        proc = ServiceProcess(name, str(values["robot_id"]), popen, cfg, log_path)
         self.procs[name] = proc
         return proc
 
@@ -271,7 +275,8 @@ class Stack:
         return [p for p in self.procs.values() if not p.alive()]
 
     def wait_live(self, names: Iterable[str], timeout_s: float = 60.0) -> None:
-        """Wait until every process in ``names`` holds its liveliness token.
+        """Wait until every process in ``names`` holds its liveliness token (under its own
+        robot id).
 
         Raises
         ------
@@ -288,13 +293,18 @@ class Stack:
                 p = dead[0]
                 raise DemoError(f"{p.name} exited with code {p.popen.returncode} before it was "
                                 f"ready; its log ({p.log_path}) ends:\n{p.log_tail()}")
-            missing = [n for n in wanted if keys.health(self.robot_id, n) not in obs.alive()]
+            alive = obs.alive()
+            missing = [n for n in wanted if keys.health(self._robot_of(n), n) not in alive]
             if not missing:
                 return
             if time.monotonic() > deadline:
                 raise DemoError(f"not live after {timeout_s:g} s: {', '.join(missing)} "
                                 f"(logs in {self.workdir})")
             time.sleep(0.05)
+
+    def _robot_of(self, name: str) -> str:
+        p = self.procs.get(name)
+        return p.robot_id if p is not None else self.robot_id
 
     def stop(self, *, grace_s: float = 5.0) -> dict[str, int | None]:
         """SIGTERM every process (the hub last), SIGKILL what is left after ``grace_s``.
@@ -363,7 +373,7 @@ class Observer:
 
     Small messages are decoded as they arrive (the callback only decodes and appends);
     clouds and velocity commands are only timed (their arrival is what the latencies need).
-    Liveliness tokens are tracked from a history subscriber.
+    Liveliness tokens (of every robot id) are tracked from a history subscriber.
     """
 
     _DECODED: Mapping[str, type] = {
@@ -397,7 +407,7 @@ class Observer:
         self._subs.append(self.session.declare_subscriber(keys.events_all(robot_id),
                                                           self._on_event))
         self._subs.append(self.session.liveliness().declare_subscriber(
-            keys.health_all(robot_id), self._on_token, history=True))
+            keys.health_all(None), self._on_token, history=True))
 
     def _decoder(self, topic: str, kind: type) -> Callable[[zenoh.Sample], None]:
         def on_sample(sample: zenoh.Sample) -> None:
@@ -513,6 +523,7 @@ def run_demo(
     figure_path: Path | None = None,
     workdir: Path | None = None,
     progress: TextIO | None = None,
+    overrides: Mapping[str, Mapping[str, Any]] | None = None,
 ) -> dict[str, Any]:
     """Run one demo mission end to end; the report (see :mod:`bridgenav.services.report`).
 
@@ -526,6 +537,7 @@ def run_demo(
     json_path, figure_path : where to write the report JSON and the figure (optional).
     workdir : where settings files and logs go (default: a new temporary directory, kept).
     progress : where progress lines go (default stderr).
+    overrides : per service, settings that replace the demo's (e.g. faster limits in tests).
 
     Raises
     ------
@@ -550,6 +562,8 @@ def run_demo(
 
     say(f"demo: shape {shape}, seed {seed}, door {door}, logs in {wd}")
     settings = demo_settings(shape, seed)
+    for name, values in (overrides or {}).items():
+        settings[name] = {**settings[name], **values}
     status: MissionStatus | None = None
     with Stack(wd, door=door) as stack:
         stack.start("hub")
@@ -585,7 +599,9 @@ def run_demo(
             >= deadline, dead=[p.name for p in stack.dead()],
         )
         codes = stack.stop()
+        pids = {n: p.pid for n, p in stack.procs.items()}
     result["exit_codes"] = codes
+    result["pids"] = pids
     result["workdir"] = str(wd)
     if json_path is not None:
         json_path.parent.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,117 @@
+"""The demo mission end to end (real processes over Zenoh on loopback), and its edges.
+
+The full mission runs on two paper shapes: every bar inspected (the mission's perceived bars
+and the ground truth's), the feet never off the steel (every received pose checked against
+the true steel), the mission DONE, every process stopped cleanly and none left behind.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import tomllib
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from bridgenav.cli import app
+from bridgenav.services.demo import DemoError, door_is_free, free_door, run_demo, toml_text
+
+
+def _gone(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    return False
+
+
+@pytest.mark.integration
+@pytest.mark.parametrize(("shape", "seed"), [("L", 1), ("T", 1)])
+def test_full_mission(tmp_path: Path, shape: str, seed: int) -> None:
+    out = tmp_path / "out"
+    report = run_demo(shape=shape, seed=seed, door=free_door(), timeout_s=110.0,
+                      json_path=out / "demo.json", figure_path=out / "demo.png",
+                      workdir=tmp_path / "run", progress=(tmp_path / "progress.txt").open("w"))
+    progress = (tmp_path / "progress.txt").read_text()
+    assert report["mission"]["state"] == "done", progress
+    c = report["coverage"]
+    n_bars = {"L": 2, "T": 3}[shape]
+    assert c["truth_bars_total"] == c["truth_bars_inspected"] == n_bars, c
+    assert c["perceived_bars_total"] == c["perceived_bars_inspected"] == n_bars, c
+    assert report["off_steel_poses"] == 0
+    assert report["poses_checked"] > 50 * report["trajectory_duration_s"] * 0.8  # ~50 Hz
+    assert report["success"] is True
+    # the figures of the report are measured, and consistent with each other
+    assert report["route"]["length_m"] > 0 and report["path"]["length_m"] > 0
+    assert report["executed_length_m"] == pytest.approx(report["path"]["length_m"], abs=0.15)
+    lat = report["latency_s"]
+    assert all(v is not None and v >= 0 for v in lat.values()), lat
+    assert lat["cloud_to_first_cmd_vel_s"] >= lat["perception_s"] + lat["path_s"]
+    assert report["tracking"]["state"] == "done"
+    # the files, and every process stopped by SIGTERM with exit code 0, none left
+    on_disk = json.loads((out / "demo.json").read_text())
+    assert on_disk["coverage"] == c
+    assert (out / "demo.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert set(report["exit_codes"]) == {"hub", "sim_robot", "perception", "route_planner",
+                                         "path_planner", "motion_controller", "mission"}
+    assert all(code == 0 for code in report["exit_codes"].values()), report["exit_codes"]
+    assert all(_gone(pid) for pid in report["pids"].values())
+    assert "executing" in progress and "done" in progress
+
+
+class TestDoor:
+    def test_a_taken_port_is_reported_clearly(self) -> None:
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            s.bind(("127.0.0.1", 0))
+            s.listen()
+            door = f"tcp/127.0.0.1:{s.getsockname()[1]}"
+            assert not door_is_free(door)
+            with pytest.raises(DemoError, match=r"is taken .* --free-port"):
+                run_demo(door=door)
+            result = CliRunner().invoke(app, ["demo", "--door", door])
+        assert result.exit_code == 1
+        assert "is taken" in result.output
+
+    def test_only_tcp_doors(self) -> None:
+        with pytest.raises(DemoError, match="tcp/HOST:PORT"):
+            run_demo(door="udp/127.0.0.1:7447")
+
+    def test_free_door_is_free(self) -> None:
+        assert door_is_free(free_door())
+
+
+class TestSettingsFiles:
+    def test_toml_round_trip(self) -> None:
+        values = {"robot_id": "ara1", "start_pose": (0.5, -0.25, 3.0), "autostart": False,
+                  "instance": None, "zenoh": {"connect": ["tcp/127.0.0.1:7447"], "lease_ms": 900},
+                  "limits": {"max_speed_mps": 0.1}}
+        back = tomllib.loads(toml_text(values))
+        assert back == {"robot_id": "ara1", "start_pose": [0.5, -0.25, 3.0], "autostart": False,
+                        "zenoh": {"connect": ["tcp/127.0.0.1:7447"], "lease_ms": 900},
+                        "limits": {"max_speed_mps": 0.1}}
+
+    def test_the_generated_files_load_as_each_service_settings(self, tmp_path: Path) -> None:
+        from bridgenav.config import load_settings
+        from bridgenav.services import SERVICES
+        from bridgenav.services.demo import DEMO_SERVICES, Stack, demo_settings
+        from bridgenav.services.runner import _resolve
+
+        stack = Stack(tmp_path, door="tcp/127.0.0.1:7999")
+        for name, extra in demo_settings("K", 3).items():
+            path = tmp_path / f"{name}.toml"
+            path.write_text(toml_text(stack.settings_for(name, **extra)))
+            s = load_settings(_resolve(SERVICES[name].settings), path)
+            assert s.name == name
+            assert ("tcp/127.0.0.1:7999" in s.zenoh.listen if name == "hub"
+                    else s.zenoh.connect == ("tcp/127.0.0.1:7999",))
+        assert set(demo_settings("K", 3)) == set(DEMO_SERVICES)
+
+    def test_unknown_service(self, tmp_path: Path) -> None:
+        from bridgenav.errors import InvalidInputError
+        from bridgenav.services.demo import Stack
+
+        with pytest.raises(InvalidInputError, match="unknown service 'nope'"):
+            Stack(tmp_path).start("nope")

@@ -1,0 +1,390 @@
+"""Each service against bad input on each of its input keys, as real processes over Zenoh.
+
+One stack for the module (hub + the six services on a free loopback port). Every case sends
+something bad (a malformed payload, a message of the wrong kind, an empty or NaN cloud, an
+unreachable goal, an infeasible leg) and waits for the typed error on that service's events
+key, naming the input key; then a valid message, and the service's output proves it is
+alive and still handling input. Three robot ids keep the cases apart: ``ara1`` for the
+pipeline services (the test plays the robot), ``sim1`` for the simulated robot, ``solo`` for
+a mission that starts as soon as it sees a pose.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import zenoh
+
+from bridgenav.config import ZenohSettings
+from bridgenav.msgs import (
+    Cluster,
+    ControlProgress,
+    ErrorEvent,
+    GraphEdge,
+    GraphVertex,
+    Header,
+    MissionGoal,
+    MissionState,
+    MissionStatus,
+    PointCloud,
+    Pose2D,
+    RigidTransform,
+    RobotPose,
+    Route,
+    Structure,
+    Trajectory,
+    VelocityCommand,
+    decode,
+    encode,
+    keys,
+)
+from bridgenav.msgs import Path as PathMsg
+from bridgenav.services.demo import Stack, free_door
+from bridgenav.services.runner import zenoh_config
+from bridgenav.sim.camera import DepthCamera
+from bridgenav.sim.structures import make_structure
+
+pytestmark = pytest.mark.integration
+
+A, SIM, SOLO = "ara1", "sim1", "solo"
+MALFORMED = b"\x00 definitely not a bridgenav frame \xff"
+
+
+@dataclass
+class Bench:
+    """The module's stack and a Zenoh client of its door that records what it needs."""
+
+    stack: Stack
+    session: zenoh.Session
+    cond: threading.Condition = field(default_factory=threading.Condition)
+    events: list[ErrorEvent] = field(default_factory=list)
+    got: dict[str, list[tuple[float, bytes]]] = field(default_factory=dict)
+    subs: list[Any] = field(default_factory=list)
+
+    def put(self, key: str, payload: bytes | Any) -> None:
+        self.session.put(key, payload if isinstance(payload, bytes) else encode(payload))
+
+    def record(self, key: str) -> None:
+        """Record every sample on ``key`` (arrival time, bytes) from now on."""
+        self.got.setdefault(key, [])
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            with self.cond:
+                self.got[key].append((time.monotonic(), sample.payload.to_bytes()))
+                self.cond.notify_all()
+
+        self.subs.append(self.session.declare_subscriber(key, on_sample))
+
+    def wait(self, predicate: Callable[[], Any], timeout_s: float = 15.0) -> Any:
+        with self.cond:
+            return self.cond.wait_for(predicate, timeout_s)
+
+    def wait_event(self, robot: str, service: str, input_key: str, error_type: str,
+                   match: str = "", timeout_s: float = 15.0) -> ErrorEvent:
+        def find() -> ErrorEvent | None:
+            return next((e for e in self.events if e.service == service
+                         and e.input_key == input_key and e.error_type == error_type
+                         and match in e.message), None)
+
+        ev = self.wait(find, timeout_s)
+        if ev is None:
+            seen = [(e.service, e.input_key, e.error_type, e.message[:80]) for e in self.events]
+            proc = self.stack.procs.get(service)
+            pytest.fail(f"no {error_type} from {service} on {input_key}; events: {seen}\n"
+                        f"{proc.log_tail(30) if proc else ''}")
+        assert ev.header.frame_id == "map"
+        return ev
+
+    def wait_message(self, key: str, kind: type, since: int = 0,
+                     pred: Callable[[Any], bool] = lambda m: True,
+                     timeout_s: float = 20.0) -> Any:
+        def find() -> Any:
+            for _, data in self.got[key][since:]:
+                msg = decode(data, kind)
+                if pred(msg):
+                    return msg
+            return None
+
+        msg = self.wait(find, timeout_s)
+        assert msg is not None, f"nothing valid on {key}"
+        return msg
+
+    def alive(self, name: str) -> None:
+        proc = self.stack.procs[name]
+        assert proc.alive(), f"{name} died:\n{proc.log_tail(40)}"
+
+
+@pytest.fixture(scope="module")
+def bench(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Bench]:
+    door = free_door()
+    stack = Stack(tmp_path_factory.mktemp("stack"), door=door)
+    session = None
+    try:
+        stack.start("hub")
+        for name in ("perception", "route_planner", "motion_controller"):
+            stack.start(name)
+        stack.start("path_planner", structure_wait_s=1.0)
+        stack.start("sim_robot", robot_id=SIM, shape="cross", cloud_rate_hz=0.0)
+        stack.start("mission", robot_id=SOLO, services=[], frame_timeout_s=2.0)
+        stack.wait_live(stack.procs, timeout_s=60.0)
+        session = zenoh.open(zenoh_config(ZenohSettings(mode="client", connect=(door,))))
+        b = Bench(stack, session)
+
+        def on_event(sample: zenoh.Sample) -> None:
+            ev = decode(sample.payload.to_bytes(), ErrorEvent)
+            with b.cond:
+                b.events.append(ev)
+                b.cond.notify_all()
+
+        b.subs.append(session.declare_subscriber(keys.events_all(None), on_event))
+        yield b
+        for name in stack.procs:
+            b.alive(name)  # nothing died during the module
+    finally:
+        if session is not None:
+            session.close()
+        codes = stack.stop()
+    assert all(c == 0 for c in codes.values()), codes  # each stopped cleanly on SIGTERM
+
+
+# ---------------------------------------------------------------------------------------
+# Messages the test sends
+# ---------------------------------------------------------------------------------------
+
+
+def _h(frame: str) -> Header:
+    return Header(stamp_ns=time.time_ns(), frame_id=frame)  # type: ignore[arg-type]
+
+
+def _pose(x: float, y: float, yaw: float) -> RobotPose:
+    return RobotPose(header=_h("map"), x_m=x, y_m=y, yaw_rad=yaw)
+
+
+def _bar_structure(width_m: float = 0.6, length_m: float = 3.0) -> Structure:
+    """One straight bar along x from 0 to ``length_m``: end -- centre -- end."""
+    w = width_m / 2
+    return Structure(
+        header=_h("map"),
+        clusters=(Cluster(id=0, kind="bar",
+                          polygon=[[0, -w], [length_m, -w], [length_m, w], [0, w]]),),
+        vertices=(GraphVertex(id=0, x_m=0.3, y_m=0.0, kind="end"),
+                  GraphVertex(id=1, x_m=length_m / 2, y_m=0.0, kind="centre"),
+                  GraphVertex(id=2, x_m=length_m - 0.3, y_m=0.0, kind="end")),
+        edges=(GraphEdge(id=0, u=0, v=1, length_m=length_m / 2 - 0.3, cluster=0),
+               GraphEdge(id=1, u=1, v=2, length_m=length_m / 2 - 0.3, cluster=0)),
+    )
+
+
+def _two_bars_apart() -> Structure:
+    """Two bars 2 m apart: no walk covers both."""
+    s = _bar_structure()
+    return Structure(
+        header=_h("map"),
+        clusters=(*s.clusters, Cluster(id=1, kind="bar",
+                                       polygon=[[0, 1.7], [3, 1.7], [3, 2.3], [0, 2.3]])),
+        vertices=(*s.vertices, GraphVertex(id=3, x_m=0.3, y_m=2.0, kind="end"),
+                  GraphVertex(id=4, x_m=2.7, y_m=2.0, kind="end")),
+        edges=(*s.edges, GraphEdge(id=2, u=3, v=4, length_m=2.4, cluster=1)),
+    )
+
+
+def _cloud(points: np.ndarray) -> PointCloud:
+    return PointCloud(header=_h("camera"), points=points.astype(np.float32),
+                      robot_pose=Pose2D(x_m=0.0, y_m=0.0, yaw_rad=0.0),
+                      camera_extrinsic=RigidTransform.from_transform(DepthCamera().config.extrinsic))
+
+
+# ---------------------------------------------------------------------------------------
+# The cases
+# ---------------------------------------------------------------------------------------
+
+
+class TestPerception:
+    def test_bad_clouds_then_a_good_one(self, bench: Bench) -> None:
+        key = keys.cloud(A)
+        bench.record(keys.structure(A))
+        bench.put(key, MALFORMED)
+        bench.wait_event(A, "perception", key, "CodecError", "not a bridgenav frame")
+        bench.put(key, _pose(0, 0, 0))
+        bench.wait_event(A, "perception", key, "CodecError", "wrong message kind")
+        bench.put(key, _cloud(np.empty((0, 3))))
+        bench.wait_event(A, "perception", key, "InvalidInputError", "empty")
+        bench.put(key, _cloud(np.full((5000, 3), np.nan)))
+        bench.wait_event(A, "perception", key, "InvalidInputError", "NaN")
+        structure = make_structure("T")
+        frame = DepthCamera().capture(structure, structure.view_pose)
+        good = PointCloud(
+            header=_h("camera"), points=frame.points,
+            robot_pose=Pose2D(x_m=float(frame.pose[0]), y_m=float(frame.pose[1]),
+                              yaw_rad=float(frame.pose[2])),
+            camera_extrinsic=RigidTransform.from_transform(frame.extrinsic))
+        bench.put(key, good)
+        out = bench.wait_message(keys.structure(A), Structure,
+                                 pred=lambda m: m.header.stamp_ns == good.header.stamp_ns)
+        assert sorted(c.kind for c in out.clusters) == ["bar", "bar", "bar", "junction"]
+        bench.alive("perception")
+
+
+class TestRoutePlanner:
+    def test_bad_goals_and_structures_then_a_good_goal(self, bench: Bench) -> None:
+        goal_key, structure_key = keys.goal(A), keys.structure(A)
+        bench.record(keys.route(A))
+        bench.put(goal_key, MALFORMED)
+        bench.wait_event(A, "route_planner", goal_key, "CodecError")
+        bench.put(structure_key, _pose(0, 0, 0))
+        bench.wait_event(A, "route_planner", structure_key, "CodecError", "wrong message kind")
+        # disconnected bars: no route covers both
+        bench.put(structure_key, _two_bars_apart())
+        time.sleep(0.2)  # the structure is the planner's newest before the goal comes
+        bench.put(goal_key, MissionGoal(header=_h("map"), goal_id=7, start=0, end="farthest",
+                                        request_frame=False))
+        bench.wait_event(A, "route_planner", goal_key, "NoRouteError")
+        # an end vertex that does not exist
+        bench.put(structure_key, _bar_structure())
+        time.sleep(0.2)
+        bench.put(goal_key, MissionGoal(header=_h("map"), goal_id=8, start=0, end=42,
+                                        request_frame=False))
+        bench.wait_event(A, "route_planner", goal_key, "InvalidInputError",
+                         "end vertex 42 is not in the graph")
+        bench.put(goal_key, MissionGoal(header=_h("map"), goal_id=9,
+                                        start=Pose2D(x_m=0.4, y_m=0.0, yaw_rad=0.0),
+                                        request_frame=False))
+        route = bench.wait_message(keys.route(A), Route, pred=lambda m: m.plan_id == 9)
+        assert route.walk == (0, 1, 2) and route.length_m == pytest.approx(2.4)
+        bench.alive("route_planner")
+
+
+class TestPathPlanner:
+    def test_bad_routes_and_poses_then_a_good_route(self, bench: Bench) -> None:
+        route_key, pose_key, structure_key = keys.route(A), keys.pose(A), keys.structure(A)
+        bench.record(keys.path(A))
+        bench.put(route_key, MALFORMED)
+        bench.wait_event(A, "path_planner", route_key, "CodecError")
+        bench.put(pose_key, encode(_bar_structure()))
+        bench.wait_event(A, "path_planner", pose_key, "CodecError", "wrong message kind")
+        # a route whose structure never comes
+        bench.put(pose_key, _pose(0.5, 0.0, 0.0))
+        bench.put(route_key, Route(header=_h("map"), plan_id=1, walk=(0, 1), edge_walk=(0,),
+                                   length_m=1.2, deadhead_m=0.0, method="exact",
+                                   structure_stamp_ns=12345))
+        bench.wait_event(A, "path_planner", route_key, "MissingInputError", "no structure")
+        # a bar narrower than a foot: no leg is feasible, a typed NoPathError
+        narrow = _bar_structure(width_m=0.15)
+        bench.put(structure_key, narrow)
+        bench.put(pose_key, _pose(0.5, 0.0, 0.0))
+        bench.put(route_key, Route(header=_h("map"), plan_id=2, walk=(0, 1, 2), edge_walk=(0, 1),
+                                   length_m=2.4, deadhead_m=0.0, method="exact",
+                                   structure_stamp_ns=narrow.header.stamp_ns))
+        bench.wait_event(A, "path_planner", route_key, "NoPathError")
+        wide = _bar_structure()
+        bench.put(structure_key, wide)
+        for _ in range(5):  # a fresh pose for the planner
+            bench.put(pose_key, _pose(0.5, 0.0, 0.0))
+            time.sleep(0.02)
+        bench.put(route_key, Route(header=_h("map"), plan_id=3, walk=(0, 1, 2), edge_walk=(0, 1),
+                                   length_m=2.4, deadhead_m=0.0, method="exact",
+                                   structure_stamp_ns=wide.header.stamp_ns))
+        path = bench.wait_message(keys.path(A), PathMsg, pred=lambda m: m.plan_id == 3)
+        assert np.allclose(path.poses[0], [0.5, 0.0, 0.0])
+        assert path.poses[-1, 0] == pytest.approx(2.7, abs=0.1)
+        bench.alive("path_planner")
+
+
+class TestMotionController:
+    def test_bad_paths_and_poses_then_a_good_path(self, bench: Bench) -> None:
+        path_key, pose_key = keys.path(A), keys.pose(A)
+        for k in (keys.trajectory(A), keys.cmd_vel(A), keys.progress(A)):
+            bench.record(k)
+        bench.put(path_key, MALFORMED)
+        bench.wait_event(A, "motion_controller", path_key, "CodecError")
+        bench.put(pose_key, _cloud(np.zeros((10, 3))))
+        bench.wait_event(A, "motion_controller", pose_key, "CodecError", "wrong message kind")
+        # a sideways step is not a rotate-translate path
+        bench.put(path_key, PathMsg(header=_h("map"), plan_id=4,
+                                    poses=[[0.0, 0.0, 0.0], [0.0, 0.5, 0.0]], length_m=0.5))
+        bench.wait_event(A, "motion_controller", path_key, "InvalidInputError")
+        for _ in range(5):
+            bench.put(pose_key, _pose(0.0, 0.0, 0.0))
+            time.sleep(0.02)
+        bench.put(path_key, PathMsg(header=_h("map"), plan_id=5,
+                                    poses=[[0.0, 0.0, 0.0], [0.3, 0.0, 0.0]], length_m=0.3))
+        traj = bench.wait_message(keys.trajectory(A), Trajectory, pred=lambda m: m.plan_id == 5)
+        assert traj.samples[-1, 1] == pytest.approx(0.3)
+        cmd = bench.wait_message(keys.cmd_vel(A), VelocityCommand,
+                                 pred=lambda m: m.plan_id == 5 and m.v_mps > 0)
+        assert 0 < cmd.expires_ns - cmd.header.stamp_ns <= int(0.2e9)
+        # the robot (the test) stops reporting poses: tracking aborts with a zero command
+        abort = bench.wait_message(keys.progress(A), ControlProgress,
+                                   pred=lambda m: m.plan_id == 5 and m.state == "aborted")
+        assert "no pose" in abort.message
+        last = decode(bench.got[keys.cmd_vel(A)][-1][1], VelocityCommand)
+        assert (last.v_mps, last.omega_radps) == (0.0, 0.0)
+        bench.alive("motion_controller")
+
+
+class TestSimRobot:
+    def test_bad_commands_and_goals_then_it_drives_and_stops_at_expiry(self, bench: Bench
+                                                                        ) -> None:
+        cmd_key, goal_key = keys.cmd_vel(SIM), keys.goal(SIM)
+        bench.record(keys.pose(SIM))
+        bench.record(keys.cloud(SIM))
+        bench.put(cmd_key, MALFORMED)
+        bench.wait_event(SIM, "sim_robot", cmd_key, "CodecError")
+        bench.put(goal_key, _pose(0, 0, 0))
+        bench.wait_event(SIM, "sim_robot", goal_key, "CodecError", "wrong message kind")
+        n0 = len(bench.got[keys.pose(SIM)])
+        start = bench.wait_message(keys.pose(SIM), RobotPose, since=n0)
+        now = time.time_ns()
+        expires = now + int(0.4e9)
+        bench.put(cmd_key, VelocityCommand(header=Header(stamp_ns=now, frame_id="base_link"),
+                                           v_mps=0.1, omega_radps=0.0, expires_ns=expires))
+        time.sleep(1.0)
+        after = [decode(d, RobotPose) for _, d in bench.got[keys.pose(SIM)][n0:]]
+        moving = [p for p in after if p.v_mps > 0]
+        stopped = [p for p in after if p.header.stamp_ns > expires]
+        assert moving and stopped
+        # it applied the command only until the expiry, then stood still
+        assert max(p.header.stamp_ns for p in moving) <= expires + int(0.03e9)
+        assert all(p.v_mps == 0.0 for p in stopped)
+        assert len({(p.x_m, p.y_m) for p in stopped}) == 1
+        travelled = np.hypot(stopped[0].x_m - start.x_m, stopped[0].y_m - start.y_m)
+        assert 0.02 < travelled < 0.045  # 0.1 m/s for at most 0.4 s, less slip and latency
+        bench.put(goal_key, MissionGoal(header=_h("map"), goal_id=0, start=0))
+        assert bench.wait(lambda: bench.got[keys.cloud(SIM)], 15.0)
+        cloud = decode(bench.got[keys.cloud(SIM)][0][1], PointCloud)
+        assert cloud.header.frame_id == "camera" and len(cloud.points) > 10_000
+        bench.alive("sim_robot")
+
+
+class TestMission:
+    def test_bad_inputs_then_a_pose_starts_it_and_a_deadline_ends_it(self, bench: Bench
+                                                                     ) -> None:
+        pose_key, route_key = keys.pose(SOLO), keys.route(SOLO)
+        bench.record(keys.goal(SOLO))
+        bench.record(keys.status(SOLO))
+        bench.put(pose_key, MALFORMED)
+        bench.wait_event(SOLO, "mission", pose_key, "CodecError")
+        bench.put(route_key, _pose(0, 0, 0))
+        bench.wait_event(SOLO, "mission", route_key, "CodecError", "wrong message kind")
+        assert not bench.got[keys.goal(SOLO)]  # no pose yet: no mission
+        bench.put(pose_key, _pose(1.0, 2.0, 0.5))
+        goal = bench.wait_message(keys.goal(SOLO), MissionGoal)
+        assert goal.request_frame and goal.start == Pose2D(x_m=1.0, y_m=2.0, yaw_rad=0.5)
+        # nobody perceives for robot "solo": the frame deadline (2 s) fails the mission
+        failed = bench.wait_message(keys.status(SOLO), MissionStatus,
+                                    pred=lambda m: m.state == MissionState.FAILED)
+        assert failed.goal_id == goal.goal_id and "no structure" in failed.message
+        bench.alive("mission")
+
+
+def test_stack_settings_files_are_the_whole_configuration(bench: Bench) -> None:
+    text = Path(bench.stack.procs["sim_robot"].config_path).read_text()
+    assert 'robot_id = "sim1"' in text and 'shape = "cross"' in text
+    assert f'connect = ["{bench.stack.door}"]' in text
