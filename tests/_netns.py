@@ -236,9 +236,12 @@ class NetnsPair:
     Parameters
     ----------
     workdir : where process output files go (a test's ``tmp_path``).
+    base_hub : give the base station a hub of its own, which alone crosses the link (see
+        :func:`deploy_configs`); by default the base station's processes connect straight
+        to the robot's door, as deployed.
     """
 
-    def __init__(self, workdir: Path) -> None:
+    def __init__(self, workdir: Path, *, base_hub: bool = False) -> None:
         global _counter
         with _counter_lock:
             _counter += 1
@@ -251,6 +254,7 @@ class NetnsPair:
         self.addr: dict[Side, str] = {"robot": ROBOT_ADDR, "base": BASE_ADDR}
         self.procs: list[NsProc] = []
         self.configs: dict[Role, Path] = {}
+        self.base_hub = base_hub
         self._closed = True
 
     # -- lifecycle ---------------------------------------------------------------------
@@ -264,7 +268,7 @@ class NetnsPair:
     def open(self) -> None:
         """Create both namespaces, the veth pair, the addresses; bring every link up."""
         remove_stale(tuple(self.netns.values()))
-        self.configs = deploy_configs(self.workdir)
+        self.configs = deploy_configs(self.workdir, base_hub=self.base_hub)
         self._closed = False
         _open_pairs.append(self)
         try:
@@ -356,20 +360,23 @@ class NetnsPair:
                               env={**base, **(env or {})}, stdin=subprocess.DEVNULL)
 
     # -- the deployed pattern: the robot's hub listens, everything else connects ----------
-    @staticmethod
-    def door(side: Side) -> str:
-        """The door as seen from ``side``: loopback on the robot, the link from the base."""
-        return LOCAL_DOOR if side == "robot" else ROBOT_LINK_DOOR
+    def door(self, side: Side) -> str:
+        """The door ``side`` looks through: its loopback, or from the base (without a hub
+        of its own) the robot's across the link."""
+        return LOCAL_DOOR if side == "robot" or self.base_hub else ROBOT_LINK_DOOR
 
     def zenoh_env(self, role: Role, **extra: str) -> dict[str, str]:
         """Settings of a process in ``role``: its deployed Zenoh config file, plain logs."""
         return common_env(BRIDGENAV_ZENOH__CONFIG_FILE=str(self.configs[role]), **extra)
 
-    def start_hub(self) -> NsProc:
-        """The robot's hub (``bridgenav run hub`` with ``robot-hub.json5``), once ready."""
-        hub = self.start("robot", [*bridgenav_cmd(), "run", "hub"],
-                         env=self.zenoh_env("robot-hub"), name="hub")
-        hub.wait_for_log(r"ready: bridgenav/\w+/health/hub")
+    def start_hub(self, side: Side = "robot") -> NsProc:
+        """The robot's hub (``robot-hub.json5``), or the base's (``hub_base``), once ready."""
+        if side == "robot":
+            env, name = self.zenoh_env("robot-hub"), "hub"
+        else:
+            env, name = self.zenoh_env("base-hub", BRIDGENAV_INSTANCE="hub_base"), "hub_base"
+        hub = self.start(side, [*bridgenav_cmd(), "run", "hub"], env=env, name=name)
+        hub.wait_for_log(rf"ready: bridgenav/\w+/health/{name}")
         return hub
 
     def start_service(self, side: Side, name: str, *, argv: Sequence[str] | None = None,
@@ -392,18 +399,23 @@ class NetnsPair:
 
         demo = demo_settings(shape, seed)
         procs = {}
+        hubs: dict[str, tuple[Side, Role]] = {"hub": ("robot", "robot-hub"),
+                                              "hub_base": ("base", "base-hub")}
         for name, side in placement.items():
-            role: Role = ("robot-hub" if name == "hub" else
+            if name in hubs and hubs[name][0] != side:
+                raise ValueError(f"{name} runs on the {hubs[name][0]} side")
+            role: Role = (hubs[name][1] if name in hubs else
                           "robot-service" if side == "robot" else "base-service")
-            if name == "hub" and side != "robot":
-                raise ValueError("the hub (the door) runs on the robot")
             values = {"robot_id": "ara1", "log_format": "plain", **demo.get(name, {}),
                       **(overrides or {}).get(name, {}),
                       "zenoh": {"config_file": str(self.configs[role])}}
+            service = "hub" if name in hubs else name
+            if name == "hub_base":
+                values["instance"] = name
             toml = self.workdir / f"{side}-{name}.toml"
             toml.write_text(toml_text(values))
-            procs[name] = self.start(side, [*bridgenav_cmd(), "run", name, "--config", str(toml)],
-                                     env=dict(_ONE_THREAD), name=name)
+            procs[name] = self.start(side, [*bridgenav_cmd(), "run", service, "--config",
+                                            str(toml)], env=dict(_ONE_THREAD), name=name)
         return procs
 
     def _tool(self, side: Side, args: Sequence[str], name: str) -> NsProc:
@@ -468,20 +480,25 @@ _ONE_THREAD = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THR
 #: (RFC 5737) they use for the robot, replaced by :data:`ROBOT_ADDR` in the test copies.
 DEPLOY_ZENOH = Path(__file__).resolve().parent.parent / "deploy" / "zenoh"
 DOC_ROBOT_ADDR = "192.0.2.10"
-Role = Literal["robot-hub", "robot-service", "base-service"]
+Role = Literal["robot-hub", "robot-service", "base-service", "base-hub"]
 
 
-def deploy_configs(workdir: Path) -> dict[Role, Path]:
-    """The three Zenoh configs of the deployment, as the test uses them.
+def deploy_configs(workdir: Path, *, base_hub: bool = False) -> dict[Role, Path]:
+    """The Zenoh configs of the deployment, as the test uses them.
 
     - ``robot-hub`` and ``robot-service`` are the deployed files *as they are*: inside the
       robot namespace, ``tcp/0.0.0.0:7447`` means its loopback and its end of the link, and
       ``tcp/127.0.0.1:7447`` its own private loopback.
     - ``base-service`` is the deployed file with the robot's documentation address replaced
-      by :data:`ROBOT_ADDR`, and shared memory off: both namespaces share this machine's
-      ``/dev/shm``, so Zenoh would otherwise negotiate shared memory across the "radio
-      link", and large payloads would not travel over the veth as they must between two
-      machines.
+      by :data:`ROBOT_ADDR` (or, with ``base_hub``, by the base station's own loopback), and
+      shared memory off: both namespaces share this machine's ``/dev/shm``, so Zenoh would
+      otherwise negotiate shared memory across the "radio link", and large payloads would
+      not travel over the veth as they must between two machines.
+    - with ``base_hub``, ``base-hub``: the deployed robot hub's file turned into the base
+      station's router: it listens on the base's loopback only and connects to the robot's
+      door, retrying as the base services do. Then one Zenoh link crosses the radio
+      instead of one per base-station process (see ``test_link_loss.py`` for why that
+      matters when the link is cut).
 
     Raises
     ------
@@ -498,13 +515,22 @@ def deploy_configs(workdir: Path) -> dict[Role, Path]:
     text = paths["base-service"].read_text()
     if DOC_ROBOT_ADDR not in text:
         raise ValueError(f"{paths['base-service']} does not connect to {DOC_ROBOT_ADDR}")
-    substituted = Path(workdir) / "base-service.addr.json5"
-    substituted.write_text(text.replace(DOC_ROBOT_ADDR, ROBOT_ADDR))
-    conf = zenoh.Config.from_file(str(substituted))
-    conf.insert_json5("transport/shared_memory/enabled", "false")
-    base = Path(workdir) / "base-service.json5"
-    base.write_text(str(conf))  # the full configuration, as JSON (a subset of JSON5)
-    return {**paths, "base-service": base}
+    workdir = Path(workdir)
+    substituted = workdir / "base-service.addr.json5"
+    substituted.write_text(text.replace(DOC_ROBOT_ADDR, "127.0.0.1" if base_hub else ROBOT_ADDR))
+    service = zenoh.Config.from_file(str(substituted))
+    service.insert_json5("transport/shared_memory/enabled", "false")
+    out: dict[Role, Path] = {**paths, "base-service": workdir / "base-service.json5"}
+    out["base-service"].write_text(str(service))  # the full configuration, as JSON
+    if base_hub:
+        hub = zenoh.Config.from_file(str(paths["robot-hub"]))
+        hub.insert_json5("listen/endpoints", json.dumps([LOCAL_DOOR]))
+        hub.insert_json5("connect", service.get_json("connect"))
+        hub.insert_json5("connect/endpoints", json.dumps([ROBOT_LINK_DOOR]))
+        hub.insert_json5("transport/shared_memory/enabled", "false")
+        out["base-hub"] = workdir / "base-hub.json5"
+        out["base-hub"].write_text(str(hub))
+    return out
 
 
 def common_env(**extra: str) -> dict[str, str]:

@@ -9,8 +9,19 @@ the link, so this test puts the motion controller on the base station, as an off
 controller would be:
 
 - robot: hub (the door), sim_robot, perception, mission;
-- base station: route_planner, path_planner, motion_controller (poses come to it over the
-  link; its commands go back over the link).
+- base station: its own hub, route_planner, path_planner, motion_controller (poses come to
+  it over the link; its commands go back over the link).
+
+Why the base station has a hub of its own here, unlike ``deploy/zenoh/base-service.json5``
+(every base-station process a client of the robot's door): with several base-station
+sessions across the link, cutting it froze *all* routing in the robot's hub from the lease
+expiry (~1 s) until the link came back, robot-local traffic included (sim_robot's poses to
+the robot's own recorder stopped), in 4 of 7 runs of an 8 s outage with three base clients,
+and in none of 7 with one base hub joined router to router (:func:`local_flow_during_outage`
+measures it; ``test_robot_traffic_flows_while_the_link_is_down`` guards the second
+arrangement). It matches Zenoh's known router stalls when a push to a dead session blocks
+(eclipse-zenoh/zenoh #1876, #2585). With one link only one session dies, and the robot's hub
+has nobody dead to tell.
 
 While the robot drives, the base station's end of the veth pair is set down. What is measured,
 all from a recorder inside the robot's namespace (the same hub sim_robot listens to) and all on
@@ -38,12 +49,13 @@ from typing import Any
 
 import numpy as np
 import pytest
-from _netns import NetnsPair, require_netns
+from _netns import NetnsPair, idle_service_argv, require_netns
 
 pytestmark = [pytest.mark.integration, pytest.mark.netns]
 
 LINK_LOSS = {"hub": "robot", "sim_robot": "robot", "perception": "robot", "mission": "robot",
-             "route_planner": "base", "path_planner": "base", "motion_controller": "base"}
+             "hub_base": "base", "route_planner": "base", "path_planner": "base",
+             "motion_controller": "base"}
 BASE_SERVICES = ("route_planner", "path_planner", "motion_controller")
 SHAPE, SEED = "cross", 0
 STOP_WITHIN_S = 0.5
@@ -65,7 +77,7 @@ def _fresh_nonzero(cmd: dict[str, Any]) -> bool:
 
 def test_link_loss_stops_the_robot_and_only_a_fresh_plan_moves_it(tmp_path: Path) -> None:
     require_netns()
-    with NetnsPair(tmp_path) as net:
+    with NetnsPair(tmp_path, base_hub=True) as net:
         procs = net.start_stack(LINK_LOSS, shape=SHAPE, seed=SEED)
         rec = net.record("robot", ["pose", "cmd_vel", "path", "progress", "status"])
         watch = net.watch_status("robot")
@@ -144,3 +156,50 @@ def test_link_loss_stops_the_robot_and_only_a_fresh_plan_moves_it(tmp_path: Path
     print(f"fresh plan {FRESH_GOAL_ID} reached the robot "
           f"{(fresh['recv_ns'] - up_ns) / 1e9:.1f} s after the link came up; the robot moved "
           f"{(moved['stamp_ns'] - fresh['recv_ns']) / 1e9:.2f} s after it")
+
+
+def local_flow_during_outage(workdir: Path, *, base_hub: bool, outage_s: float = 3.0
+                             ) -> tuple[float, int]:
+    """Robot-local traffic while the link is cut: (longest gap in s, samples received).
+
+    On the robot: a 50 Hz publisher and a subscriber of the same key, both clients of the
+    robot's hub. On the base station: two subscribers of that key and one process holding a
+    liveliness token (as the planners do), either clients of the robot's door across the
+    link (``base_hub=False``, as deployed) or of a base hub. The link is cut once data
+    flows; the gaps are those of the robot's own subscriber from the cut until
+    ``outage_s`` after the base station left the robot's status (its lease).
+    """
+    key = "bridgenav/ara1/state/pose"
+    with NetnsPair(workdir, base_hub=base_hub) as net:
+        net.start_hub()
+        if base_hub:
+            net.start_hub("base")
+        local = net.record("robot", ["raw"], name="local", raw_key=key)
+        far = [net.record("base", ["raw"], name=f"far{i}", raw_key=key) for i in range(2)]
+        net.start_service("base", "idle_base", argv=idle_service_argv("idle_base"))
+        net.publish("robot", key, rate_hz=50, name="pub")
+        for rec in (local, *far):
+            assert rec.wait_for(lambda r: True, "raw", 20), rec.proc.stderr()
+        watch = net.watch_status("robot")
+        assert watch.wait_for(lambda r: "idle_base" in (r["services"] or []), "status", 20)
+        cut_ns = time.time_ns()
+        net.link_down()
+        gone = watch.wait_for(lambda r: r["services"] is not None
+                              and "idle_base" not in r["services"], "status", 5,
+                              after_ns=cut_ns)
+        assert gone is not None, watch.rows()[-2:]
+        end_ns = gone["recv_ns"] + int(outage_s * 1e9)
+        # Data-driven: the first sample after the end, or the deadline when flow stopped.
+        local.wait_for(lambda r: True, "raw", outage_s + 2, after_ns=end_ns)
+        stamps = [cut_ns] + [r["recv_ns"] for r in local.rows("raw")
+                             if cut_ns < r["recv_ns"] <= end_ns] + [max(end_ns, time.time_ns())]
+    gaps = np.diff(np.array(stamps, dtype=np.int64)) / 1e9
+    return float(gaps.max()), len(stamps) - 2
+
+
+def test_robot_traffic_flows_while_the_link_is_down(tmp_path: Path) -> None:
+    require_netns()
+    gap_s, n = local_flow_during_outage(tmp_path, base_hub=True)
+    print(f"\nrobot-local 50 Hz flow through a link cut (base hub): longest gap "
+          f"{gap_s * 1e3:.0f} ms, {n} samples")
+    assert gap_s < 0.25, f"the robot's own traffic stopped for {gap_s:.2f} s during the outage"
