@@ -14,7 +14,9 @@ Tables (each case repeated; best and median; inputs built outside the timer):
    peer without the hub. CLOCK_MONOTONIC is shared by the processes of one machine. Target:
    message <= 1.5 x raw.
 3. Liveliness: how long a SIGKILLed / SIGSTOPped service stays visible through the door.
-4. End to end: cloud published -> first velocity command (needs the six services).
+4. End to end: cloud published -> first velocity command, stage by stage, through the
+   services as processes, against the same library calls in-process
+   (``bench/pipeline_latency.py``, which also runs on its own).
 """
 
 from __future__ import annotations
@@ -345,8 +347,12 @@ def main() -> None:
     _print("2. publish -> receive latency of the cloud, one-way (variants sent in turn)",
            bench_latency(rounds=30 if quick else 150))
     _print("3. liveliness through the door", bench_liveliness(rounds=2 if quick else 5))
-    _print("4. end to end", [Row("cloud published -> first cmd_vel", float("nan"), float("nan"),
-                                 "TODO: needs the six services (issue 6, processes phase)")])
+    from pipeline_latency import bench_end_to_end  # bench/pipeline_latency.py, beside this
+
+    _print("4. end to end: the services as processes, cumulative from the cloud's publication",
+           [Row(f"cloud published -> {stage}", 1e3 * best, 1e3 * med,
+                f"{ratio:.2f} x the library in-process ({1e3 * ref:.0f} ms)")
+            for stage, med, best, ref, ratio in bench_end_to_end(rounds=2 if quick else 5)])
 
 
 def _zenoh_version() -> str:
