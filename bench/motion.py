@@ -150,7 +150,7 @@ def ompl_leg(region: SteelRegion, start: np.ndarray, goal: np.ndarray, budget_s:
     for st, p in ((a, start), (b, goal)):
         st.setX(float(p[0]))
         st.setY(float(p[1]))
-        st.setYaw(float(math.remainder(p[2], 2 * math.pi)))
+        st.setYaw(float((p[2] + math.pi) % (2 * math.pi) - math.pi))  # OMPL's [-pi, pi)
     ss.setStartAndGoalStates(a, b, 0.02)
     ss.setPlanner(og.RRTConnect(si))
     t = time.perf_counter()
