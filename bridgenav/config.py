@@ -320,13 +320,21 @@ class MissionSettings(ServiceSettings):
     )
     autostart: bool = Field(True, description="start a mission once every service is live")
     end: Literal["farthest", "start"] = Field("farthest", description="where a route ends")
-    services_timeout_s: Annotated[float, Field(gt=0, le=3600)] = 30.0
+    services_timeout_s: Annotated[float, Field(gt=0, le=3600)] = Field(
+        30.0, description="how long to wait for every service's liveliness token"
+    )
     frame_timeout_s: Annotated[float, Field(gt=0, le=3600)] = Field(
         30.0, description="from the goal to the structure of the requested frame"
     )
-    route_timeout_s: Annotated[float, Field(gt=0, le=3600)] = 20.0
-    path_timeout_s: Annotated[float, Field(gt=0, le=3600)] = 90.0
-    trajectory_timeout_s: Annotated[float, Field(gt=0, le=3600)] = 20.0
+    route_timeout_s: Annotated[float, Field(gt=0, le=3600)] = Field(
+        20.0, description="from the structure to the route"
+    )
+    path_timeout_s: Annotated[float, Field(gt=0, le=3600)] = Field(
+        90.0, description="from the route to the path (the planner searches leg by leg)"
+    )
+    trajectory_timeout_s: Annotated[float, Field(gt=0, le=3600)] = Field(
+        20.0, description="from the path to the controller's trajectory"
+    )
     execution_slack_s: Annotated[float, Field(ge=0, le=3600)] = Field(
         20.0, description="execution may take the trajectory's duration x 1.5 plus this"
     )

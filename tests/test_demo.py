@@ -9,7 +9,11 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import socket
+import subprocess
+import sys
+import time
 import tomllib
 from pathlib import Path
 
@@ -115,3 +119,49 @@ class TestSettingsFiles:
 
         with pytest.raises(InvalidInputError, match="unknown service 'nope'"):
             Stack(tmp_path).start("nope")
+
+
+def _children(pid: int) -> list[int]:
+    """Live processes whose parent is ``pid`` (from /proc)."""
+    out = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid and fields[0] != "Z":
+            out.append(int(entry.name))
+    return out
+
+
+@pytest.mark.integration
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL])
+def test_interrupted_demo_leaves_no_process(tmp_path: Path, sig: int) -> None:
+    """Ctrl-C stops every process and exits 130; even SIGKILL of the demo leaves none
+    (the children get SIGTERM when their parent dies)."""
+    err = (tmp_path / "stderr").open("wb")
+    demo = subprocess.Popen(
+        [sys.executable, "-c", "from bridgenav.cli import main; main()", "demo",
+         "--door", free_door(), "--timeout-s", "60"],
+        stdout=subprocess.DEVNULL, stderr=err, start_new_session=True)
+    try:
+        # signal it while the stack is still starting: the hardest moment to clean up
+        deadline = time.monotonic() + 30
+        while len(children := _children(demo.pid)) < 7:
+            assert demo.poll() is None and time.monotonic() < deadline, \
+                (tmp_path / "stderr").read_text()
+            time.sleep(0.05)
+        time.sleep(1.0)
+        os.kill(demo.pid, sig)
+        code = demo.wait(timeout=30)
+        assert code == (130 if sig == signal.SIGINT else -signal.SIGKILL)
+        gone = time.monotonic() + 10
+        while not all(_gone(c) for c in children) and time.monotonic() < gone:
+            time.sleep(0.05)
+        assert all(_gone(c) for c in children), [c for c in children if not _gone(c)]
+    finally:
+        if demo.poll() is None:
+            os.killpg(demo.pid, signal.SIGKILL)
+            demo.wait()
