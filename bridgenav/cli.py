@@ -185,6 +185,58 @@ def demo(
 
 @app.command()
 @_exit_codes
+def synth(
+    shape: Annotated[str, typer.Argument(help="L | T | cross | K | I | truss | grid")],
+    out: Annotated[
+        Path, typer.Option(help="point cloud to write (.pcd, .ply or .npy), camera frame")
+    ],
+    seed: Annotated[int, typer.Option(help="structure and frame seed (0 = nominal shape)")] = 0,
+    truth: Annotated[
+        Path | None, typer.Option(help="write the ground truth, pose and extrinsic (JSON)")
+    ] = None,
+    pose: Annotated[
+        str | None,
+        typer.Option(help="robot pose X,Y,YAW in map (m, m, rad); default: the view pose"),
+    ] = None,
+    camera_mount: Annotated[str, typer.Option("--mount", help="mast | paper")] = "mast",
+) -> None:
+    """Simulate one depth-camera frame of a steel structure: the cloud and its ground truth."""
+    from bridgenav.cloud import write as write_cloud
+    from bridgenav.sim.camera import CameraConfig, DepthCamera, mount
+    from bridgenav.sim.structures import make_structure
+
+    structure = make_structure(shape, seed=seed)
+    if pose is None:
+        xyyaw = [float(v) for v in structure.view_pose]
+    else:
+        try:
+            xyyaw = [float(v) for v in pose.split(",")]
+        except ValueError as err:
+            raise InvalidInputError(f"--pose {pose!r}: expected X,Y,YAW numbers") from err
+        if len(xyyaw) != 3:
+            raise InvalidInputError(f"--pose {pose!r}: expected three numbers X,Y,YAW")
+    camera = DepthCamera(CameraConfig(extrinsic=mount(camera_mount)))
+    frame = camera.capture(structure, xyyaw, seed=seed)
+    write_cloud(out, frame.points)
+    if truth is not None:
+        record = structure.to_truth_dict()
+        record["frame"] = {
+            **frame.to_dict(), "cloud": str(out), "seed": seed, "mount": camera_mount,
+            "camera": camera.config.to_dict(),
+        }
+        try:
+            truth.write_text(json.dumps(record, indent=1) + "\n")
+        except OSError as err:
+            raise InvalidInputError(f"cannot write truth JSON {truth}: {err}") from err
+    x, y, yaw = xyyaw
+    typer.echo(
+        f"{shape} seed {seed}: {len(frame.points)} points from pose ({x:.3f}, {y:.3f}, "
+        f"{yaw:.3f}) -> {out}"
+    )
+
+
+@app.command()
+@_exit_codes
 def show(
     cloud_path: Annotated[
         Path, typer.Argument(metavar="CLOUD", help="a .pcd, .ply or .npy point cloud")

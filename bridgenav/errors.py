@@ -6,7 +6,7 @@ The tree is sorted by what a caller can do about it:
   :class:`CloudFormatError` narrows it to a point-cloud file that does not parse.
 - :class:`InfeasibleError`: the input is well formed but has no solution
   (:class:`NoPlaneError`, :class:`NoRouteError`, :class:`NoPathError`,
-  :class:`TurnImpossibleError`, :class:`SegmentationError`).
+  :class:`TurnImpossibleError`, :class:`SegmentationError`, :class:`NoSteelInViewError`).
 
 Every message names the bad value and what was expected.
 """
@@ -21,6 +21,7 @@ __all__ = [
     "NoPathError",
     "NoPlaneError",
     "NoRouteError",
+    "NoSteelInViewError",
     "SegmentationError",
     "TurnImpossibleError",
 ]
@@ -44,6 +45,10 @@ class InfeasibleError(BridgenavError):
 
 class NoPlaneError(InfeasibleError):
     """No dominant plane (the steel surface) was found in a cloud."""
+
+
+class NoSteelInViewError(InfeasibleError):
+    """The simulated camera sees no steel from the given pose (an empty frame)."""
 
 
 class SegmentationError(InfeasibleError):
