@@ -27,7 +27,7 @@ import numpy as np
 import shapely
 from numpy.typing import ArrayLike, NDArray
 from scipy import ndimage
-from shapely.geometry import MultiPolygon, Polygon
+from shapely.geometry import Polygon
 
 from bridgenav.errors import InvalidInputError, SegmentationError
 
@@ -350,11 +350,3 @@ def cluster_polygons(
         ]
     return tuple(polygons)
 
-
-def _as_polygon(geom: object) -> Polygon:
-    """The largest polygon of a (multi)polygonal geometry (helper for callers of unions)."""
-    if isinstance(geom, Polygon):
-        return geom
-    if isinstance(geom, MultiPolygon):
-        return max(geom.geoms, key=lambda p: p.area)
-    raise InvalidInputError(f"expected a polygonal geometry, got {type(geom).__name__}")

@@ -15,17 +15,30 @@ Two selection rules share one interface, :func:`segment`:
     (measured in ``bench/perception.py``).
 
 ``selection="geometric"`` (the default, the improvement)
-    A bar is a straight strip of constant width; a junction is where two strips overlap.
-    The strips are found one at a time, deterministically, by a Hough transform over strip
-    position and angle on the cells of the occupancy grid not yet explained (the window is
-    a little narrower than the flange width estimated from the distance transform); each
-    strip's angle is refined by maximising the concentration of its cells' offsets, its width
-    is the half-height extent of that profile, and its extent along the axis is the run of
-    cells that stay at least half full (so a strip continues through a crossing bar but not
-    past the end of its own bar). Cells inside two or more strips form the junctions
-    (connected components); the rest of each strip is cut at its junctions into bar pieces.
-    Pieces shorter than ``min_piece_length_m`` are absorbed by the junction they touch.
-    The count is the number of regions so found; ``r`` of that partition is reported too.
+    The paper's rule fails because it scores a count, not a shape: on the I-shape no count in
+    range makes the two cross areas win, and GMM boundaries never follow a flange cut. This
+    rule models the structure instead: a bar is a straight strip of constant width, a
+    junction is where strips overlap, and the count follows.
+
+    1. The steel outline (marching squares on the grid) is split into straight sides (split
+       and merge: Douglas-Peucker, then neighbouring runs merged while one least-squares line
+       fits them within a cell); collinear sides form edge lines.
+    2. Two edge lines facing each other, antiparallel, ``min_width_m`` to ``max_width_m``
+       apart, bound a candidate strip; it is kept along the runs of axis bins at least 60 %
+       full that both lines run along for ``min_piece_length_m`` (so a strip continues
+       through a crossing bar, not past its own end). Duplicates (a strip mostly inside a
+       better supported parallel one) are dropped; steel still unexplained (a web too short
+       for its ragged sides to pair) gets a strip of its own.
+    3. Widths and offsets are refitted to the points (0.5/99.5 % offset quantiles); a bar that
+       ends on a bar running through (a T's stem, a K's diagonals) ends at that bar's axis.
+    4. Cells inside two or more strips are junctions (connected components; tiny overlaps
+       are dropped); each strip is cut square across at its junctions into bar pieces, and
+       a piece shorter than ``min_piece_length_m`` (or made of steel outside every strip, an
+       L's mitred corner) joins the junction it touches.
+
+    Everything is deterministic (no random draw); ``r`` of the partition found is reported.
+    Classification: a junction is a region inside two strips, i.e. it touches at least two
+    bars by construction; a bar piece is the rest of one strip.
 
 Both work on the occupied cells of an occupancy grid (:func:`bridgenav.boundary.rasterize`),
 a few thousand cells for a frame, and label every input point through its cell, so the cost
@@ -102,8 +115,6 @@ class SegmentationConfig:
     max_width_m : float
         Wider strips are not bars. Flanges here are 0.50–0.70 m; a frame may cut one
         lengthwise, so the bound does not come from the frame's own width estimate.
-    angle_step_deg : float
-        Angular step of the strip Hough transform (refined to 0.1 degree afterwards).
     """
 
     selection: Selection = "geometric"
@@ -117,14 +128,13 @@ class SegmentationConfig:
     min_piece_length_m: float = 0.15
     min_width_m: float = 0.2
     max_width_m: float = 1.0
-    angle_step_deg: float = 2.0
 
     def __post_init__(self) -> None:
         if self.selection not in _SELECTIONS:
             raise InvalidInputError(
                 f"selection must be one of {_SELECTIONS}, got {self.selection!r}"
             )
-        for name in ("cell_m", "border_min_length_m", "min_width_m", "angle_step_deg"):
+        for name in ("cell_m", "border_min_length_m", "min_width_m", "max_width_m"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise InvalidInputError(f"{name} must be > 0, got {value!r}")
@@ -273,8 +283,9 @@ def segment(points_xy: ArrayLike, config: SegmentationConfig | None = None) -> S
 
     Notes
     -----
-    Rasterising is O(N); everything after runs on the M occupied cells. Geometric: each strip
-    costs O(M * K) for K Hough angles; paper: one EM fit per count, O(M * n_c) per iteration.
+    Rasterising is O(N); everything after runs on the M occupied cells. Geometric: tracing
+    and splitting the outline is O(cells), pairing its L edge lines O(L^2) (L is tens) and
+    each candidate strip O(M); paper: one EM fit per count, O(M * n_c) per iteration.
     Deterministic: the same points and config give the same labels.
 
     Examples
@@ -766,16 +777,20 @@ def _unexplained_strips(
     grid: OccupancyGrid,
     flat: NDArray[np.int64],
     local: NDArray[np.float64],
+    origin: NDArray[np.float64],
     strips: list[_Strip],
     cfg: SegmentationConfig,
 ) -> list[_Strip]:
     """Strips for steel no strip explains: a bar piece too short, or with edges too ragged,
-    for its own sides to pair (a web of 0.4 m between two flanges).
+    for its own sides to pair (a web of 0.4 m between two flanges, a diagonal whose free part
+    the junction's oblique cut leaves short).
 
     Each connected region of cells outside every strip, at least ``min_width_m`` x
-    ``min_piece_length_m``, becomes a strip: across the two strips it joins when they are
-    parallel (a web joins its flanges square on), else along its principal axis; its width
-    is its extent across that direction, its run the usual one of full axis bins.
+    ``min_piece_length_m``, becomes a strip: between its two longest facing antiparallel
+    outline sides however little they overlap; without such a pair, across the two strips it
+    joins when they are parallel (a web joins its flanges square on), else along its
+    principal axis, as wide as the region is across that direction. Its run is the usual one
+    of full axis bins.
     """
     c = cfg.cell_m
     inside = np.zeros(len(local), dtype=bool)
@@ -791,33 +806,69 @@ def _unexplained_strips(
     lab, n = ndimage.label(mask.reshape(grid.shape), structure=_EIGHT)
     comp = lab.ravel()[flat]
     out: list[_Strip] = []
+    sides: list[_Side] | None = None
     for k in range(1, n + 1):
         sel = comp == k
         if sel.sum() * c * c < cfg.min_width_m * cfg.min_piece_length_m:
             continue
         pts = local[sel]
-        touched = [st for st, nb in zip(strips, near, strict=True) if (nb & sel).any()]
-        d = None
-        for i, sa in enumerate(touched):
-            for sb in touched[i + 1 :]:
-                if abs(sa.direction @ sb.direction) > np.cos(np.deg2rad(10.0)):
-                    d = np.array([-sa.direction[1], sa.direction[0]])
-        if d is None:
-            axis, _ = _pca_axis(pts)
-            d = axis.direction_xy
-        n_ = np.array([-d[1], d[0]])
-        lo, hi = np.quantile(pts @ n_, [0.01, 0.99])
-        if hi - lo + c < cfg.min_width_m or hi - lo + c > cfg.max_width_m:
+        if sides is None:
+            sides = _outline_sides(grid, origin, 0.75 * c + 0.005, 0.5 * cfg.min_piece_length_m)
+        pair = _side_pair(sides, pts, c, cfg)
+        if pair is not None:
+            d, lo, hi = pair
+        else:
+            touched = [st for st, nb in zip(strips, near, strict=True) if (nb & sel).any()]
+            d = None
+            for i, sa in enumerate(touched):
+                for sb in touched[i + 1 :]:
+                    if abs(sa.direction @ sb.direction) > np.cos(np.deg2rad(10.0)):
+                        d = np.array([-sa.direction[1], sa.direction[0]])
+            if d is None:
+                d = _pca_axis(pts)[0].direction_xy
+            lo, hi = (float(v) for v in np.quantile(pts @ np.array([-d[1], d[0]]), [0.01, 0.99]))
+            lo, hi = lo - 0.5 * c, hi + 0.5 * c
+        if hi - lo < cfg.min_width_m or hi - lo > cfg.max_width_m:
             continue
         ta = np.array([[float((pts @ d).min()), float((pts @ d).max())]])
-        cand = _pair_strips(local, d, float(lo) - 0.5 * c, float(hi) + 0.5 * c, ta, ta, c,
+        cand = _pair_strips(local, d, lo, hi, ta, ta, c,
                             replace(cfg, min_piece_length_m=0.5 * cfg.min_piece_length_m))
         if cand:
             out.append(max(cand, key=lambda f: f[0])[1])
     return out
 
 
-def _end_at_through_bars(strips: list[_Strip]) -> list[_Strip]:
+def _side_pair(
+    sides: list[_Side], pts: NDArray[np.float64], c: float, cfg: SegmentationConfig
+) -> tuple[NDArray[np.float64], float, float] | None:
+    """Direction and offsets (lo, hi) of the best pair of facing antiparallel sides on the
+    edge of a region of cell centres ``pts``: the pair whose shorter side is longest."""
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(pts)
+    mine = [sd for sd in sides if tree.query(sd.point)[0] <= 2.0 * c]
+    best: tuple[float, NDArray[np.float64], float, float] | None = None
+    for i, a in enumerate(mine):
+        n_a = np.array([-a.direction[1], a.direction[0]])
+        for b in mine[i + 1 :]:
+            tol = np.deg2rad(3.0) + np.arctan(1.5 * c / min(a.length, b.length))
+            if a.direction @ b.direction > -np.cos(tol):
+                continue
+            gap = float((b.point - a.point) @ n_a)
+            n_b = np.array([-b.direction[1], b.direction[0]])
+            if gap < cfg.min_width_m or gap > cfg.max_width_m or (a.point - b.point) @ n_b <= 0:
+                continue
+            score = min(a.length, b.length)
+            if best is None or score > best[0]:
+                d = a.direction - b.direction
+                d /= np.hypot(*d)
+                n = np.array([-d[1], d[0]])
+                off = sorted((float(a.point @ n), float(b.point @ n)))
+                best = (score, d, off[0], off[1])
+    return None if best is None else (best[1], best[2], best[3])
+
+
+def _end_at_through_bars(strips: list[_Strip], min_piece_m: float) -> list[_Strip]:
     """A bar that ends on a bar running through (a T's stem, a K's or truss's diagonals)
     ends at that bar's axis, not at its far edge.
 
@@ -842,8 +893,12 @@ def _end_at_through_bars(strips: list[_Strip]) -> list[_Strip]:
                 sj.direction[0] * sk.direction[1] - sj.direction[1] * sk.direction[0]
             )
             s_star = float((sj.point + t_star * sj.direction - sk.point) @ sk.direction)
-            through = sk.t0 + 0.5 * sj.width / sin < s_star < sk.t1 - 0.5 * sj.width / sin
-            if not through:
+            # k runs through when it goes on past the overlap by a bar piece on both sides
+            # (an L's corner, mitre included, ends within the overlap).
+            cos = np.sqrt(max(1.0 - sin * sin, 0.0))
+            overlap = 0.5 * sj.width / sin + 0.5 * sk.width * cos / sin
+            margin = overlap + min_piece_m
+            if not sk.t0 + margin < s_star < sk.t1 - margin:
                 continue
             reach = 0.5 * sk.width / sin + 0.5 * sj.width * np.sqrt(max(1 - sin * sin, 0)) / sin
             if abs(t1 - t_star) <= reach + 1e-9 and t0 < t_star:
@@ -868,9 +923,9 @@ def _geometric(
     strips = _find_strips(grid, local, origin, width, cfg)
     if not strips:
         raise SegmentationError("no bar-shaped strip found in the steel")
-    strips += _unexplained_strips(grid, flat, local, strips, cfg)
+    strips += _unexplained_strips(grid, flat, local, origin, strips, cfg)
     strips, edge_bias = _fit_to_points(strips, points_xy - origin, cfg.cell_m)
-    strips = _end_at_through_bars(strips)
+    strips = _end_at_through_bars(strips, cfg.min_piece_length_m)
     c = cfg.cell_m
     m = len(local)
     ns = len(strips)
