@@ -26,11 +26,13 @@ What is made, and why it is safe on a shared machine:
   ``tcp/127.0.0.1:7447`` without clashing with the host or another test.
 
 Processes run with ``ip netns exec NS argv…`` (which ``exec``s: the pid is the program's), in
-their own session, output to files in the test's directory. :meth:`NetnsPair.close` sends
+their own session, output to files in the test's directory, with ``PR_SET_PDEATHSIG`` set so
+that they get SIGTERM if the test process dies without cleaning up. :meth:`NetnsPair.close` sends
 SIGTERM to every process group, SIGKILL after a grace period, then SIGKILL to any pid still
 inside the namespaces (``ip netns pids``), then deletes the namespaces (which destroys the
-veth). It runs from ``__exit__`` whatever ended the block (an assertion, KeyboardInterrupt)
-and from ``atexit`` as a backstop; at the start, namespaces of this naming scheme left by a
+veth). It runs from ``__exit__`` whatever ended the block (an assertion, KeyboardInterrupt,
+SIGTERM, which is turned into KeyboardInterrupt while a pair is open) and from ``atexit`` as
+a backstop; at the start, namespaces of this naming scheme left by a
 run whose pid is dead are cleaned the same way.
 
 The same file is also a small command-line tool run *inside* a namespace (the test process
@@ -271,6 +273,7 @@ class NetnsPair:
         self.configs = deploy_configs(self.workdir, base_hub=self.base_hub)
         self._closed = False
         _open_pairs.append(self)
+        _catch_sigterm()
         try:
             r, b = self.netns["robot"], self.netns["base"]
             _ip("netns", "add", r)
@@ -309,6 +312,8 @@ class NetnsPair:
             _kill_ns_and_delete(ns)
         with contextlib.suppress(ValueError):
             _open_pairs.remove(self)
+        if not _open_pairs:
+            _release_sigterm()
 
     # -- the link ----------------------------------------------------------------------
     def ip(self, side: Side, *args: str) -> str:
@@ -339,7 +344,8 @@ class NetnsPair:
         base["PYTHONUNBUFFERED"] = "1"
         tag = f"{side}-{name or f'proc{len(self.procs)}'}"
         out, err = self.workdir / f"{tag}.stdout", self.workdir / f"{tag}.stderr"
-        full = [IP, "netns", "exec", self.netns[side], *argv]
+        full = [sys.executable, "-c", _DIE_WITH_PARENT, str(os.getpid()),
+                IP, "netns", "exec", self.netns[side], *argv]
         with out.open("wb") as fo, err.open("wb") as fe:
             popen = subprocess.Popen(full, stdout=fo, stderr=fe, stdin=subprocess.DEVNULL,
                                      env={**base, **(env or {})}, start_new_session=True)
@@ -467,6 +473,36 @@ class NetnsPair:
 def _close_leftovers() -> None:  # pragma: no cover - only when a test process dies oddly
     for pair in list(_open_pairs):
         pair.close()
+
+
+#: Run in each child before it execs ``ip netns exec …``: SIGTERM when the test process
+#: dies, however it dies (PR_SET_PDEATHSIG survives exec), and exit at once if it already
+#: has. A wrapper rather than ``preexec_fn``, which is unsafe in a process with threads.
+_DIE_WITH_PARENT = (
+    "import ctypes, os, signal, sys\n"
+    "ctypes.CDLL(None).prctl(1, signal.SIGTERM)\n"
+    "if os.getppid() != int(sys.argv[1]): sys.exit(0)\n"
+    "os.execv(sys.argv[2], sys.argv[2:])\n"
+)
+_sigterm: dict[str, Any] = {}  # "previous": the handler replaced while pairs are open
+
+
+def _on_sigterm(signum: int, frame: Any) -> None:
+    # As Ctrl-C: the test ends through its ``with`` blocks, which stop the processes and
+    # delete the namespaces (the default action would leave both behind).
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
+def _catch_sigterm() -> None:
+    if threading.current_thread() is not threading.main_thread() or "previous" in _sigterm:
+        return
+    if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
+        _sigterm["previous"] = signal.signal(signal.SIGTERM, _on_sigterm)
+
+
+def _release_sigterm() -> None:
+    if "previous" in _sigterm and threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _sigterm.pop("previous"))
 
 
 # ---------------------------------------------------------------------------------------
