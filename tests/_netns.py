@@ -652,6 +652,23 @@ class Recording:
         return wait_until(find, timeout_s, 0.02)
 
 
+def gone_after_s(rows: list[dict[str, Any]], name: str, kill_ns: int) -> float | None:
+    """Seconds from the kill to the end of the first query, started after it, without ``name``.
+
+    None when every query after the kill still lists it. A later query listing it again
+    would be a resurrection: asserted separately.
+    """
+    for r in rows:
+        if r["t0_ns"] > kill_ns and r["services"] is not None and name not in r["services"]:
+            return (r["recv_ns"] - kill_ns) / 1e9
+    return None
+
+
+def listed_again(rows: list[dict[str, Any]], name: str, gone_ns: int) -> bool:
+    """True when a query started after ``gone_ns`` lists ``name`` again."""
+    return any(r["t0_ns"] > gone_ns and name in (r["services"] or []) for r in rows)
+
+
 def _summary(topic: str, payload: bytes) -> dict[str, Any]:
     from bridgenav.msgs import (
         ControlProgress,

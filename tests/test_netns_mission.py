@@ -5,11 +5,15 @@ fails, and when a dead run left some), the deployed pattern over the veth pair (
 hub listens, the base station's processes connect to it), ``bridgenav status`` from both
 sides and a pub/sub crossing the link both ways, stopped by a cut and resumed. Then issue 6,
 test 2: the mission split across the two, sim_robot, perception, motion_controller and
-mission on the robot, route_planner and path_planner on the base station.
+mission on the robot, route_planner and path_planner on the base station; once it is done,
+a base service and a robot service are SIGKILLed and must leave ``bridgenav status`` (seen
+from the other side) within 2 s (test 5 on the real stack; ``test_status_kill.py`` has the
+rest).
 """
 
 from __future__ import annotations
 
+import signal
 import subprocess
 import sys
 import time
@@ -21,6 +25,7 @@ from _netns import (
     BASE_ADDR,
     ROBOT_ADDR,
     NetnsPair,
+    gone_after_s,
     idle_service_argv,
     remove_stale,
     require_netns,
@@ -136,6 +141,18 @@ class TestSplitMission:
             statuses = rec.rows("status")
             poses = rec.rows("pose")
             paths, routes, events = rec.rows("path"), rec.rows("route"), rec.rows("events")
+            # Issue 6, test 5 on the real split stack: a SIGKILLed service leaves `bridgenav
+            # status`, a base one seen from the robot, a robot one seen from the base.
+            at = {side: net.watch_status(side, name="watch") for side in ("robot", "base")}
+            assert wait_until(lambda: at["robot"].rows() and at["base"].rows(), 15)
+            gone: dict[str, float | None] = {}
+            for name, seen_from in (("route_planner", "robot"), ("perception", "base")):
+                kill_ns = time.time_ns()
+                procs[name].signal(signal.SIGKILL)
+                at[seen_from].wait_for(lambda r, n=name, k=kill_ns: r["t0_ns"] > k and n not in
+                                       (r["services"] or [n]), "status", 5)
+                gone[name] = gone_after_s(at[seen_from].rows(), name, kill_ns)
+            listed = net.status("base")
         assert not dead, (dead, logs)
         assert final is not None, (statuses[-1:] or "no status", logs)
         assert final["state"] == "done", (final["message"], events[-5:])
@@ -158,6 +175,10 @@ class TestSplitMission:
         print(f"\nsplit mission ({SHAPE}, seed {SEED}): done in {mission_s:.1f} s from the "
               f"goal, {len(final['bars'])} bars inspected, {travelled_m:.2f} m driven, "
               f"{len(poses)} poses all on steel")
+        print("SIGKILL -> gone from status: " + ", ".join(
+            f"{n} {'-' if s is None else f'{s * 1e3:.0f} ms'}" for n, s in gone.items()))
+        assert all(s is not None and s < 2.0 for s in gone.values()), gone
+        assert listed == sorted(set(SPLIT) - set(gone)), listed
 
 
 def _pids(ns: str) -> list[int]:

@@ -8,7 +8,7 @@ first query that no longer lists the process; the ``bridgenav status`` command i
 confirms the picture once (each call costs about a second of interpreter start-up, too coarse to
 time with).
 
-- On loopback: one door, real services; each killed one disappears, the others stay.
+- On loopback: one door, two real services; the killed one disappears, the other stays.
 - Across two machines (network namespaces, ``_netns``, the deployed Zenoh configs): a
   robot-side service seen disappearing through the door from the base station, a base-side
   service from the robot; then the link cut (no kill: the lease must do it).
@@ -28,7 +28,9 @@ from _netns import (
     NetnsPair,
     Recording,
     bridgenav_cmd,
+    gone_after_s,
     idle_service_argv,
+    listed_again,
     require_netns,
     wait_until,
 )
@@ -43,22 +45,6 @@ def _cli_status(door: str) -> list[str]:
                         "--timeout-s", "3"], capture_output=True, text=True, timeout=30)
     assert r.returncode == 0, r.stderr
     return sorted(s["name"] for s in json.loads(r.stdout)["services"])
-
-
-def _gone_after_s(rows: list[dict], name: str, kill_ns: int) -> float | None:
-    """Seconds from the kill to the end of the first query, started after it, without ``name``.
-
-    None when every query after the kill still lists it. A later query listing it again
-    would be a resurrection: asserted separately.
-    """
-    for r in rows:
-        if r["t0_ns"] > kill_ns and r["services"] is not None and name not in r["services"]:
-            return (r["recv_ns"] - kill_ns) / 1e9
-    return None
-
-
-def _listed_again(rows: list[dict], name: str, gone_ns: int) -> bool:
-    return any(r["t0_ns"] > gone_ns and name in (r["services"] or []) for r in rows)
 
 
 # ---------------------------------------------------------------------------------------
@@ -94,32 +80,36 @@ class _Watch:
 @pytest.mark.integration
 def test_killed_service_leaves_status_on_loopback(launch, free_port) -> None:
     door = f"tcp/127.0.0.1:{free_port()}"
-    env = {"BRIDGENAV_LOG_FORMAT": "plain", "BRIDGENAV_ZENOH__CONNECT": json.dumps([door])}
+    env = {"BRIDGENAV_LOG_FORMAT": "plain", "BRIDGENAV_ZENOH__CONNECT": json.dumps([door]),
+           "OMP_NUM_THREADS": "1"}
     hub = launch([*bridgenav_cmd(), "run", "hub"], name="hub",
                  env={**env, "BRIDGENAV_ZENOH__LISTEN": json.dumps([door])})
     hub.wait_for_log(r"ready: bridgenav/ara1/health/hub")
-    victims = {n: launch(idle_service_argv(n), env=env, name=n) for n in ("alpha", "beta")}
-    for p in victims.values():
-        p.wait_for_log(r"ready: bridgenav/ara1/health/")
-    assert _cli_status(door) == ["alpha", "beta", "hub"]
+    # Two real services: one is killed, the other must stay listed.
+    killed, kept = "route_planner", "path_planner"
+    procs = {n: launch([*bridgenav_cmd(), "run", n], env=env, name=n) for n in (killed, kept)}
+    for p in procs.values():
+        p.wait_for_log(r"ready: bridgenav/ara1/health/", 30)
+    assert _cli_status(door) == ["hub", kept, killed]
     watch = _Watch(door)
     try:
         assert wait_until(lambda: watch.rows, 10)
         kill_ns = time.time_ns()
-        victims["alpha"].signal(signal.SIGKILL)
-        assert wait_until(lambda: _gone_after_s(watch.rows, "alpha", kill_ns) is not None,
+        procs[killed].signal(signal.SIGKILL)
+        assert wait_until(lambda: gone_after_s(watch.rows, killed, kill_ns) is not None,
                           GONE_WITHIN_S + 3)
-        gone_s = _gone_after_s(watch.rows, "alpha", kill_ns)
-        # A few more polls: the token does not come back and beta never left.
+        gone_s = gone_after_s(watch.rows, killed, kill_ns)
+        # A few more polls: the token does not come back and the other never left.
         n = len(watch.rows)
         assert wait_until(lambda: len(watch.rows) >= n + 3, 10)
     finally:
         watch.close()
+    assert procs[killed].popen.wait(5) == -signal.SIGKILL
     assert gone_s is not None and gone_s < GONE_WITHIN_S, gone_s
-    assert not _listed_again(watch.rows, "alpha", kill_ns + int(gone_s * 1e9))
-    assert all("beta" in r["services"] for r in watch.rows)
-    assert _cli_status(door) == ["beta", "hub"]
-    print(f"\nloopback: alpha gone from status {gone_s * 1e3:.0f} ms after SIGKILL")
+    assert not listed_again(watch.rows, killed, kill_ns + int(gone_s * 1e9))
+    assert all(kept in r["services"] for r in watch.rows)
+    assert _cli_status(door) == ["hub", kept]
+    print(f"\nloopback: {killed} gone from status {gone_s * 1e3:.0f} ms after SIGKILL")
 
 
 # ---------------------------------------------------------------------------------------
@@ -148,9 +138,9 @@ def test_killed_services_leave_status_across_the_link(tmp_path: Path) -> None:
 
         def measure(name: str, seen_from: Recording, within_s: float) -> None:
             t0 = killed_at[name]
-            assert wait_until(lambda: _gone_after_s(seen_from.rows(), name, t0) is not None,
+            assert wait_until(lambda: gone_after_s(seen_from.rows(), name, t0) is not None,
                               within_s + 3), seen_from.rows()[-3:]
-            figures[name] = _gone_after_s(seen_from.rows(), name, t0)
+            figures[name] = gone_after_s(seen_from.rows(), name, t0)
 
         # A robot service seen from the base station, a base service seen from the robot.
         killed_at["robot_svc"] = time.time_ns()
@@ -171,7 +161,7 @@ def test_killed_services_leave_status_across_the_link(tmp_path: Path) -> None:
         for name, watch in (("robot_svc", at_base), ("base_a", at_robot),
                             ("base_b", at_robot)):
             gone_ns = killed_at[name] + int(figures[name] * 1e9)
-            assert not _listed_again(watch.rows(), name, gone_ns), name
+            assert not listed_again(watch.rows(), name, gone_ns), name
     print("\nacross the link, gone from status: "
           + ", ".join(f"{n} {s * 1e3:.0f} ms" for n, s in figures.items()))
     assert figures["robot_svc"] < GONE_WITHIN_S and figures["base_a"] < GONE_WITHIN_S, figures
