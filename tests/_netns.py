@@ -106,7 +106,11 @@ def wait_until(predicate: Callable[[], Any], timeout_s: float, interval_s: float
 
 
 def _ip(*args: str, check: bool = True) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([IP, *args], capture_output=True, text=True, check=check, timeout=20)
+    done = subprocess.run([IP, *args], capture_output=True, text=True, timeout=20)
+    if check and done.returncode != 0:
+        raise RuntimeError(f"'ip {' '.join(args)}' failed ({done.returncode}): "
+                           f"{done.stderr.strip()}")
+    return done
 
 
 def unavailable_reason() -> str | None:

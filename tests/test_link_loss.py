@@ -129,6 +129,7 @@ def test_link_loss_stops_the_robot_and_only_a_fresh_plan_moves_it(tmp_path: Path
     assert moving_idx[-1] + 1 < len(down_poses), "the robot never stopped while the link was down"
     stop = down_poses[moving_idx[-1] + 1]
     delay_s = (stop["stamp_ns"] - expiry_ns) / 1e9
+    resolution_s = (stop["stamp_ns"] - last_moving["stamp_ns"]) / 1e9
     drove_until_s = (last_moving["stamp_ns"] - expiry_ns) / 1e9
     after_stop = down_poses[moving_idx[-1] + 1:]
     assert all(_still(r) for r in after_stop)
@@ -136,11 +137,13 @@ def test_link_loss_stops_the_robot_and_only_a_fresh_plan_moves_it(tmp_path: Path
                              after_stop[-1]["y_m"] - stop["y_m"]))
     print(f"\nlink cut: last command expired {(expiry_ns - cut_ns) / 1e9:.3f} s after the cut; "
           f"robot stopped {delay_s * 1e3:.0f} ms after that expiry (last moving pose "
-          f"{drove_until_s * 1e3:+.0f} ms from it); still for "
+          f"{drove_until_s * 1e3:+.0f} ms from it, poses {resolution_s * 1e3:.0f} ms apart); "
+          f"still for "
           f"{(after_stop[-1]['stamp_ns'] - stop['stamp_ns']) / 1e9:.1f} s, drift "
           f"{drift_m * 1e3:.1f} mm; base station back in status "
           f"{(back['recv_ns'] - up_ns) / 1e9:.2f} s after the link came up")
     assert delay_s < STOP_WITHIN_S, delay_s
+    assert resolution_s < 0.1, resolution_s  # the pose stream was dense enough to tell
     # It was the expiry that stopped it: it kept moving until (one pose period before) then.
     assert drove_until_s > -0.1, drove_until_s
     assert drift_m < 1e-6
