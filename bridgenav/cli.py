@@ -135,14 +135,14 @@ def status(
 @app.command()
 @_exit_codes
 def demo(
-    shape: Annotated[str, typer.Option(help="L | T | cross | K | I | truss | grid")] = "cross",
+    shape: Annotated[str, typer.Option(help="L | T | cross | K | I | truss | grid")] = "T",
     json_out: Annotated[
         Path | None, typer.Option("--json", help="write the report JSON here")
     ] = None,
     figure: Annotated[
         Path | None, typer.Option(help="draw the executed path over the structure (.png)")
     ] = None,
-    seed: Annotated[int, typer.Option(min=0, help="structure seed (0 = nominal shape)")] = 0,
+    seed: Annotated[int, typer.Option(min=0, help="structure seed (0 = nominal shape)")] = 1,
     timeout_s: Annotated[
         float, typer.Option("--timeout-s", min=1.0, help="deadline of the whole mission [s]")
     ] = 110.0,

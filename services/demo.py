@@ -60,6 +60,8 @@ from bridgenav.services import SERVICES
 from bridgenav.services.runner import zenoh_config
 
 __all__ = [
+    "DEFAULT_SEED",
+    "DEFAULT_SHAPE",
     "DEMO_SERVICES",
     "DemoError",
     "Observer",
@@ -77,6 +79,12 @@ DEMO_SERVICES: tuple[str, ...] = (
     "hub", "sim_robot", "perception", "route_planner", "path_planner", "motion_controller",
     "mission",
 )
+#: The demo's default structure: a T drawn with seed 1 (flanges 0.50-0.70 m, rotated). Among
+#: the paper shapes it is one that plans, tracks and covers every true bar reliably in about
+#: a minute; the nominal cross (seed 0) covers its perceived bars but misses the last
+#: centimetres of one true bar end (perception sees that arm ~6 cm short), and the K's
+#: trajectory takes ~105 s (many turns in place).
+DEFAULT_SHAPE, DEFAULT_SEED = "T", 1
 _CLEAN_ENV_PREFIXES = ("BRIDGENAV_", "NOTIFY_SOCKET", "WATCHDOG_", "JOURNAL_STREAM")
 
 
@@ -514,8 +522,8 @@ _FINAL = {MissionState.DONE, MissionState.FAILED, MissionState.STOPPED}
 
 def run_demo(
     *,
-    shape: str = "cross",
-    seed: int = 0,
+    shape: str = DEFAULT_SHAPE,
+    seed: int = DEFAULT_SEED,
     door: str = DOOR,
     free_port: bool = False,
     timeout_s: float = 110.0,
