@@ -1,0 +1,100 @@
+"""plan_frame and `bridgenav plan`: one simulated frame to a safe path and a trajectory."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import shapely
+from typer.testing import CliRunner
+
+from bridgenav.cli import app
+from bridgenav.errors import InvalidInputError, NoPathError
+from bridgenav.pibc import densify_poses, poses_safe
+from bridgenav.pipeline import perceive
+from bridgenav.planning import plan_frame
+from bridgenav.robot import RobotModel
+from bridgenav.sim.camera import DepthCamera
+from bridgenav.sim.structures import make_structure
+from bridgenav.transform import Transform
+
+
+def _frame(shape: str, seed: int):
+    s = make_structure(shape, seed=seed)
+    f = DepthCamera().capture(s, s.view_pose, seed=seed)
+    to_map = Transform.from_pose2d(*f.pose, z_m=s.top_z_m) @ f.extrinsic
+    return s, f, perceive(f.points, transform=to_map)
+
+
+@pytest.fixture(scope="module")
+def cross_plan():
+    truth, frame, structure = _frame("cross", 1)
+    return truth, frame, plan_frame(structure, frame.pose)
+
+
+class TestPlanFrame:
+    def test_route_covers_every_perceived_edge(self, cross_plan) -> None:
+        _, _, plan = cross_plan
+        assert set(plan.route.edge_walk) == {e.id for e in plan.structure.graph.edges}
+
+    def test_path_is_safe_on_the_true_steel(self, cross_plan) -> None:
+        truth, _, plan = cross_plan
+        dense = densify_poses(plan.path.poses)
+        assert poses_safe(truth.steel, dense, RobotModel()).all()
+
+    def test_path_starts_at_the_robot(self, cross_plan) -> None:
+        _, frame, plan = cross_plan
+        np.testing.assert_allclose(plan.path.poses[0], frame.pose, atol=1e-9)
+
+    def test_trajectory_follows_the_path(self, cross_plan) -> None:
+        _, _, plan = cross_plan
+        samples = plan.trajectory.sample(50.0)
+        assert samples[0, 0] == 0.0
+        steps = np.diff(samples[:, 0])
+        np.testing.assert_allclose(steps[:-1], 0.02, atol=1e-9)
+        assert 0.0 < steps[-1] <= 0.02 + 1e-9
+        assert samples[-1, 0] == pytest.approx(plan.trajectory.duration_s)
+        np.testing.assert_allclose(samples[-1, 1:3], plan.path.poses[-1, :2], atol=1e-6)
+        assert np.abs(samples[:, 4]).max() <= RobotModel().max_speed_mps + 1e-9
+
+    def test_bad_pose(self, cross_plan) -> None:
+        _, _, plan = cross_plan
+        with pytest.raises(InvalidInputError, match="start_pose"):
+            plan_frame(plan.structure, [0.0, np.nan, 0.0])
+
+    def test_unknown_vertex(self, cross_plan) -> None:
+        _, frame, plan = cross_plan
+        with pytest.raises(InvalidInputError, match="not in the graph"):
+            plan_frame(plan.structure, frame.pose, end=10_000)
+
+    def test_start_off_the_steel_is_infeasible(self, cross_plan) -> None:
+        _, _, plan = cross_plan
+        far = np.array([*shapely.get_coordinates(plan.structure.steel.envelope)[0] - 1.0, 0.0])
+        with pytest.raises(NoPathError):
+            plan_frame(plan.structure, far)
+
+
+class TestPlanCommand:
+    def test_writes_plan_json(self, tmp_path: Path) -> None:
+        runner = CliRunner()
+        cloud, truth, out = tmp_path / "c.pcd", tmp_path / "t.json", tmp_path / "plan.json"
+        res = runner.invoke(app, ["synth", "L", "--seed", "2", "--out", str(cloud),
+                                  "--truth", str(truth)])
+        assert res.exit_code == 0, res.output
+        res = runner.invoke(app, ["plan", str(cloud), "--truth", str(truth), "--json", str(out),
+                                  "--figure", str(tmp_path / "plan.png")])
+        assert res.exit_code == 0, res.output
+        data = json.loads(out.read_text())
+        assert {"graph", "clusters", "route", "path", "trajectory"} <= set(data)
+        assert np.asarray(data["path"]).shape[1] == 3
+        assert np.asarray(data["trajectory"]).shape[1] == 6
+        assert data["route"]["walk"][0] in {v["id"] for v in data["graph"]["vertices"]}
+        assert (tmp_path / "plan.png").stat().st_size > 0
+
+    def test_unreadable_cloud_exits_1(self, tmp_path: Path) -> None:
+        bad = tmp_path / "bad.pcd"
+        bad.write_bytes(b"not a pcd")
+        res = CliRunner().invoke(app, ["plan", str(bad)])
+        assert res.exit_code == 1
