@@ -389,6 +389,96 @@ def _perception_figure(structure: Any, raw: Any, transform: Any) -> Any:
     return fig
 
 
+def _truth_frame(truth: Path) -> tuple[Any, Any]:
+    """The ``map <- cloud`` transform and the robot pose stored by ``bridgenav synth``."""
+    import numpy as np
+
+    from bridgenav.transform import Transform
+
+    try:
+        frame = json.loads(truth.read_text())["frame"]
+        matrix = np.asarray(frame["extrinsic"]["matrix"], dtype=np.float64)
+        pose = np.asarray(frame["pose"], dtype=np.float64).reshape(3)
+        extrinsic = Transform(matrix[:3, :3], matrix[:3, 3])
+        to_map = Transform.from_pose2d(*pose, z_m=float(frame.get("top_z_m", 0.0)))
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise InvalidInputError(f"--truth {truth}: no usable frame pose/extrinsic ({err})") \
+            from err
+    return to_map @ extrinsic, pose
+
+
+@app.command()
+@_exit_codes
+def plan(
+    cloud_path: Annotated[
+        Path, typer.Argument(metavar="CLOUD", help="a .pcd, .ply or .npy point cloud")
+    ],
+    start: Annotated[
+        int | None, typer.Option(help="route start vertex (default: nearest the robot)")
+    ] = None,
+    end: Annotated[
+        int | None, typer.Option(help="route end vertex (default: farthest along the steel)")
+    ] = None,
+    json_out: Annotated[Path | None, typer.Option("--json", help="write the plan JSON")] = None,
+    figure: Annotated[Path | None, typer.Option(help="picture of the plan")] = None,
+    truth: Annotated[
+        Path | None,
+        typer.Option(help="truth JSON of `bridgenav synth`: pose and extrinsic bring the cloud "
+                     "into map and give the robot's pose (else: cloud in base_link, robot at 0)"),
+    ] = None,
+    margin_m: Annotated[float, typer.Option(help="foot corner clearance from the edge (m)")] = 0.01,
+    seed: Annotated[int, typer.Option(help="seed of the path search")] = 0,
+) -> None:
+    """Plan one frame: perceive CLOUD, route over every bar, footprint-safe path, trajectory."""
+    import numpy as np
+
+    from bridgenav import cloud
+    from bridgenav.pipeline import perceive as run_perception
+    from bridgenav.planning import plan_frame
+
+    pts = cloud.read(cloud_path)
+    transform, pose = (None, np.zeros(3)) if truth is None else _truth_frame(truth)
+    structure = run_perception(pts, transform=transform)
+    result = plan_frame(structure, pose, start=start, end=end, margin_m=margin_m, seed=seed)
+    try:
+        if json_out is not None:
+            json_out.write_text(json.dumps(result.to_dict(), indent=1) + "\n")
+        if figure is not None:
+            _plan_figure(result).savefig(figure, dpi=120)
+    except (OSError, ValueError) as err:
+        raise InvalidInputError(f"cannot write output: {err}") from err
+    typer.echo(
+        f"{cloud_path.name}: route {result.route.walk[0]} -> {result.route.walk[-1]} "
+        f"{result.route.length_m:.2f} m over {len(structure.graph.edges)} edges, path "
+        f"{result.path.length_m:.2f} m in {len(result.path.legs)} legs, trajectory "
+        f"{result.trajectory.duration_s:.1f} s"
+    )
+
+
+def _plan_figure(result: Any) -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+    import shapely
+
+    fig, ax = plt.subplots(figsize=(7, 7))
+    for poly in getattr(result.structure.steel, "geoms", [result.structure.steel]):
+        ax.fill(*np.asarray(shapely.get_exterior_ring(poly).coords).T, color="0.85", lw=0)
+    xy = result.structure.graph.xy
+    ax.plot(xy[:, 0], xy[:, 1], "k.", ms=4)
+    poses = result.path.poses
+    ax.plot(poses[:, 0], poses[:, 1], "-", color="tab:blue", lw=1.5, label="path")
+    ax.plot(*result.start_pose[:2], "o", color="tab:green", label="start")
+    ax.plot(*poses[-1, :2], "s", color="tab:red", label="end")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m, map)")
+    ax.set_ylabel("y (m, map)")
+    ax.legend(loc="best")
+    return fig
+
+
 def main() -> None:
     logging.basicConfig(
         level=logging.INFO, stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s"
