@@ -261,7 +261,8 @@ class TypedPublisher(Generic[M]):
     @property
     def matching(self) -> bool:
         """True when some subscriber matches this key."""
-        return bool(self._pub.matching_status)
+        # zenoh 1.10 returns a MatchingStatus object (always truthy), not the bool its stub says.
+        return bool(self._pub.matching_status.matching)
 
 
 class Service:
