@@ -324,8 +324,12 @@ class TestMotionController:
         abort = bench.wait_message(keys.progress(A), ControlProgress,
                                    pred=lambda m: m.plan_id == 5 and m.state == "aborted")
         assert "no pose" in abort.message
-        last = decode(bench.got[keys.cmd_vel(A)][-1][1], VelocityCommand)
-        assert (last.v_mps, last.omega_radps) == (0.0, 0.0)
+        bench.wait_message(keys.cmd_vel(A), VelocityCommand,
+                           pred=lambda m: m.plan_id == 5 and (m.v_mps, m.omega_radps) == (0, 0))
+        # ... and then no more commands
+        n = len(bench.got[keys.cmd_vel(A)])
+        time.sleep(0.3)
+        assert len(bench.got[keys.cmd_vel(A)]) == n
         bench.alive("motion_controller")
 
 
