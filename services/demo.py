@@ -550,10 +550,14 @@ def run_demo(
     Raises
     ------
     DemoError
-        The door's port is taken (and not ``free_port``), or a process could not start.
+        An unknown shape, the door's port is taken (and not ``free_port``), or a process
+        could not start.
     """
     from bridgenav.services import report as reporting
+    from bridgenav.sim.structures import SHAPES
 
+    if shape not in SHAPES:
+        raise DemoError(f"unknown shape {shape!r}; expected one of {list(SHAPES)}")
     out = progress if progress is not None else sys.stderr
     host, _ = _host_port(door)
     if not door_is_free(door):

@@ -79,6 +79,10 @@ class TestDoor:
         assert result.exit_code == 1
         assert "is taken" in result.output
 
+    def test_unknown_shape(self) -> None:
+        result = CliRunner().invoke(app, ["demo", "--shape", "Z", "--door", free_door()])
+        assert result.exit_code == 1 and "unknown shape 'Z'" in result.output
+
     def test_only_tcp_doors(self) -> None:
         with pytest.raises(DemoError, match="tcp/HOST:PORT"):
             run_demo(door="udp/127.0.0.1:7447")
