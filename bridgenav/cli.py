@@ -302,27 +302,14 @@ def perceive(
     The steel must be the dominant plane of the cloud. Coordinates are those of the plane
     (the target frame's x, y when the plane is level at z = 0: the map frame with --truth).
     """
-    import numpy as np
 
     from bridgenav import cloud
     from bridgenav.pipeline import PerceptionConfig
     from bridgenav.pipeline import perceive as run_perception
     from bridgenav.segmentation import SegmentationConfig
-    from bridgenav.transform import Transform
 
     pts = cloud.read(cloud_path)
-    transform = None
-    if truth is not None:
-        try:
-            frame = json.loads(truth.read_text())["frame"]
-            matrix = np.asarray(frame["extrinsic"]["matrix"], dtype=np.float64)
-            x, y, yaw = (float(v) for v in frame["pose"])
-            extrinsic = Transform(matrix[:3, :3], matrix[:3, 3])
-            transform = Transform.from_pose2d(x, y, yaw, z_m=float(frame.get("top_z_m", 0.0)))
-            transform = transform @ extrinsic
-        except (OSError, ValueError, KeyError, TypeError) as err:
-            raise InvalidInputError(f"--truth {truth}: no usable frame pose/extrinsic ({err})") \
-                from err
+    transform = None if truth is None else _truth_frame(truth)[0]
     config = PerceptionConfig(segmentation=SegmentationConfig(selection=selection, seed=seed))
     structure = run_perception(pts, config, transform=transform)
     record = structure.to_dict()
