@@ -6,11 +6,12 @@ across the route planner, the path planner and the motion controller, as one pur
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from bridgenav.errors import InvalidInputError
 from bridgenav.mission import route_endpoints
@@ -20,7 +21,7 @@ from bridgenav.robot import RobotModel
 from bridgenav.rrt import Path, plan_path
 from bridgenav.trajectory import Trajectory, time_parameterize
 
-__all__ = ["FramePlan", "plan_frame"]
+__all__ = ["FramePlan", "plan_frame", "route_waypoints"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -118,9 +119,101 @@ def plan_frame(
         "farthest" if end is None else int(end),
     )
     route = inspection_route(structure.graph, s, t)
-    waypoints = np.array([(structure.graph.vertex(v).x_m, structure.graph.vertex(v).y_m)
-                          for v in route.walk])
+    waypoints = route_waypoints([(structure.graph.vertex(v).x_m, structure.graph.vertex(v).y_m)
+                                 for v in route.walk])
     path = plan_path(structure.steel, waypoints, pose, robot=robot, seed=seed,
                      time_budget_s=time_budget_s, margin_m=margin_m)
     trajectory = time_parameterize(path, robot)
     return FramePlan(structure, pose, route, path, trajectory)
+
+
+def route_waypoints(
+    walk_xy: ArrayLike,
+    *,
+    max_turn_rad: float = math.radians(20.0),
+    max_offset_m: float = 0.04,
+) -> NDArray[np.float64]:
+    """The planner's waypoints for a route walk: its vertex positions, without the vertices
+    the walk passes nearly straight through.
+
+    The path planner stops at every waypoint and turns in place towards the next one. A
+    border midpoint or a bar centre that the walk only passes through is not a place to stop:
+    at an acute junction (a K) there may be no safe turn in place on it at all, while driving
+    straight over it is safe. Such a vertex is dropped when the walk turns there by less than
+    ``max_turn_rad`` and it lies within ``max_offset_m`` of the straight move that replaces
+    it. A corner (an L's corner vertex turns by 90 degrees), a reversal (a free bar end, or
+    coming back along the same bar), the first and the last vertex are always kept.
+
+    Parameters
+    ----------
+    walk_xy : (K, 2) array_like, K >= 1
+        The route walk's vertex positions in order (``map``, metres).
+    max_turn_rad : float
+        Largest direction change, in [0, pi), at a vertex that is dropped.
+    max_offset_m : float
+        Largest distance from a dropped vertex to the straight move between the kept
+        waypoints around it; keep it well under the inspection tolerance (0.1 m).
+
+    Returns
+    -------
+    (M, 2) float64 array, read-only
+        The kept positions, in walk order (a subsequence of ``walk_xy``, with consecutive
+        repeats of one position collapsed), M >= 1.
+
+    Raises
+    ------
+    InvalidInputError
+        ``walk_xy`` is not a finite (K, 2) array with K >= 1, or a parameter is out of range.
+
+    Notes
+    -----
+    One greedy pass: a vertex is dropped when its own turn is small and every vertex dropped
+    since the last kept one, itself included, lies within ``max_offset_m`` of the segment
+    from the last kept waypoint to the vertex after it (so small turns cannot add up to a cut
+    corner). O(K^2) point-segment distances in the worst case, O(K) on bridge routes (the
+    dropped runs are a few vertices long).
+
+    Examples
+    --------
+    A straight pass through a border midpoint is dropped, an L corner and a free end are kept:
+
+    >>> walk = [[0.0, 0.0], [0.5, 0.01], [1.0, 0.0], [1.0, 1.0], [1.0, 1.5], [1.0, 1.0]]
+    >>> route_waypoints(walk).tolist()
+    [[0.0, 0.0], [1.0, 0.0], [1.0, 1.5], [1.0, 1.0]]
+    """
+    try:
+        pts = np.asarray(walk_xy, dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise InvalidInputError(f"walk_xy must be a numeric (K, 2) array: {err}") from err
+    if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 1 or not np.isfinite(pts).all():
+        raise InvalidInputError(
+            f"walk_xy must be a finite (K, 2) array with K >= 1, got shape {pts.shape}"
+        )
+    if not (math.isfinite(max_turn_rad) and 0.0 <= max_turn_rad < math.pi):
+        raise InvalidInputError(f"max_turn_rad = {max_turn_rad!r}; expected a value in [0, pi)")
+    if not (math.isfinite(max_offset_m) and max_offset_m >= 0.0):
+        raise InvalidInputError(f"max_offset_m = {max_offset_m!r}; expected a finite value >= 0")
+    # a zero-length step has no direction: collapse repeats before judging turns
+    step = np.hypot(*np.diff(pts, axis=0).T)
+    pts = pts[np.concatenate([[True], step > 1e-9])]
+    seg = np.diff(pts, axis=0)
+    heading = np.arctan2(seg[:, 1], seg[:, 0])
+    turn = np.abs((np.diff(heading) + math.pi) % (2.0 * math.pi) - math.pi)
+    keep = [0]
+    for i in range(1, len(pts) - 1):
+        if turn[i - 1] < max_turn_rad and _offset_m(pts[keep[-1]], pts[i + 1],
+                                                     pts[keep[-1] + 1 : i + 1]) <= max_offset_m:
+            continue
+        keep.append(i)
+    if len(pts) > 1:
+        keep.append(len(pts) - 1)
+    out = pts[keep]
+    out.flags.writeable = False
+    return out
+
+
+def _offset_m(a: NDArray[np.float64], b: NDArray[np.float64], pts: NDArray[np.float64]) -> float:
+    """Largest distance from ``pts`` (n, 2) to the segment ``a``-``b``."""
+    ab = b - a
+    t = np.clip((pts - a) @ ab / max(float(ab @ ab), 1e-18), 0.0, 1.0)
+    return float(np.hypot(*(pts - a - t[:, None] * ab).T).max())

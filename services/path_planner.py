@@ -3,9 +3,10 @@
 Inputs: ``plan/route`` (every route counts), ``perception/structure`` (the last few kept, so
 a route finds the structure it names by ``structure_stamp_ns`` whatever order the two
 arrive in) and ``state/pose`` (the newest). The waypoints are the route walk's vertex
-positions; :func:`bridgenav.rrt.plan_path` plans from the robot's current pose over the
-perceived steel shrunk by ``margin_m``; the result goes out on ``plan/path`` with the
-route's ``plan_id``.
+positions without the ones it passes straight through
+(:func:`bridgenav.planning.route_waypoints`); :func:`bridgenav.rrt.plan_path` plans from the
+robot's current pose over the perceived steel shrunk by ``margin_m``; the result goes out on
+``plan/path`` with the route's ``plan_id``.
 
 An infeasible leg is a typed error (``NoPathError`` or ``TurnImpossibleError``, naming the
 leg) on ``events/path_planner``, which the mission turns into a FAILED status with that
@@ -22,6 +23,7 @@ import numpy as np
 
 from bridgenav.config import PathPlannerSettings
 from bridgenav.msgs import Path, RobotPose, Route, Structure, keys
+from bridgenav.planning import route_waypoints
 from bridgenav.rrt import plan_path
 from bridgenav.services import runner
 from bridgenav.services.common import Latest, MissingInputError, drain, robot_model, steel_of
@@ -72,7 +74,8 @@ def run(settings: PathPlannerSettings) -> None:
                     start = pose.value.pose.as_array()
                     t0 = time.perf_counter()
                     path = plan_path(
-                        steel_of(structure), route_xy(structure, route.walk), start,
+                        steel_of(structure), route_waypoints(route_xy(structure, route.walk)),
+                        start,
                         robot=robot, seed=settings.seed, time_budget_s=settings.time_budget_s,
                         margin_m=settings.margin_m,
                     )
