@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 from pathlib import Path
 
@@ -11,10 +12,11 @@ import shapely
 from typer.testing import CliRunner
 
 from bridgenav.cli import app
+from bridgenav.coverage import bars_from_graph, inspected_bars
 from bridgenav.errors import InvalidInputError, NoPathError
 from bridgenav.pibc import densify_poses, poses_safe
 from bridgenav.pipeline import perceive
-from bridgenav.planning import plan_frame
+from bridgenav.planning import plan_frame, route_waypoints
 from bridgenav.robot import RobotModel
 from bridgenav.sim.camera import DepthCamera
 from bridgenav.sim.structures import make_structure
@@ -74,6 +76,63 @@ class TestPlanFrame:
         far = np.array([*shapely.get_coordinates(plan.structure.steel.envelope)[0] - 1.0, 0.0])
         with pytest.raises(NoPathError):
             plan_frame(plan.structure, far)
+
+
+class TestRouteWaypoints:
+    def test_straight_pass_through_is_dropped(self) -> None:
+        # bar end -> bar centre -> border midpoint -> junction centre, a few degrees off line
+        walk = [[0.0, 0.0], [0.4, 0.01], [0.7, 0.0], [1.2, 0.02]]
+        np.testing.assert_array_equal(route_waypoints(walk), [[0.0, 0.0], [1.2, 0.02]])
+
+    def test_l_corner_is_kept(self) -> None:
+        walk = [[0.0, 0.9], [0.0, 0.3], [0.0, 0.0], [0.3, 0.0], [0.9, 0.0]]
+        np.testing.assert_array_equal(route_waypoints(walk),
+                                      [[0.0, 0.9], [0.0, 0.0], [0.9, 0.0]])
+
+    def test_reversal_is_kept(self) -> None:
+        # centre -> free end -> back over the same centre -> border
+        walk = [[0.0, 0.0], [0.3, 0.0], [0.0, 0.0], [-0.3, 0.0]]
+        np.testing.assert_array_equal(route_waypoints(walk), [[0.0, 0.0], [0.3, 0.0],
+                                                              [-0.3, 0.0]])
+
+    def test_small_turns_do_not_add_up_to_a_cut_corner(self) -> None:
+        # 15 degrees per vertex: each turn is small, but the chord would leave the arc
+        ang = np.radians(15.0) * np.arange(7)
+        walk = np.column_stack([np.cumsum(0.3 * np.cos(ang)), np.cumsum(0.3 * np.sin(ang))])
+        kept = route_waypoints(walk, max_offset_m=0.04)
+        assert 2 < len(kept) < len(walk)
+        for a, b in itertools.pairwise(kept):
+            i, j = (int(np.flatnonzero((walk == q).all(axis=1))[0]) for q in (a, b))
+            ab = b - a
+            for q in walk[i + 1 : j]:
+                t = np.clip((q - a) @ ab / (ab @ ab), 0, 1)
+                assert np.hypot(*(q - a - t * ab)) <= 0.04 + 1e-12
+
+    def test_repeats_collapse_and_result_is_read_only(self) -> None:
+        out = route_waypoints([[0.0, 0.0], [0.0, 0.0], [1.0, 0.0]])
+        np.testing.assert_array_equal(out, [[0.0, 0.0], [1.0, 0.0]])
+        assert not out.flags.writeable
+        np.testing.assert_array_equal(route_waypoints([[2.0, 3.0]]), [[2.0, 3.0]])
+
+    def test_bad_input(self) -> None:
+        with pytest.raises(InvalidInputError, match="walk_xy"):
+            route_waypoints([[0.0, np.nan]])
+        with pytest.raises(InvalidInputError, match="walk_xy"):
+            route_waypoints(np.zeros((0, 2)))
+        with pytest.raises(InvalidInputError, match="max_turn_rad"):
+            route_waypoints([[0.0, 0.0]], max_turn_rad=4.0)
+        with pytest.raises(InvalidInputError, match="max_offset_m"):
+            route_waypoints([[0.0, 0.0]], max_offset_m=-0.1)
+
+
+@pytest.mark.parametrize(("shape", "seed"), [("K", 1), ("K", 2), ("cross", 0), ("cross", 2)])
+def test_perceived_frame_plan_inspects_every_true_bar(shape: str, seed: int) -> None:
+    # K seed 2 used to stop and turn on a border midpoint of the acute junction (NoPathError)
+    truth, frame, structure = _frame(shape, seed)
+    plan = plan_frame(structure, frame.pose, margin_m=0.01, time_budget_s=3.0)
+    assert poses_safe(truth.steel, densify_poses(plan.path.poses), RobotModel()).all()
+    cov = inspected_bars(bars_from_graph(truth.graph), plan.path.poses[:, :2])
+    assert cov.all_inspected, cov.covered_fraction
 
 
 class TestPlanCommand:
