@@ -152,7 +152,8 @@ def run(settings: SimRobotSettings) -> None:
             cmd.poll()
             c = cmd.value
             v, omega = 0.0, 0.0
-            if c is not None and c.is_fresh(time.time_ns()):
+            now_ns = time.time_ns()  # the step's time: freshness and the pose's stamp
+            if c is not None and c.is_fresh(now_ns):
                 v, omega = c.v_mps, c.omega_radps
                 sim.step(v, omega, dt)
             # else: no fresh command, the robot stands still (brakes on, no velocity noise)
@@ -169,7 +170,7 @@ def run(settings: SimRobotSettings) -> None:
             was_safe = safe
             if tick % pose_every == 0:
                 poses.put(RobotPose(
-                    header=poses.header("map"),
+                    header=poses.header("map", stamp_ns=now_ns),
                     x_m=float(pose[0]), y_m=float(pose[1]), yaw_rad=float(pose[2]),
                     v_mps=float(v), omega_radps=float(omega),
                 ))

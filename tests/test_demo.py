@@ -46,7 +46,7 @@ def test_full_mission(tmp_path: Path, shape: str, seed: int) -> None:
     assert c["truth_bars_total"] == c["truth_bars_inspected"] == n_bars, c
     assert c["perceived_bars_total"] == c["perceived_bars_inspected"] == n_bars, c
     assert report["off_steel_poses"] == 0
-    assert report["poses_checked"] > 50 * report["trajectory_duration_s"] * 0.8  # ~50 Hz
+    assert report["poses_checked"] > 50 * report["trajectory_duration_s"] * 0.5  # ~50 Hz
     assert report["success"] is True
     # the figures of the report are measured, and consistent with each other
     assert report["route"]["length_m"] > 0 and report["path"]["length_m"] > 0

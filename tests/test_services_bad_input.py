@@ -354,12 +354,13 @@ class TestSimRobot:
         moving = [p for p in after if p.v_mps > 0]
         stopped = [p for p in after if p.header.stamp_ns > expires]
         assert moving and stopped
-        # it applied the command only until the expiry, then stood still
-        assert max(p.header.stamp_ns for p in moving) <= expires + int(0.03e9)
+        # it applied the command only until the expiry (poses are stamped with their
+        # step's time), then stood still
+        assert max(p.header.stamp_ns for p in moving) <= expires
         assert all(p.v_mps == 0.0 for p in stopped)
         assert len({(p.x_m, p.y_m) for p in stopped}) == 1
         travelled = np.hypot(stopped[0].x_m - start.x_m, stopped[0].y_m - start.y_m)
-        assert 0.02 < travelled < 0.045  # 0.1 m/s for at most 0.4 s, less slip and latency
+        assert 0.005 < travelled < 0.042  # 0.1 m/s x 0.97 slip for at most 0.4 s
         bench.put(goal_key, MissionGoal(header=_h("map"), goal_id=0, start=0))
         assert bench.wait(lambda: bench.got[keys.cloud(SIM)], 15.0)
         cloud = decode(bench.got[keys.cloud(SIM)][0][1], PointCloud)
