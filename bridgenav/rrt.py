@@ -356,13 +356,19 @@ def _extend(
 
 
 def _connect(
-    chk: _Checker, tree: _Tree, q: NDArray[np.float64], step_m: float
+    chk: _Checker, tree: _Tree, q: NDArray[np.float64], step_m: float, *, deadline: float
 ) -> tuple[int, int]:
-    # Greedy from one node at a time (no retries), so the chain gets strictly closer to q.
-    while True:
+    # Greedy, one node at a time. "Nearest" charges for turning, so successive steps may
+    # start from different nodes and need not close in on q: bound the chain by the
+    # straight-line step count (with slack) and by the leg's deadline.
+    d = tree.xy[: tree.n] - q[:2]
+    max_steps = 2 * math.ceil(float(np.hypot(d[:, 0], d[:, 1]).min()) / step_m) + 4
+    status, i = _TRAPPED, -1
+    for _ in range(max_steps):
         status, i = _extend(chk, tree, q, step_m, tries=1)
-        if status != _ADVANCED:
+        if status != _ADVANCED or time.perf_counter() > deadline:
             return status, i
+    return status, i
 
 
 def _rrt_connect(
@@ -397,7 +403,7 @@ def _rrt_connect(
         status, ia = _extend(chk, ta, q, step_m)
         if status != _TRAPPED:
             qa = np.array([ta.xy[ia, 0], ta.xy[ia, 1], ta.h[ia]])
-            status_b, ib = _connect(chk, tb, qa, step_m)
+            status_b, ib = _connect(chk, tb, qa, step_m, deadline=deadline)
             if status_b == _REACHED:
                 start_tree, goal_tree = (ta, tb) if a_is_start else (tb, ta)
                 i_s, i_g = (ia, ib) if a_is_start else (ib, ia)

@@ -157,3 +157,12 @@ class TestPlanCommand:
         bad.write_bytes(b"not a pcd")
         res = CliRunner().invoke(app, ["plan", str(bad)])
         assert res.exit_code == 1
+
+
+@pytest.mark.timeout(60)
+def test_connect_step_is_bounded_on_perceived_t_seed_0() -> None:
+    """RRT-Connect's greedy connect used to loop forever here (nearest-by-turn-cost can hop
+    between nodes without closing in); the plan must now finish within its time budget."""
+    truth, frame, structure = _frame("T", 0)
+    plan = plan_frame(structure, frame.pose, margin_m=0.02, time_budget_s=2.0)
+    assert poses_safe(truth.steel, densify_poses(plan.path.poses), RobotModel()).all()
