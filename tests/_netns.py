@@ -5,15 +5,18 @@ The multi-host integration tests (``test_netns_mission.py``, ``test_link_loss.py
 can cut. :class:`NetnsPair` makes one per test::
 
     with NetnsPair(tmp_path) as net:             # robot and base namespaces + veth, lo up
-        net.start_hub()                          # bridgenav run hub, robot-hub.json5
-        net.start_service("base", "route_planner")   # base-service.json5, over the link
+        net.start_hubs()                         # robot-hub.json5, base-hub.json5
+        net.start_service("base", "route_planner")   # base-service.json5, the base's loopback
         poses = net.record("robot", ["pose", "cmd_vel"])
         net.link_down()                          # the radio link goes
     # every process killed, both namespaces deleted (also on a failure or Ctrl-C)
 
 The processes use the deployed Zenoh configs (``deploy/zenoh/``; :func:`deploy_configs`):
-the robot's hub listens, its services connect over loopback, and the base station's services
-connect to the robot's address over the link; nothing listens on the base station.
+the robot's hub listens, its services connect over loopback; the base station's hub joins the
+robot's hub over the link, router to router, and the base station's services connect to it
+over the base's loopback, so one Zenoh session crosses the link. ``base_hub=False`` builds the
+pattern this replaced, kept to measure against: every base-station process its own client of
+the robot's door across the link (``test_link_loss.local_flow_during_outage``).
 
 What is made, and why it is safe on a shared machine:
 
@@ -41,10 +44,12 @@ itself lives in the host's namespace and cannot reach the namespaces' loopback d
     python tests/_netns.py record --config Z.json5 --out rec.jsonl pose cmd_vel
     python tests/_netns.py publish --config Z.json5 --key bridgenav/ara1/x
     python tests/_netns.py watch-status --connect tcp/10.213.0.1:7447 --out status.jsonl
+    python tests/_netns.py live --config Z.json5
 
 ``record`` writes one JSON line per sample (receive time, key, the decoded fields that the
 tests measure), ``watch-status`` one per ``hub.live_services`` query (what ``bridgenav
-status`` calls); :class:`Recording` reads such a file back as it grows.
+status`` calls); :class:`Recording` reads such a file back as it grows. ``live`` prints who
+is alive once, asking with a config file (credentials included, for the secure configs).
 
 >>> ROBOT_ADDR, BASE_ADDR
 ('10.213.0.1', '10.213.0.2')
@@ -242,12 +247,18 @@ class NetnsPair:
     Parameters
     ----------
     workdir : where process output files go (a test's ``tmp_path``).
-    base_hub : give the base station a hub of its own, which alone crosses the link (see
-        :func:`deploy_configs`); by default the base station's processes connect straight
-        to the robot's door, as deployed.
+    base_hub : the base station has a hub of its own, which alone crosses the link, as
+        deployed (see :func:`deploy_configs`); False: the base station's processes connect
+        straight to the robot's door, each its own session across the link (the replaced
+        pattern, which stalls the robot's hub when the link is cut).
+    secure : use the deployed ``*.secure.json5`` configs (:func:`secure_configs`: mutual
+        TLS across the link, user/password at both hubs, the robot's access control); needs
+        ``base_hub``. ``bridgenav status`` has no credentials then: use :meth:`live`.
     """
 
-    def __init__(self, workdir: Path, *, base_hub: bool = False) -> None:
+    def __init__(self, workdir: Path, *, base_hub: bool = True, secure: bool = False) -> None:
+        if secure and not base_hub:
+            raise ValueError("the secure configs are those of the base hub pattern")
         global _counter
         with _counter_lock:
             _counter += 1
@@ -261,6 +272,7 @@ class NetnsPair:
         self.procs: list[NsProc] = []
         self.configs: dict[Role, Path] = {}
         self.base_hub = base_hub
+        self.secure = secure
         self._closed = True
 
     # -- lifecycle ---------------------------------------------------------------------
@@ -274,7 +286,8 @@ class NetnsPair:
     def open(self) -> None:
         """Create both namespaces, the veth pair, the addresses; bring every link up."""
         remove_stale(tuple(self.netns.values()))
-        self.configs = deploy_configs(self.workdir, base_hub=self.base_hub)
+        self.configs = (secure_configs(self.workdir) if self.secure
+                        else deploy_configs(self.workdir, base_hub=self.base_hub))
         self._closed = False
         _open_pairs.append(self)
         _catch_sigterm()
@@ -369,11 +382,23 @@ class NetnsPair:
                               capture_output=True, text=True, timeout=timeout_s,
                               env={**base, **(env or {})}, stdin=subprocess.DEVNULL)
 
-    # -- the deployed pattern: the robot's hub listens, everything else connects ----------
+    # -- the deployed pattern: a hub per side, joined over the link; services connect ------
     def door(self, side: Side) -> str:
         """The door ``side`` looks through: its loopback, or from the base (without a hub
         of its own) the robot's across the link."""
         return LOCAL_DOOR if side == "robot" or self.base_hub else ROBOT_LINK_DOOR
+
+    @property
+    def hub_names(self) -> list[str]:
+        """The liveliness names of the hubs :meth:`start_hubs` starts."""
+        return ["hub", "hub_base"] if self.base_hub else ["hub"]
+
+    def start_hubs(self) -> dict[str, NsProc]:
+        """The robot's hub and, with ``base_hub``, the base station's, each once ready."""
+        hubs = {"hub": self.start_hub("robot")}
+        if self.base_hub:
+            hubs["hub_base"] = self.start_hub("base")
+        return hubs
 
     def zenoh_env(self, role: Role, **extra: str) -> dict[str, str]:
         """Settings of a process in ``role``: its deployed Zenoh config file, plain logs."""
@@ -402,11 +427,19 @@ class NetnsPair:
 
         Each service gets a TOML settings file: the demo's settings for it
         (:func:`bridgenav.services.demo.demo_settings`), then ``overrides[name]``, and the
-        deployed Zenoh config of its side (the hub: ``robot-hub.json5``). One BLAS thread
-        each, as the demo does: many processes share few cores.
+        deployed Zenoh config of its side (the hubs: ``robot-hub.json5``, ``base-hub.json5``).
+        One BLAS thread each, as the demo does: many processes share few cores.
+
+        Raises
+        ------
+        ValueError : a hub placed on the wrong side, or base-station services placed without
+            ``hub_base`` while the pair has a base hub (they would wait for it for ever).
         """
         from bridgenav.services.demo import demo_settings, toml_text
 
+        on_base = [n for n, side in placement.items() if side == "base" and n != "hub_base"]
+        if self.base_hub and on_base and "hub_base" not in placement:
+            raise ValueError(f"{on_base} run on the base station: place 'hub_base' there too")
         demo = demo_settings(shape, seed)
         procs = {}
         hubs: dict[str, tuple[Side, Role]] = {"hub": ("robot", "robot-hub"),
@@ -464,6 +497,16 @@ class NetnsPair:
         proc.wait_for_log(r"watching status ")
         return Recording(out, proc)
 
+    def live(self, side: Side) -> list[str]:
+        """The live services' names, queried inside ``side`` with its service config (the
+        secure configs' credentials included), through its door."""
+        role: Role = "robot-service" if side == "robot" else "base-service"
+        r = self.run(side, [sys.executable, str(Path(__file__).resolve()), "live",
+                            "--config", str(self.configs[role])])
+        if r.returncode != 0:
+            raise AssertionError(f"liveliness query failed in {side}: {r.stderr}")
+        return json.loads(r.stdout)
+
     def status(self, side: Side) -> list[str]:
         """The names ``bridgenav status --json`` lists, run inside ``side`` through its door."""
         r = self.run(side, [*bridgenav_cmd(), "status", "--connect", self.door(side),
@@ -510,7 +553,7 @@ def _release_sigterm() -> None:
 
 
 # ---------------------------------------------------------------------------------------
-# Zenoh settings for the two sides (the deploy pattern: the robot listens, the base connects)
+# Zenoh settings for the two sides (as deployed: a hub per machine, joined over the link)
 # ---------------------------------------------------------------------------------------
 
 
@@ -523,53 +566,137 @@ DOC_ROBOT_ADDR = "192.0.2.10"
 Role = Literal["robot-hub", "robot-service", "base-service", "base-hub"]
 
 
-def deploy_configs(workdir: Path, *, base_hub: bool = False) -> dict[Role, Path]:
+def deploy_configs(workdir: Path, *, base_hub: bool = True) -> dict[Role, Path]:
     """The Zenoh configs of the deployment, as the test uses them.
 
     - ``robot-hub`` and ``robot-service`` are the deployed files *as they are*: inside the
       robot namespace, ``tcp/0.0.0.0:7447`` means its loopback and its end of the link, and
       ``tcp/127.0.0.1:7447`` its own private loopback.
-    - ``base-service`` is the deployed file with the robot's documentation address replaced
-      by :data:`ROBOT_ADDR` (or, with ``base_hub``, by the base station's own loopback), and
-      shared memory off: both namespaces share this machine's ``/dev/shm``, so Zenoh would
-      otherwise negotiate shared memory across the "radio link", and large payloads would
-      not travel over the veth as they must between two machines.
-    - with ``base_hub``, ``base-hub``: the deployed robot hub's file turned into the base
-      station's router: it listens on the base's loopback only and connects to the robot's
-      door, retrying as the base services do. Then one Zenoh link crosses the radio
-      instead of one per base-station process (see ``test_link_loss.py`` for why that
-      matters when the link is cut).
+    - ``base-hub`` is the deployed file with the robot's documentation address replaced by
+      :data:`ROBOT_ADDR`: it listens on the base's own loopback and joins the robot's door.
+    - ``base-service`` is the deployed file, a client of the base's loopback door (with
+      ``base_hub=False``: of the robot's door across the link instead, the pattern the base
+      hub replaced, kept to measure against).
+
+    Every base-station file gets shared memory off: both namespaces share this machine's
+    ``/dev/shm``, so Zenoh would otherwise negotiate shared memory across the "radio link",
+    and large payloads would not travel over the veth as they must between two machines.
 
     Raises
     ------
     FileNotFoundError : a deployed config is missing.
-    ValueError : ``base-service.json5`` does not name the documentation address.
+    ValueError : ``base-hub.json5`` does not connect to the documentation address, or
+        ``base-service.json5`` connects anywhere but the base's loopback door.
     """
     import zenoh
 
     paths: dict[Role, Path] = {r: DEPLOY_ZENOH / f"{r}.json5"
-                               for r in ("robot-hub", "robot-service", "base-service")}
+                               for r in ("robot-hub", "robot-service", "base-hub", "base-service")}
     for path in paths.values():
         if not path.is_file():
             raise FileNotFoundError(f"deployed Zenoh config {path} is missing")
-    text = paths["base-service"].read_text()
-    if DOC_ROBOT_ADDR not in text:
-        raise ValueError(f"{paths['base-service']} does not connect to {DOC_ROBOT_ADDR}")
     workdir = Path(workdir)
-    substituted = workdir / "base-service.addr.json5"
-    substituted.write_text(text.replace(DOC_ROBOT_ADDR, "127.0.0.1" if base_hub else ROBOT_ADDR))
-    service = zenoh.Config.from_file(str(substituted))
-    service.insert_json5("transport/shared_memory/enabled", "false")
-    out: dict[Role, Path] = {**paths, "base-service": workdir / "base-service.json5"}
-    out["base-service"].write_text(str(service))  # the full configuration, as JSON
-    if base_hub:
-        hub = zenoh.Config.from_file(str(paths["robot-hub"]))
-        hub.insert_json5("listen/endpoints", json.dumps([LOCAL_DOOR]))
-        hub.insert_json5("connect", service.get_json("connect"))
-        hub.insert_json5("connect/endpoints", json.dumps([ROBOT_LINK_DOOR]))
-        hub.insert_json5("transport/shared_memory/enabled", "false")
-        out["base-hub"] = workdir / "base-hub.json5"
-        out["base-hub"].write_text(str(hub))
+    hub_text = paths["base-hub"].read_text()
+    if DOC_ROBOT_ADDR not in hub_text:
+        raise ValueError(f"{paths['base-hub']} does not connect to {DOC_ROBOT_ADDR}")
+    hub_file = workdir / "base-hub.addr.json5"
+    hub_file.write_text(hub_text.replace(DOC_ROBOT_ADDR, ROBOT_ADDR))
+    service = zenoh.Config.from_file(str(paths["base-service"]))
+    if json.loads(service.get_json("connect/endpoints")) != [LOCAL_DOOR]:
+        raise ValueError(f"{paths['base-service']} must connect to {LOCAL_DOOR} only")
+    if not base_hub:
+        service.insert_json5("connect/endpoints", json.dumps([ROBOT_LINK_DOOR]))
+    out: dict[Role, Path] = {"robot-hub": paths["robot-hub"],
+                             "robot-service": paths["robot-service"]}
+    for role, conf in (("base-hub", zenoh.Config.from_file(str(hub_file))),
+                       ("base-service", service)):
+        conf.insert_json5("transport/shared_memory/enabled", "false")
+        out[role] = workdir / f"{role}.json5"
+        out[role].write_text(str(conf))  # the full configuration, as JSON
+    return out
+
+
+#: The users of the secure configs in the test copies: the robot's dictionary holds "robot"
+#: (its services) and "base" (the base hub), the base station's holds "base-service".
+SECURE_PASSWORDS = {"robot-service": "robot-pw", "base-hub": "base-pw",
+                    "base-service": "base-service-pw"}
+
+
+def _openssl(*args: str) -> None:
+    exe = shutil.which("openssl")
+    if exe is None:
+        raise RuntimeError("openssl not found: the secure-config test makes its certificates")
+    done = subprocess.run([exe, *args], capture_output=True, text=True, timeout=30)
+    if done.returncode != 0:
+        raise RuntimeError(f"openssl {args[0]} failed: {done.stderr.strip()}")
+
+
+def make_certificates(tls_dir: Path) -> None:
+    """A throw-away CA and the two certificates the secure configs name, in ``tls_dir``.
+
+    ``ca.pem``; ``robot-cert.pem`` (subjectAltName the robot's link address, which the base
+    hub verifies) and ``base-cert.pem`` (common name ``bridgenav-base``, which the robot's
+    access control matches), with their ``*-key.pem``. EC P-256, valid for a day.
+    """
+    tls_dir.mkdir(parents=True, exist_ok=True)
+    ec = ("-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256", "-nodes")
+    _openssl("req", "-x509", *ec, "-keyout", str(tls_dir / "ca-key.pem"),
+             "-out", str(tls_dir / "ca.pem"), "-days", "1", "-subj", "/CN=bridgenav-test-ca",
+             "-addext", "basicConstraints=critical,CA:TRUE",
+             "-addext", "keyUsage=critical,keyCertSign,cRLSign")
+    for who, san in (("robot", f"IP:{ROBOT_ADDR}"), ("base", "DNS:bridgenav-base")):
+        ext = tls_dir / f"{who}.ext"
+        ext.write_text(f"subjectAltName={san}\nbasicConstraints=CA:FALSE\n"
+                       "keyUsage=critical,digitalSignature\n"
+                       "extendedKeyUsage=serverAuth,clientAuth\n")
+        _openssl("req", *ec, "-keyout", str(tls_dir / f"{who}-key.pem"),
+                 "-out", str(tls_dir / f"{who}.csr"), "-subj", f"/CN=bridgenav-{who}")
+        _openssl("x509", "-req", "-in", str(tls_dir / f"{who}.csr"),
+                 "-CA", str(tls_dir / "ca.pem"), "-CAkey", str(tls_dir / "ca-key.pem"),
+                 "-CAcreateserial", "-days", "1", "-extfile", str(ext),
+                 "-out", str(tls_dir / f"{who}-cert.pem"))
+
+
+def secure_configs(workdir: Path) -> dict[Role, Path]:
+    """The deployed ``*.secure.json5`` configs, as the test uses them.
+
+    The files as they are, except what a deployment replaces too: the robot's documentation
+    address by :data:`ROBOT_ADDR`, ``/etc/bridgenav/tls/`` by certificates made here
+    (:func:`make_certificates`), each machine's ``zenoh-users.txt`` by a dictionary of its
+    own, and ``change-me`` by :data:`SECURE_PASSWORDS`. Base-station files get shared
+    memory off, as in :func:`deploy_configs`.
+
+    Raises
+    ------
+    FileNotFoundError : a deployed secure config is missing.
+    RuntimeError : openssl is missing or fails.
+    """
+    import zenoh
+
+    workdir = Path(workdir)
+    tls_dir = workdir / "tls"
+    make_certificates(tls_dir)
+    users = {"robot": workdir / "robot-users.txt", "base": workdir / "base-users.txt"}
+    users["robot"].write_text(f"robot:{SECURE_PASSWORDS['robot-service']}\n"
+                              f"base:{SECURE_PASSWORDS['base-hub']}\n")
+    users["base"].write_text(f"base-service:{SECURE_PASSWORDS['base-service']}\n")
+    out: dict[Role, Path] = {}
+    for role in ("robot-hub", "robot-service", "base-hub", "base-service"):
+        path = DEPLOY_ZENOH / f"{role}.secure.json5"
+        if not path.is_file():
+            raise FileNotFoundError(f"deployed Zenoh config {path} is missing")
+        side = role.split("-")[0]
+        text = (path.read_text().replace(DOC_ROBOT_ADDR, ROBOT_ADDR)
+                .replace("/etc/bridgenav/tls/", f"{tls_dir}/")
+                .replace("/etc/bridgenav/zenoh-users.txt", str(users[side])))
+        if role in SECURE_PASSWORDS:
+            text = text.replace('"change-me"', json.dumps(SECURE_PASSWORDS[role]))
+        out[role] = workdir / f"{role}.secure.json5"
+        out[role].write_text(text)
+        if side == "base":
+            conf = zenoh.Config.from_file(str(out[role]))
+            conf.insert_json5("transport/shared_memory/enabled", "false")
+            out[role].write_text(str(conf))
     return out
 
 
@@ -674,6 +801,8 @@ def listed_again(rows: list[dict[str, Any]], name: str, gone_ns: int) -> bool:
 
 
 def _summary(topic: str, payload: bytes) -> dict[str, Any]:
+    if topic == "raw":
+        return {"payload": payload.decode(errors="replace")[:200]}
     from bridgenav.msgs import (
         ControlProgress,
         ErrorEvent,
@@ -687,8 +816,6 @@ def _summary(topic: str, payload: bytes) -> dict[str, Any]:
         decode,
     )
 
-    if topic == "raw":
-        return {"payload": payload.decode(errors="replace")[:200]}
     kind = {"pose": RobotPose, "cmd_vel": VelocityCommand, "path": Path, "route": Route,
             "status": MissionStatus, "structure": Structure, "trajectory": Trajectory,
             "progress": ControlProgress, "events": ErrorEvent}[topic]
@@ -732,6 +859,10 @@ def _connect_config(path: str) -> Any:
 def _record(args: argparse.Namespace) -> int:
     import zenoh
 
+    if set(args.topics) - {"raw"}:
+        # Imported before subscribing: done in the first callback, the import would hold
+        # every sample behind it for most of a second (their rows written late).
+        import bridgenav.msgs  # noqa: F401
     lock = threading.Lock()
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
@@ -835,8 +966,21 @@ def _watch_status(args: argparse.Namespace) -> int:
     return 0
 
 
+def _live(args: argparse.Namespace) -> int:
+    """Print the names of the live services as a JSON list, asked with a config file."""
+    import zenoh
+
+    with zenoh.open(_connect_config(args.config)) as session:
+        names = sorted({str(r.ok.key_expr).rsplit("/", 1)[1]
+                        for r in session.liveliness().get(f"bridgenav/{args.robot}/health/*",
+                                                          timeout=args.timeout_s)
+                        if r.ok is not None})
+    print(json.dumps(names))
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """The in-namespace tool: ``record`` or ``publish`` (see the module docstring)."""
+    """The in-namespace tool: ``record``, ``publish``, ``watch-status``, ``goal``, ``live``."""
     parser = argparse.ArgumentParser(prog="_netns.py")
     sub = parser.add_subparsers(dest="cmd", required=True)
     rec = sub.add_parser("record", help="write received samples as JSON lines")
@@ -853,6 +997,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     watch.add_argument("--connect", required=True)
     watch.add_argument("--out", required=True)
     watch.add_argument("--period-s", type=float, default=0.02)
+    live = sub.add_parser("live", help="print the live services' names (a JSON list)")
+    live.add_argument("--config", required=True, help="Zenoh JSON5 config file")
+    live.add_argument("--robot", default="ara1")
+    live.add_argument("--timeout-s", type=float, default=3.0)
     goal = sub.add_parser("goal", help="publish one mission goal and wait for its route")
     goal.add_argument("--config", required=True, help="Zenoh JSON5 config file")
     goal.add_argument("--robot", default="ara1")
@@ -862,7 +1010,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     goal.add_argument("--timeout-s", type=float, default=60.0)
     args = parser.parse_args(argv)
     tools = {"record": _record, "publish": _publish, "watch-status": _watch_status,
-             "goal": _goal}
+             "goal": _goal, "live": _live}
     return tools[args.cmd](args)
 
 

@@ -1,8 +1,15 @@
-"""The deployment files: systemd units, Zenoh JSON5 configs, the shared env file."""
+"""The deployment files: systemd units, Zenoh JSON5 configs, the shared env file.
+
+The layout they encode (deploy/README.md): one hub per machine; the robot's services are
+clients of the robot's hub, the base station's services clients of the base station's hub,
+and the base hub is the one session that crosses the link (several base sessions across it
+stalled the robot's hub on a cut: tests/test_link_loss.py).
+"""
 
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import subprocess
 import sys
@@ -11,7 +18,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from bridgenav.config import ServiceSettings, load_settings
+from bridgenav.config import HubSettings, ServiceSettings, load_settings
 from bridgenav.services import runner
 
 DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
@@ -19,16 +26,24 @@ UNITS = DEPLOY / "systemd"
 ZENOH = DEPLOY / "zenoh"
 EXEC = "/opt/bridgenav/bin/bridgenav"
 
-# unit -> (service name given to `bridgenav run`, target, zenoh config)
+# unit -> (service name given to `bridgenav run`, target, zenoh config, instance name)
 EXPECTED = {
-    "bridgenav-hub.service": ("hub", "robot", "robot-hub.json5"),
-    "bridgenav-sim-robot.service": ("sim_robot", "robot", "robot-service.json5"),
-    "bridgenav-perception.service": ("perception", "robot", "robot-service.json5"),
-    "bridgenav-motion-controller.service": ("motion_controller", "robot", "robot-service.json5"),
-    "bridgenav-mission.service": ("mission", "robot", "robot-service.json5"),
-    "bridgenav-route-planner.service": ("route_planner", "base", "base-service.json5"),
-    "bridgenav-path-planner.service": ("path_planner", "base", "base-service.json5"),
+    "bridgenav-hub.service": ("hub", "robot", "robot-hub.json5", None),
+    "bridgenav-sim-robot.service": ("sim_robot", "robot", "robot-service.json5", None),
+    "bridgenav-perception.service": ("perception", "robot", "robot-service.json5", None),
+    "bridgenav-motion-controller.service": ("motion_controller", "robot", "robot-service.json5",
+                                            None),
+    "bridgenav-mission.service": ("mission", "robot", "robot-service.json5", None),
+    "bridgenav-base-hub.service": ("hub", "base", "base-hub.json5", "hub_base"),
+    "bridgenav-route-planner.service": ("route_planner", "base", "base-service.json5", None),
+    "bridgenav-path-planner.service": ("path_planner", "base", "base-service.json5", None),
 }
+#: The hub unit each machine's other services are ordered after.
+HUB_UNIT = {"robot": "bridgenav-hub.service", "base": "bridgenav-base-hub.service"}
+LOOPBACK_DOOR = "tcp/127.0.0.1:7447"
+#: The robot's address in the deployed files (RFC 5737 documentation range): replaced on
+#: install.
+ROBOT_PLACEHOLDER = "192.0.2.10"
 
 
 def _parse(path: Path) -> dict[str, dict[str, list[str]]]:
@@ -57,7 +72,7 @@ class TestUnits:
 
     @pytest.mark.parametrize("unit", sorted(EXPECTED))
     def test_service_unit(self, unit: str) -> None:
-        service, target, zconf = EXPECTED[unit]
+        service, target, zconf, instance = EXPECTED[unit]
         u = _parse(UNITS / unit)
         s = u["Service"]
         assert s["Type"] == ["notify"] and s["NotifyAccess"] == ["main"]
@@ -66,18 +81,27 @@ class TestUnits:
         assert s["ExecStart"] == [f"{EXEC} run {service}"]
         assert Path(EXEC).is_absolute()
         assert s["EnvironmentFile"] == ["/etc/bridgenav/bridgenav.env", "-/etc/bridgenav/%N.env"]
-        assert s["Environment"] == [f"BRIDGENAV_ZENOH__CONFIG_FILE=/etc/bridgenav/zenoh/{zconf}"]
+        assert s["Environment"] == [
+            f"BRIDGENAV_ZENOH__CONFIG_FILE=/etc/bridgenav/zenoh/{zconf}",
+            *([f"BRIDGENAV_INSTANCE={instance}"] if instance else [])]
         assert (ZENOH / zconf).is_file()
         assert u["Unit"]["PartOf"] == [f"bridgenav-{target}.target"]
         assert u["Install"]["WantedBy"] == [f"bridgenav-{target}.target"]
-        for dep in (*u["Unit"]["After"][0].split(), *u["Unit"]["Wants"][0].split()):
+        deps = {k: [d for v in u["Unit"].get(k, []) for d in v.split()]
+                for k in ("After", "Wants", "Requires")}
+        for dep in (d for ds in deps.values() for d in ds):
             assert dep.endswith(".target") or (UNITS / dep).is_file(), dep
-        if target == "robot" and service != "hub":
-            assert "bridgenav-hub.service" in u["Unit"]["After"][0].split()
+        if service != "hub":
+            assert HUB_UNIT[target] in deps["After"]
+        if target == "base" and service != "hub":
+            # The base hub is a base service's only way to the robot.
+            assert HUB_UNIT["base"] in deps["Requires"]
+        if target == "base":
+            assert not {d for ds in deps.values() for d in ds} & {HUB_UNIT["robot"]}
 
     @pytest.mark.parametrize(("target", "members"), [
         ("robot", {"hub", "sim-robot", "perception", "motion-controller", "mission"}),
-        ("base", {"route-planner", "path-planner"}),
+        ("base", {"base-hub", "route-planner", "path-planner"}),
     ])
     def test_targets(self, target: str, members: set[str]) -> None:
         u = _parse(UNITS / f"bridgenav-{target}.target")
@@ -133,28 +157,65 @@ class TestZenohConfigs:
         assert _get(conf, "transport/link/tx/lease") == 1000
         mode = _get(conf, "mode")
         if mode == "router":
-            assert _get(conf, "listen/endpoints") and _get(conf, "connect/endpoints") == []
+            assert _get(conf, "listen/endpoints")
+            # The robot's hub joins nobody; the base hub joins the robot's, retrying for ever.
+            assert len(_get(conf, "connect/endpoints")) == (path.name.startswith("base-hub"))
         else:
             assert mode == "client" and len(_get(conf, "connect/endpoints")) == 1
+        if _get(conf, "connect/endpoints"):
             assert _get(conf, "connect/timeout_ms") == -1  # keep retrying the door
 
     def test_robot_listens_on_the_door_and_services_connect_to_it(self) -> None:
         hub = zenoh.Config.from_file(str(ZENOH / "robot-hub.json5"))
         svc = zenoh.Config.from_file(str(ZENOH / "robot-service.json5"))
-        base = zenoh.Config.from_file(str(ZENOH / "base-service.json5"))
         assert _get(hub, "listen/endpoints") == ["tcp/0.0.0.0:7447"]
-        assert _get(svc, "connect/endpoints") == ["tcp/127.0.0.1:7447"]
-        assert _get(base, "connect/endpoints") == ["tcp/192.0.2.10:7447"]  # the placeholder
+        assert _get(svc, "connect/endpoints") == [LOOPBACK_DOOR]
+
+    def test_the_base_hub_alone_crosses_the_link(self) -> None:
+        hub = zenoh.Config.from_file(str(ZENOH / "base-hub.json5"))
+        assert _get(hub, "mode") == "router"
+        assert _get(hub, "listen/endpoints") == [LOOPBACK_DOOR]  # nothing on the network
+        assert _get(hub, "connect/endpoints") == [f"tcp/{ROBOT_PLACEHOLDER}:7447"]
+        assert _get(hub, "connect/exit_on_failure") is False  # up without the robot in range
+        # The port the robot's hub opens on every address (0.0.0.0).
+        robot = _get(zenoh.Config.from_file(str(ZENOH / "robot-hub.json5")), "listen/endpoints")
+        assert robot == ["tcp/0.0.0.0:7447"]
+        # Every other config is a client of its own machine's loopback door, or the robot's
+        # hub (which connects nowhere): only the base hubs cross the link.
+        for path in sorted(ZENOH.glob("*.json5")):
+            if path.name.startswith("base-hub"):
+                continue
+            conf = zenoh.Config.from_file(str(path))
+            if _get(conf, "mode") == "client":
+                assert _get(conf, "connect/endpoints") == [LOOPBACK_DOOR], path.name
+            else:
+                assert _get(conf, "connect/endpoints") == [], path.name
 
     def test_secure_variants(self) -> None:
         hub = zenoh.Config.from_file(str(ZENOH / "robot-hub.secure.json5"))
-        base = zenoh.Config.from_file(str(ZENOH / "base-service.secure.json5"))
+        base_hub = zenoh.Config.from_file(str(ZENOH / "base-hub.secure.json5"))
+        base_svc = zenoh.Config.from_file(str(ZENOH / "base-service.secure.json5"))
         acl = _get(hub, "access_control")
         assert acl["enabled"] is True and acl["default_permission"] == "deny"
+        # Mutual TLS across the link, from the base hub to the robot's TLS door.
         assert _get(hub, "transport/link/tls/enable_mtls") is True
-        assert _get(base, "transport/link/tls/enable_mtls") is True
+        assert _get(base_hub, "transport/link/tls/enable_mtls") is True
+        tls_door = [e for e in _get(hub, "listen/endpoints") if e.startswith("tls/")]
+        assert tls_door == [f"tls/{ROBOT_PLACEHOLDER}:7448"]
+        assert _get(base_hub, "connect/endpoints") == tls_door
+        assert _get(base_hub, "listen/endpoints") == [LOOPBACK_DOOR]
+        # user/password everywhere: the base hub logs in to the robot as the user the robot's
+        # access control names, and asks the base station's own services for theirs.
         assert _get(hub, "transport/auth/usrpwd/dictionary_file")
-        assert _get(base, "transport/auth/usrpwd/user") == "base"
+        assert _get(base_hub, "transport/auth/usrpwd/dictionary_file")
+        base_user = _get(base_hub, "transport/auth/usrpwd/user")
+        base_subjects = [s for s in acl["subjects"] if s["id"] == "base-station"]
+        assert base_subjects and base_subjects[0]["usernames"] == [base_user]
+        assert base_subjects[0]["cert_common_names"] == ["bridgenav-base"]
+        # The base station's services: plain TCP on their loopback, a login of their own.
+        assert _get(base_svc, "connect/endpoints") == [LOOPBACK_DOOR]
+        assert _get(base_svc, "transport/auth/usrpwd/user") not in (None, base_user)
+        assert _get(base_svc, "transport/link/tls/enable_mtls") is not True
         cmd_rules = [r for r in acl["rules"] if r["permission"] == "allow"
                      and "ingress" in r["flows"] and "put" in r["messages"]
                      and r["id"].startswith("base")]
@@ -162,11 +223,36 @@ class TestZenohConfigs:
                                      for r in cmd_rules for k in r["key_exprs"])
 
     @pytest.mark.parametrize("name", ["robot-hub.json5", "robot-service.json5",
-                                      "base-service.json5"])
+                                      "base-hub.json5", "base-service.json5"])
     def test_the_runner_loads_them(self, name: str) -> None:
-        s = load_settings(ServiceSettings, zenoh={"config_file": ZENOH / name})
+        kind = HubSettings if "hub" in name else ServiceSettings
+        s = load_settings(kind, zenoh={"config_file": ZENOH / name})
         conf = runner.zenoh_config(s.zenoh)
         assert _get(conf, "transport/link/tx/lease") == 1000
+        assert _get(conf, "mode") == ("router" if "hub" in name else "client")
+
+
+def _named_files(text: str) -> set[str]:
+    """The words of ``text`` (file names without their directory), shell braces expanded.
+
+    >>> sorted(_named_files("cp a/x-{p,q}.service y.target"))
+    ['cp', 'x-p.service', 'x-q.service', 'y.target']
+    """
+    words = re.findall(r"[\w.{},/-]+", text)
+    out: set[str] = set()
+    for word in words:
+        m = re.fullmatch(r"(.*?)\{([^}]*)\}(.*)", word)
+        names = [m[1] + part + m[3] for part in m[2].split(",")] if m else [word]
+        out.update(n.rsplit("/", 1)[-1] for n in names)
+    return out
+
+
+class TestReadme:
+    def test_every_deployed_file_is_installed_by_the_readme(self) -> None:
+        named = _named_files((DEPLOY / "README.md").read_text())
+        files = [*UNITS.iterdir(), *ZENOH.glob("*.json5"), *(DEPLOY / "env").iterdir()]
+        missing = sorted(p.name for p in files if p.name not in named)
+        assert not missing, f"deploy/README.md does not say where these go: {missing}"
 
 
 class TestEnvFile:

@@ -9,19 +9,20 @@ the link, so this test puts the motion controller on the base station, as an off
 controller would be:
 
 - robot: hub (the door), sim_robot, perception, mission;
-- base station: its own hub, route_planner, path_planner, motion_controller (poses come to
-  it over the link; its commands go back over the link).
+- base station: its hub, route_planner, path_planner, motion_controller (poses come to it
+  over the link; its commands go back over the link).
 
-Why the base station has a hub of its own here, unlike ``deploy/zenoh/base-service.json5``
-(every base-station process a client of the robot's door): with several base-station
-sessions across the link, cutting it froze *all* routing in the robot's hub from the lease
-expiry (~1 s) until the link came back, robot-local traffic included (sim_robot's poses to
-the robot's own recorder stopped), in 4 of 7 runs of an 8 s outage with three base clients,
-and in none of 7 with one base hub joined router to router (:func:`local_flow_during_outage`
-measures it; ``test_robot_traffic_flows_while_the_link_is_down`` guards the second
-arrangement). It matches Zenoh's known router stalls when a push to a dead session blocks
-(eclipse-zenoh/zenoh #1876, #2585). With one link only one session dies, and the robot's hub
-has nobody dead to tell.
+The base station is deployed with a hub of its own (``deploy/zenoh/base-hub.json5``) that
+alone crosses the link, router to router; its services are clients of it over loopback.
+That is the fix of a measured defect: when every base-station process was its own client of
+the robot's door, cutting the link froze *all* routing in the robot's hub from the lease
+expiry (~1 s) until the link came back, robot-local traffic included (sim_robot's poses to a
+robot-local subscriber stopped), in 4 of 7 runs of an 8 s outage with three base clients and
+5 of 6 runs of a 3 s one with two (gaps of 4.9-7.1 s), and in none with one base hub
+(:func:`local_flow_during_outage` measures either arrangement;
+``test_robot_traffic_flows_while_the_link_is_down`` pins the deployed one). It matches
+Zenoh's known router stalls when a push to a dead session blocks (eclipse-zenoh/zenoh #1876,
+#2585). With one link only one session dies, and the robot's hub has nobody dead to tell.
 
 While the robot drives, the base station's end of the veth pair is set down. What is measured,
 all from a recorder inside the robot's namespace (the same hub sim_robot listens to) and all on
@@ -77,7 +78,7 @@ def _fresh_nonzero(cmd: dict[str, Any]) -> bool:
 
 def test_link_loss_stops_the_robot_and_only_a_fresh_plan_moves_it(tmp_path: Path) -> None:
     require_netns()
-    with NetnsPair(tmp_path, base_hub=True) as net:
+    with NetnsPair(tmp_path) as net:
         procs = net.start_stack(LINK_LOSS, shape=SHAPE, seed=SEED)
         rec = net.record("robot", ["pose", "cmd_vel", "path", "progress", "status"])
         watch = net.watch_status("robot")
@@ -161,22 +162,21 @@ def test_link_loss_stops_the_robot_and_only_a_fresh_plan_moves_it(tmp_path: Path
           f"{(moved['stamp_ns'] - fresh['recv_ns']) / 1e9:.2f} s after it")
 
 
-def local_flow_during_outage(workdir: Path, *, base_hub: bool, outage_s: float = 3.0
-                             ) -> tuple[float, int]:
-    """Robot-local traffic while the link is cut: (longest gap in s, samples received).
+def local_flow_during_outage(workdir: Path, *, base_hub: bool = True, outage_s: float = 3.0
+                             ) -> tuple[float, int, float]:
+    """Robot-local traffic while the link is cut: (longest gap s, samples, span s).
 
     On the robot: a 50 Hz publisher and a subscriber of the same key, both clients of the
     robot's hub. On the base station: two subscribers of that key and one process holding a
-    liveliness token (as the planners do), either clients of the robot's door across the
-    link (``base_hub=False``, as deployed) or of a base hub. The link is cut once data
-    flows; the gaps are those of the robot's own subscriber from the cut until
-    ``outage_s`` after the base station left the robot's status (its lease).
+    liveliness token (as the planners do), clients of the base hub (``base_hub=True``, as
+    deployed) or each of the robot's door across the link (``base_hub=False``, the replaced
+    pattern). The link is cut once data flows; the gaps are those of the robot's own
+    subscriber from the cut until ``outage_s`` after the base station left the robot's
+    status (its lease), which is the span.
     """
     key = "bridgenav/ara1/state/pose"
     with NetnsPair(workdir, base_hub=base_hub) as net:
-        net.start_hub()
-        if base_hub:
-            net.start_hub("base")
+        net.start_hubs()
         local = net.record("robot", ["raw"], name="local", raw_key=key)
         far = [net.record("base", ["raw"], name=f"far{i}", raw_key=key) for i in range(2)]
         net.start_service("base", "idle_base", argv=idle_service_argv("idle_base"))
@@ -197,12 +197,15 @@ def local_flow_during_outage(workdir: Path, *, base_hub: bool, outage_s: float =
         stamps = [cut_ns] + [r["recv_ns"] for r in local.rows("raw")
                              if cut_ns < r["recv_ns"] <= end_ns] + [max(end_ns, time.time_ns())]
     gaps = np.diff(np.array(stamps, dtype=np.int64)) / 1e9
-    return float(gaps.max()), len(stamps) - 2
+    return float(gaps.max()), len(stamps) - 2, (stamps[-1] - cut_ns) / 1e9
 
 
 def test_robot_traffic_flows_while_the_link_is_down(tmp_path: Path) -> None:
     require_netns()
-    gap_s, n = local_flow_during_outage(tmp_path, base_hub=True)
-    print(f"\nrobot-local 50 Hz flow through a link cut (base hub): longest gap "
-          f"{gap_s * 1e3:.0f} ms, {n} samples")
+    gap_s, n, span_s = local_flow_during_outage(tmp_path)
+    print(f"\nrobot-local 50 Hz flow through a link cut (deployed base hub): longest gap "
+          f"{gap_s * 1e3:.0f} ms, {n} samples in {span_s:.1f} s")
+    # The replaced pattern stalled for the whole outage (4.9-7.1 s); a few missed 20 ms
+    # periods on a loaded machine are not a stall.
     assert gap_s < 0.25, f"the robot's own traffic stopped for {gap_s:.2f} s during the outage"
+    assert span_s > 3.0 and n > 0.5 * 50 * span_s, (n, span_s)

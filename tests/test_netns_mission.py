@@ -2,8 +2,10 @@
 
 First the link itself (``_netns.NetnsPair``): namespaces made and removed (also when the test
 fails, and when a dead run left some), the deployed pattern over the veth pair (the robot's
-hub listens, the base station's processes connect to it), ``bridgenav status`` from both
-sides and a pub/sub crossing the link both ways, stopped by a cut and resumed. Then issue 6,
+hub listens, the base station's hub joins it, each side's processes are clients of their own
+hub), ``bridgenav status`` from both sides and a pub/sub crossing the link both ways, stopped
+by a cut and resumed; the same with the secure configs (mutual TLS across the link,
+user/password at both hubs, the robot's access control). Then issue 6,
 test 2: the mission split across the two, sim_robot, perception, motion_controller and
 mission on the robot, route_planner and path_planner on the base station; once it is done,
 a base service and a robot service are SIGKILLed and must leave ``bridgenav status`` (seen
@@ -25,6 +27,7 @@ from _netns import (
     BASE_ADDR,
     ROBOT_ADDR,
     NetnsPair,
+    bridgenav_cmd,
     gone_after_s,
     idle_service_argv,
     remove_stale,
@@ -86,12 +89,13 @@ class TestLink:
             self, tmp_path: Path) -> None:
         require_netns()
         with NetnsPair(tmp_path) as net:
-            net.start_hub()
-            # A base-station client of the robot's door, over the link (base-service.json5).
+            net.start_hubs()
+            # A base-station client of the base hub (base-service.json5), which alone crosses
+            # the link to the robot's hub (base-hub.json5).
             net.start_service("base", "probe_base", argv=idle_service_argv("probe_base"))
             net.start_service("robot", "probe_robot", argv=idle_service_argv("probe_robot"))
-            everyone = ["hub", "probe_base", "probe_robot"]
-            # `bridgenav status` on the robot (loopback door) and on the base (the link).
+            everyone = ["hub", "hub_base", "probe_base", "probe_robot"]
+            # `bridgenav status` on the robot and on the base, each through its loopback door.
             assert wait_until(lambda: net.status("robot") == everyone, 20)
             assert net.status("base") == everyone
             # Data both ways between a robot client and a base client, through the hub.
@@ -106,7 +110,7 @@ class TestLink:
             assert {r["key"] for r in at_robot.rows("raw")} == {key_up}
             latency_ms = [(r["recv_ns"] - int(r["payload"].split()[1])) / 1e6
                           for r in at_robot.rows("raw")[-10:]]
-            # Loopback + veth through one router: milliseconds, not a lease or a retry.
+            # Loopback, two hubs and the veth: milliseconds, not a lease or a retry.
             assert max(latency_ms) < 200, latency_ms
             # The link is the only way: with it down nothing crosses; back up, data flows.
             net.link_down()
@@ -117,12 +121,53 @@ class TestLink:
             net.link_up()
             assert at_robot.wait_for(lambda r: True, "raw", 20, after_ns=time.time_ns())
 
+    def test_secure_configs_across_the_link(self, tmp_path: Path) -> None:
+        """The ``*.secure.json5`` pair of hubs: what the robot's access control lets through.
+
+        Each denied flow has an allowed twin through the same hubs in the same run, so a
+        zero is the access control's doing, not a dead link: plans cross to the robot, velocity
+        commands do not; the structure crosses to the base station, poses do not.
+        """
+        require_netns()
+        with NetnsPair(tmp_path, secure=True) as net:
+            net.start_hubs()
+            net.start_service("base", "probe_base", argv=idle_service_argv("probe_base"))
+            net.start_service("robot", "probe_robot", argv=idle_service_argv("probe_robot"))
+            everyone = ["hub", "hub_base", "probe_base", "probe_robot"]
+            assert wait_until(lambda: net.live("robot") == everyone, 20)
+            assert net.live("base") == everyone
+            k = "bridgenav/ara1/"
+            route_at_robot = net.record("robot", ["raw"], name="route", raw_key=k + "plan/route")
+            cmd_at_robot = net.record("robot", ["raw"], name="cmd", raw_key=k + "control/cmd_vel")
+            at_base = net.record("base", ["raw"], name="all", raw_key=k + "**")
+            for side, key in (("base", "plan/route"), ("base", "control/cmd_vel"),
+                              ("robot", "perception/structure"), ("robot", "state/pose")):
+                net.publish(side, k + key, rate_hz=50, name=f"pub-{key.replace('/', '-')}")
+            # Wait for 20 of each allowed kind; by then every publisher has run for > 0.4 s.
+            assert route_at_robot.wait_for(lambda r: int(r["payload"].split()[0]) >= 20, "raw",
+                                           20), route_at_robot.proc.stderr()
+            assert at_base.wait_for(lambda r: r["key"] == k + "perception/structure"
+                                    and int(r["payload"].split()[0]) >= 20, "raw", 20)
+            # The base's own command publisher runs: its hub routes the commands locally.
+            assert at_base.wait_for(lambda r: r["key"] == k + "control/cmd_vel", "raw", 5)
+            # An allowed twin arrives within milliseconds; a second of nothing is a denial.
+            assert cmd_at_robot.wait_for(lambda r: True, "raw", 1.0) is None
+            assert k + "state/pose" not in {r["key"] for r in at_base.rows("raw")}
+            # Without the password the base hub lets nobody in; the robot has no plain door
+            # on the link.
+            with pytest.raises(AssertionError, match="cannot reach the door"):
+                net.status("base")
+            r = net.run("base", [*bridgenav_cmd(), "status", "--connect", f"tcp/{ROBOT_ADDR}:7447",
+                                 "--timeout-s", "2"])
+            assert r.returncode != 0 and "cannot reach the door" in r.stderr, r.stderr
+
 
 #: Issue 6, test 2: what runs where. The robot carries the robot (simulated), perception,
-#: the controller and the executive, and is the door; the base station plans.
+#: the controller and the executive, and is the door; the base station plans, behind its
+#: own hub (as deployed: bridgenav-base.target).
 SPLIT = {"hub": "robot", "sim_robot": "robot", "perception": "robot",
          "motion_controller": "robot", "mission": "robot",
-         "route_planner": "base", "path_planner": "base"}
+         "hub_base": "base", "route_planner": "base", "path_planner": "base"}
 SHAPE, SEED = "cross", 0
 MISSION_TIMEOUT_S = 150.0
 

@@ -122,13 +122,13 @@ def test_killed_service_leaves_status_on_loopback(launch, free_port) -> None:
 def test_killed_services_leave_status_across_the_link(tmp_path: Path) -> None:
     require_netns()
     with NetnsPair(tmp_path) as net:
-        net.start_hub()
+        net.start_hubs()  # the robot's and the base station's, joined over the link
         placement = {"robot_svc": "robot", "base_a": "base", "base_b": "base"}
         procs = {n: net.start_service(side, n, argv=idle_service_argv(n))
                  for n, side in placement.items()}
         for p in procs.values():
             p.wait_for_log(r"ready: bridgenav/ara1/health/")
-        everyone = sorted([*placement, "hub"])
+        everyone = sorted([*placement, *net.hub_names])
         assert wait_until(lambda: net.status("robot") == everyone, 20)
         at_robot = net.watch_status("robot", name="watch")
         at_base = net.watch_status("base", name="watch")
@@ -150,7 +150,7 @@ def test_killed_services_leave_status_across_the_link(tmp_path: Path) -> None:
         procs["base_a"].signal(signal.SIGKILL)
         measure("base_a", at_robot, GONE_WITHIN_S)
         # Not a kill but the link cut: nothing closes, the ~1 s lease of robot-hub.json5 and
-        # base-service.json5 is what removes the base station's service.
+        # base-hub.json5 is what removes the base station's service.
         killed_at["base_b"] = time.time_ns()
         net.link_down()
         measure("base_b", at_robot, LEASE_GONE_WITHIN_S)
