@@ -338,6 +338,12 @@ class MissionSettings(ServiceSettings):
     execution_slack_s: Annotated[float, Field(ge=0, le=3600)] = Field(
         20.0, description="execution may take the trajectory's duration x 1.5 plus this"
     )
+    services_back_timeout_s: Annotated[float, Field(gt=0, le=3600)] = Field(
+        30.0, description="how long a frame stays paused for a lost service to come back"
+    )
+    max_replans: Annotated[int, Field(ge=0, le=100)] = Field(
+        3, description="re-plans of one frame after lost services before it fails"
+    )
     status_rate_hz: Annotated[float, Field(gt=0, le=50)] = Field(
         2.0, description="mission/status messages per second"
     )

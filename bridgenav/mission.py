@@ -11,12 +11,24 @@ One frame of a mission goes through the phases of :class:`Phase`::
     IDLE --start--> WAITING_FOR_FRAME --structure--> PLANNING_ROUTE --route--> PLANNING_PATH
          --path--> EXECUTING --controller done, every bar inspected--> DONE
               (any deadline, a typed error of the stage, a bar missed) --> FAILED
+    (any active phase) --a needed service lost--> PAUSED --all back: resume--> PLANNING_ROUTE
+                                                         (or WAITING_FOR_FRAME, a fresh frame)
+                       --not back in time, or lost again after max_replans--> FAILED
 
 Each wait has a deadline (:class:`Deadlines`), so a missing service or a lost message ends in
-FAILED with a reason, never in a wait for ever. Progress is kept across frames in
-:class:`InspectionProgress`: the bars inspected so far as centrelines in ``map``, so a next
-frame (a later issue: multi-frame inspection) can find which of its bars are already done
-(:meth:`InspectionProgress.inspected_in`) and pass them as the goal's ``inspected_bars``.
+FAILED with a reason, never in a wait for ever. The service feeds the liveliness of the
+other processes (:meth:`MissionExecutive.on_service_lost` / ``on_service_back``): losing one
+that the goal in flight still needs (the stage's service and those of later stages, and the
+robot) pauses the frame, since what that service would have published (a trajectory, the
+controller's "done" or "aborted") can no longer arrive. When every needed service is back,
+:meth:`MissionExecutive.resume` issues a new goal for the same frame from the robot's current
+pose, with the bars already inspected from the executed poses as ``inspected_bars`` (a fresh
+frame instead when a planner, which keeps the structure only in memory, was restarted).
+
+Progress is kept across frames in :class:`InspectionProgress`: the bars inspected so far as
+centrelines in ``map``, so a next frame (a later issue: multi-frame inspection) can find
+which of its bars are already done (:meth:`InspectionProgress.inspected_in`) and pass them
+as the goal's ``inspected_bars``.
 """
 
 from __future__ import annotations
@@ -328,6 +340,7 @@ class Phase(enum.StrEnum):
     PLANNING_ROUTE = "planning_route"
     PLANNING_PATH = "planning_path"
     EXECUTING = "executing"
+    PAUSED = "paused"
     DONE = "done"
     FAILED = "failed"
     STOPPED = "stopped"
@@ -341,6 +354,19 @@ _STAGE_SERVICES: dict[Phase, frozenset[str]] = {
     Phase.PLANNING_PATH: frozenset({"path_planner"}),
     Phase.EXECUTING: frozenset({"motion_controller"}),
 }
+#: Services the goal in flight still needs in each phase: the stage's and every later
+#: stage's (they must be live to take what the stage will publish), and the robot.
+_NEEDED: dict[Phase, frozenset[str]] = {
+    Phase.WAITING_FOR_FRAME: frozenset({"sim_robot", "perception", "route_planner",
+                                        "path_planner", "motion_controller"}),
+    Phase.PLANNING_ROUTE: frozenset({"sim_robot", "route_planner", "path_planner",
+                                     "motion_controller"}),
+    Phase.PLANNING_PATH: frozenset({"sim_robot", "path_planner", "motion_controller"}),
+    Phase.EXECUTING: frozenset({"sim_robot", "motion_controller"}),
+}
+#: Services that keep the frame's structure in memory only: once restarted, a re-plan
+#: needs a fresh frame.
+_HOLD_STRUCTURE = frozenset({"route_planner", "path_planner"})
 
 
 @dataclass(frozen=True, slots=True)
@@ -355,6 +381,7 @@ class Deadlines:
     trajectory_s : from the path to the controller's trajectory.
     execution_factor, execution_slack_s : execution may take the trajectory's duration
         times the factor plus the slack.
+    services_back_s : from the loss of a needed service to its return (PAUSED).
     """
 
     frame_s: float = 30.0
@@ -363,9 +390,11 @@ class Deadlines:
     trajectory_s: float = 20.0
     execution_factor: float = 1.5
     execution_slack_s: float = 20.0
+    services_back_s: float = 30.0
 
     def __post_init__(self) -> None:
-        for name in ("frame_s", "route_s", "path_s", "trajectory_s", "execution_factor"):
+        for name in ("frame_s", "route_s", "path_s", "trajectory_s", "execution_factor",
+                     "services_back_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise InvalidInputError(f"Deadlines.{name} = {value!r}; expected a finite > 0")
@@ -386,6 +415,8 @@ class GoalRequest:
     start_pose : (3,) float64, the robot's pose in ``map`` when the goal was made.
     end : the end policy.
     inspected_bars : cluster ids already inspected (see :class:`InspectionProgress`).
+    request_frame : ask the robot for a fresh frame (False: plan on the frame's structure,
+        after a pause).
     """
 
     goal_id: int
@@ -393,6 +424,7 @@ class GoalRequest:
     start_pose: NDArray[np.float64]
     end: EndPolicy
     inspected_bars: tuple[int, ...] = ()
+    request_frame: bool = True
 
     def __post_init__(self) -> None:
         self.start_pose.flags.writeable = False
@@ -441,6 +473,10 @@ class _Frame:
     duration_s: float | None = None
     poses: list[NDArray[np.float64]] = field(default_factory=list)
     bars: tuple[BarState, ...] = ()
+    replans: int = 0
+    #: services lost at any time since this frame's structure arrived
+    lost_since_structure: set[str] = field(default_factory=set)
+    paused_in: Phase | None = None
 
 
 class MissionExecutive:
@@ -461,6 +497,8 @@ class MissionExecutive:
         The inspection rule (DESIGN.md, :func:`bridgenav.coverage.inspected_bars`): every
         centreline point farther than ``end_margin_m`` from a free end within
         ``tolerance_m`` of the executed path.
+    max_replans : int
+        Re-plans of one frame after lost services; a needed service lost once more fails it.
 
     Examples
     --------
@@ -481,9 +519,14 @@ class MissionExecutive:
         progress: InspectionProgress | None = None,
         tolerance_m: float = 0.1,
         end_margin_m: float = 0.3,
+        max_replans: int = 3,
     ) -> None:
         if end not in _END_POLICIES:
             raise InvalidInputError(f"end policy {end!r}; expected one of {list(_END_POLICIES)}")
+        if isinstance(max_replans, bool) or not isinstance(max_replans, int) or max_replans < 0:
+            raise InvalidInputError(f"max_replans = {max_replans!r}; expected an int >= 0")
+        self.max_replans = max_replans
+        self._lost: set[str] = set()
         self.deadlines = deadlines if deadlines is not None else Deadlines()
         self.end: EndPolicy = end
         self.progress = progress if progress is not None else InspectionProgress()
@@ -629,8 +672,9 @@ class MissionExecutive:
         return True
 
     def on_pose(self, pose: ArrayLike) -> None:
-        """An executed pose (recorded while executing)."""
-        if self.phase is Phase.EXECUTING and self._frame is not None:
+        """An executed pose (recorded while executing, and while paused: the robot may
+        still be moving when the controller's link is lost)."""
+        if self.phase in (Phase.EXECUTING, Phase.PAUSED) and self._frame is not None:
             self._frame.poses.append(as_poses(pose, name="pose")[0].copy())
 
     def on_progress(self, now_s: float, plan_id: int, state: str, message: str = "") -> bool:
@@ -649,11 +693,15 @@ class MissionExecutive:
                 f"goal {plan_id}: trajectory complete but bars {missed} not inspected "
                 f"(fractions {[round(b.fraction, 2) for b in f.bars if not b.inspected]})"
             )
-        assert f.graph is not None
+        return self._finish(f"goal {plan_id}: done, all {len(f.bars)} bars inspected")
+
+    def _finish(self, message: str) -> bool:
+        f = self._frame
+        assert f is not None and f.graph is not None
         self.progress = self.progress.with_frame(bar_centrelines(f.graph, f.bar_ids).values())
         self.phase = Phase.DONE
         self._deadline_s = math.inf
-        self.message = f"goal {plan_id}: done, all {len(f.bars)} bars inspected"
+        self.message = message
         return True
 
     def on_error(self, now_s: float, service: str, error_type: str, message: str) -> bool:
@@ -667,10 +715,138 @@ class MissionExecutive:
             return self.fail(f"{goal}{service} reported {error_type}: {message}")
         return False
 
+    # -- liveliness of the other services ---------------------------------------------
+    @property
+    def lost_services(self) -> tuple[str, ...]:
+        """Services whose liveliness token is gone (reported lost and not back), sorted."""
+        return tuple(sorted(self._lost))
+
+    def _resume_fresh(self) -> bool:
+        f = self._frame
+        return f is None or f.graph is None or bool(f.lost_since_structure & _HOLD_STRUCTURE)
+
+    def _resume_needs(self) -> list[str]:
+        phase = Phase.WAITING_FOR_FRAME if self._resume_fresh() else Phase.PLANNING_ROUTE
+        return sorted(self._lost & _NEEDED[phase])
+
+    def on_service_lost(self, now_s: float, name: str) -> bool:
+        """The liveliness token of service ``name`` is gone (the process died or its link
+        is down).
+
+        Pauses the frame when the goal in flight needs ``name`` (the service of the current
+        stage or of a later one, or the robot); once the frame was re-planned
+        ``max_replans`` times, fails it instead. A service not needed is only noted.
+        """
+        self._lost.add(name)
+        f = self._frame
+        if f is None or self.finished or self.phase is Phase.IDLE:
+            return False
+        if f.graph is not None:
+            f.lost_since_structure.add(name)
+        gid = f.goal.goal_id
+        if self.phase is Phase.PAUSED:
+            if name not in self._resume_needs():
+                return False
+            self.message = self._paused_message()
+            return True
+        if name not in _NEEDED[self.phase]:
+            return False
+        if f.replans >= self.max_replans:
+            return self.fail(f"goal {gid}: {name} lost (liveliness token gone) while "
+                             f"{self.phase.value}, after {f.replans} re-plans of this frame")
+        self._update_coverage()
+        f.paused_in = self.phase
+        self.phase = Phase.PAUSED
+        self._deadline_s = now_s + self.deadlines.services_back_s
+        self.message = self._paused_message()
+        self._waiting_for = self.message
+        return True
+
+    def on_service_back(self, now_s: float, name: str) -> bool:
+        """The liveliness token of service ``name`` is back. True when the report changed;
+        :attr:`can_resume` tells when a paused frame may be re-planned."""
+        if name not in self._lost:
+            return False
+        self._lost.discard(name)
+        if self.phase is not Phase.PAUSED:
+            return False
+        f = self._frame
+        gid = "?" if f is None else f.goal.goal_id
+        missing = self._resume_needs()
+        self.message = (self._paused_message() if missing
+                        else f"goal {gid}: {name} is back, every needed service live: re-plan")
+        return True
+
+    @property
+    def can_resume(self) -> bool:
+        """Paused, and every service the re-plan needs is live again."""
+        return self.phase is Phase.PAUSED and not self._resume_needs()
+
+    def _paused_message(self) -> str:
+        f = self._frame
+        assert f is not None and f.paused_in is not None
+        missing = self._resume_needs()
+        return (f"goal {f.goal.goal_id}: paused while {f.paused_in.value}: "
+                f"{', '.join(missing)} gone (liveliness token lost: the process died or "
+                f"the link is down); waiting up to {self.deadlines.services_back_s:g} s, "
+                f"re-plan {f.replans + 1} of {self.max_replans}")
+
+    def resume(self, now_s: float, pose: ArrayLike, *, goal_stamp_ns: int) -> GoalRequest:
+        """Re-plan the paused frame from the robot's ``pose``: the new goal to publish.
+
+        The goal keeps the frame index and lists the bars inspected so far (from every pose
+        executed in this frame); it plans on the frame's structure (``request_frame`` False,
+        next phase PLANNING_ROUTE) unless there is none yet or a planner holding it was
+        restarted (a fresh frame: WAITING_FOR_FRAME, stamped ``goal_stamp_ns``). Executed
+        poses are kept, so coverage counts the work done before the pause. When every bar
+        is already inspected, the frame is DONE and no goal need be published (the goal
+        returned has every bar in ``inspected_bars``).
+
+        Raises
+        ------
+        InvalidInputError
+            Not paused, a needed service still lost (see :attr:`can_resume`), or a bad pose.
+        """
+        f = self._frame
+        if self.phase is not Phase.PAUSED or f is None:
+            raise InvalidInputError(f"cannot resume while {self.phase.value}")
+        missing = self._resume_needs()
+        if missing:
+            raise InvalidInputError(f"cannot resume: {', '.join(missing)} still lost")
+        p = as_poses(pose, name="pose")[0].copy()
+        fresh = self._resume_fresh()
+        self._update_coverage()
+        done = tuple(b.bar_id for b in f.bars if b.inspected) if not fresh else ()
+        goal = GoalRequest(self._next_goal, f.goal.frame_index, p, self.end, done,
+                           request_frame=fresh)
+        self._next_goal += 1
+        f.goal, f.replans, f.paused_in, f.duration_s = goal, f.replans + 1, None, None
+        if fresh:
+            f.goal_stamp_ns = int(goal_stamp_ns)
+            f.lost_since_structure.clear()
+            self._enter(Phase.WAITING_FOR_FRAME, now_s, self.deadlines.frame_s,
+                        f"goal {goal.goal_id}: re-plan {f.replans} of {self.max_replans} "
+                        "from the current pose: waiting for the structure of a fresh frame")
+        elif len(done) == len(f.bar_ids):
+            self._finish(f"goal {goal.goal_id}: done, all {len(f.bars)} bars inspected "
+                         "before the pause")
+        else:
+            self._enter(Phase.PLANNING_ROUTE, now_s, self.deadlines.route_s,
+                        f"goal {goal.goal_id}: re-plan {f.replans} of {self.max_replans} "
+                        f"from the current pose, bars {list(done)} already inspected: "
+                        "waiting for the route")
+        return goal
+
     def tick(self, now_s: float) -> bool:
         """Check the deadline; refresh the coverage while executing."""
         if self.finished or self.phase is Phase.IDLE:
             return False
+        if self.phase is Phase.PAUSED and now_s > self._deadline_s:
+            f = self._frame
+            assert f is not None and f.paused_in is not None
+            return self.fail(
+                f"goal {f.goal.goal_id}: {', '.join(self._resume_needs())} not back within "
+                f"{self.deadlines.services_back_s:g} s (lost while {f.paused_in.value})")
         if now_s > self._deadline_s:
             waited = {
                 Phase.WAITING_FOR_FRAME: "no structure",

@@ -460,6 +460,7 @@ class MissionState(enum.StrEnum):
     PLANNING_ROUTE = "planning_route"
     PLANNING_PATH = "planning_path"
     EXECUTING = "executing"
+    PAUSED = "paused"
     DONE = "done"
     FAILED = "failed"
     STOPPED = "stopped"

@@ -9,7 +9,10 @@ executed poses (``state/pose``) over the perceived structure's bars
 ``mission/status`` reports the phase, the progress, the coverage of every bar and a message:
 DONE when every bar is inspected and the controller reports the trajectory complete, FAILED
 with the reason otherwise (a deadline, a typed error event from the service of the current
-stage, the feet off the steel, a bar missed). The logic is pure and lives in
+stage, the feet off the steel, a bar missed). The liveliness of every other process is fed
+to the executive: losing one the frame needs (the controller while executing...) PAUSES it,
+reported at once on ``mission/status``; when it is back, a new goal for the same frame is
+published from the current pose with the bars inspected so far. The logic is pure and lives in
 :mod:`bridgenav.mission`; this module only moves messages in and out.
 """
 
@@ -18,16 +21,18 @@ from __future__ import annotations
 import contextlib
 import threading
 import time
+from collections import deque
 
 import numpy as np
 import zenoh
 
 from bridgenav.config import MissionSettings
-from bridgenav.mission import Deadlines, MissionExecutive, Phase
+from bridgenav.mission import Deadlines, GoalRequest, MissionExecutive, Phase
 from bridgenav.msgs import (
     BarCoverage,
     ControlProgress,
     ErrorEvent,
+    Header,
     MissionGoal,
     MissionState,
     MissionStatus,
@@ -49,22 +54,33 @@ _TICK_S = 0.05
 
 
 class _Alive:
-    """Live liveliness tokens under ``health/*`` (a history subscriber, callback-light)."""
+    """Live liveliness tokens under ``health/*`` (a history subscriber, callback-light), and
+    the changes not yet taken by the loop, in order."""
 
     def __init__(self, session: zenoh.Session, robot_id: str) -> None:
         self._lock = threading.Lock()
         self._alive: set[str] = set()
+        self._changes: deque[tuple[bool, str]] = deque()
         self._sub = session.liveliness().declare_subscriber(
             keys.health_all(robot_id), self._on_sample, history=True
         )
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         name = str(sample.key_expr).rsplit("/", 1)[-1]
+        put = sample.kind == zenoh.SampleKind.PUT
         with self._lock:
-            if sample.kind == zenoh.SampleKind.PUT:
+            if put:
                 self._alive.add(name)
             else:
                 self._alive.discard(name)
+            self._changes.append((put, name))
+
+    def changes(self) -> list[tuple[bool, str]]:
+        """(back, name) of every token change since the last call."""
+        with self._lock:
+            out = list(self._changes)
+            self._changes.clear()
+            return out
 
     def missing(self, names: tuple[str, ...]) -> list[str]:
         with self._lock:
@@ -91,8 +107,9 @@ class _Mission:
             Deadlines(frame_s=settings.frame_timeout_s, route_s=settings.route_timeout_s,
                       path_s=settings.path_timeout_s,
                       trajectory_s=settings.trajectory_timeout_s,
-                      execution_slack_s=settings.execution_slack_s),
-            end=settings.end,
+                      execution_slack_s=settings.execution_slack_s,
+                      services_back_s=settings.services_back_timeout_s),
+            end=settings.end, max_replans=settings.max_replans,
         )
         self.poses = svc.subscriber(keys.pose(rid), RobotPose, capacity=256)
         self.inputs = [
@@ -138,6 +155,14 @@ class _Mission:
         for pose in drain(self.svc, self.poses, RobotPose):
             self.pose = pose.pose.as_array()
             self.ex.on_pose(self.pose)
+        for back, name in self.alive.changes():
+            if name == self.svc.name:
+                continue
+            if back:
+                self.changed |= self.ex.on_service_back(now, name)
+            else:
+                self.svc.log.warning("%s lost its liveliness token", name)
+                self.changed |= self.ex.on_service_lost(now, name)
         for sub, kind, handle in self.inputs:
             key = str(sub.key_expr)
             for msg in drain(self.svc, sub, kind):
@@ -145,7 +170,29 @@ class _Mission:
                     self.changed |= handle(msg, now)
         if self.ex.phase is Phase.IDLE:
             self._maybe_start(now)
+        if self.ex.can_resume and self.pose is not None:
+            self._resume(now)
         self.changed |= self.ex.tick(now)
+
+    def _publish_goal(self, goal: GoalRequest, header: Header) -> None:
+        x, y, yaw = (float(v) for v in goal.start_pose)
+        self.goal_out.put(MissionGoal(
+            header=header, goal_id=goal.goal_id, start=Pose2D(x_m=x, y_m=y, yaw_rad=yaw),
+            end=goal.end, inspected_bars=goal.inspected_bars,
+            request_frame=goal.request_frame, frame_index=goal.frame_index,
+        ))
+        self.svc.log.info("goal %d: frame %d %s from (%.3f, %.3f, %.3f), bars %s inspected",
+                          goal.goal_id, goal.frame_index,
+                          "requested" if goal.request_frame else "re-planned", x, y, yaw,
+                          list(goal.inspected_bars))
+
+    def _resume(self, now: float) -> None:
+        assert self.pose is not None
+        header = self.goal_out.header("map")
+        goal = self.ex.resume(now, self.pose, goal_stamp_ns=header.stamp_ns)
+        if not self.ex.finished:
+            self._publish_goal(goal, header)
+        self.changed = True
 
     def _maybe_start(self, now: float) -> None:
         missing = self.alive.missing(self.settings.services)
@@ -164,14 +211,7 @@ class _Mission:
             return
         header = self.goal_out.header("map")
         goal = self.ex.start(now, self.pose, goal_stamp_ns=header.stamp_ns)
-        x, y, yaw = (float(v) for v in goal.start_pose)
-        self.goal_out.put(MissionGoal(
-            header=header, goal_id=goal.goal_id, start=Pose2D(x_m=x, y_m=y, yaw_rad=yaw),
-            end=goal.end, inspected_bars=goal.inspected_bars, request_frame=True,
-            frame_index=goal.frame_index,
-        ))
-        self.svc.log.info("goal %d: frame %d requested from (%.3f, %.3f, %.3f)",
-                          goal.goal_id, goal.frame_index, x, y, yaw)
+        self._publish_goal(goal, header)
         self.changed = True
 
     def publish(self) -> None:

@@ -257,3 +257,135 @@ class TestMissionExecutive:
         assert ex.phase is Phase.STOPPED
         assert not ex.fail("later")
         assert not ex.tick(1e6)
+
+
+class TestLostServices:
+    """Liveliness of the other services: pause, re-plan from the current pose, or fail."""
+
+    def test_controller_lost_while_executing_pauses_and_names_it(self) -> None:
+        ex = MissionExecutive()
+        gid = _to_executing(ex)
+        for pose in _walk()[:200]:  # bar 0 driven
+            ex.on_pose(pose)
+        assert ex.on_service_lost(10.0, "motion_controller")
+        r = ex.report
+        assert r.phase is Phase.PAUSED and r.goal_id == gid
+        assert "paused while executing: motion_controller gone" in r.message
+        assert [b.inspected for b in r.bars] == [True, False]
+        assert not ex.can_resume
+        # the old goal's late "done" or "aborted" is not taken while paused
+        assert not ex.on_progress(10.5, gid, "aborted", "no pose")
+        assert ex.phase is Phase.PAUSED
+
+    def test_back_resumes_from_the_current_pose_with_the_progress(self) -> None:
+        ex = MissionExecutive()
+        gid = _to_executing(ex)
+        walk = _walk()
+        for pose in walk[:200]:
+            ex.on_pose(pose)
+        ex.on_service_lost(10.0, "motion_controller")
+        assert not ex.on_service_back(11.0, "perception")  # never lost: nothing changes
+        assert ex.on_service_back(12.0, "motion_controller")
+        assert ex.can_resume and "re-plan" in ex.report.message
+        goal = ex.resume(12.1, [2.0, 0.1, 0.5], goal_stamp_ns=900)
+        assert goal.goal_id == gid + 1 and goal.frame_index == 0
+        assert goal.start_pose.tolist() == [2.0, 0.1, 0.5]
+        assert goal.inspected_bars == (0,) and goal.request_frame is False
+        assert ex.phase is Phase.PLANNING_ROUTE and ex.report.goal_id == goal.goal_id
+        # the new goal's plan runs to DONE; the poses before the pause still count
+        assert not ex.on_route(12.5, gid, 2.0)  # the old plan id is not the goal
+        assert ex.on_route(12.5, goal.goal_id, 2.0)
+        assert ex.on_path(13.0, goal.goal_id, 2.0)
+        assert ex.on_trajectory(13.5, goal.goal_id, 15.0)
+        for pose in walk[200:]:
+            ex.on_pose(pose)
+        assert ex.on_progress(30.0, goal.goal_id, "done")
+        assert ex.report.phase is Phase.DONE and ex.progress.frames == 1
+
+    def test_not_back_before_the_deadline_fails_naming_the_service(self) -> None:
+        ex = MissionExecutive(Deadlines(services_back_s=5.0))
+        _to_executing(ex)
+        ex.on_service_lost(10.0, "motion_controller")
+        assert not ex.tick(14.9)
+        assert ex.tick(15.1)
+        r = ex.report
+        assert r.phase is Phase.FAILED
+        assert r.message == ("goal 0: motion_controller not back within 5 s (lost while "
+                             "executing)")
+
+    @pytest.mark.parametrize("name", ["perception", "route_planner", "path_planner", "hub"])
+    def test_a_service_the_execution_does_not_need_is_ignored(self, name: str) -> None:
+        ex = MissionExecutive()
+        gid = _to_executing(ex)
+        assert not ex.on_service_lost(10.0, name)
+        assert ex.phase is Phase.EXECUTING and ex.lost_services == (name,)
+        for pose in _walk():
+            ex.on_pose(pose)
+        assert ex.on_progress(30.0, gid, "done") and ex.phase is Phase.DONE
+
+    def test_a_restarted_planner_makes_the_re_plan_ask_for_a_fresh_frame(self) -> None:
+        ex = MissionExecutive()
+        _to_executing(ex)
+        for pose in _walk()[:200]:
+            ex.on_pose(pose)
+        ex.on_service_lost(9.0, "route_planner")  # ignored while executing, but it forgot
+        ex.on_service_back(9.5, "route_planner")  # the structure: a re-plan needs a frame
+        ex.on_service_lost(10.0, "motion_controller")
+        ex.on_service_lost(10.1, "perception")  # needed now: the re-plan is a fresh frame
+        ex.on_service_back(11.0, "motion_controller")
+        assert not ex.can_resume and "perception gone" in ex.report.message
+        ex.on_service_back(11.5, "perception")
+        goal = ex.resume(12.0, [2.0, 0.0, 0.0], goal_stamp_ns=900)
+        assert goal.request_frame is True and goal.inspected_bars == ()
+        assert ex.phase is Phase.WAITING_FOR_FRAME
+        assert not ex.on_structure(12.5, 899, GRAPH, BARS)  # older than the new goal
+        assert ex.on_structure(13.0, 950, GRAPH, BARS)
+
+    def test_lost_in_a_planning_phase_pauses_too(self) -> None:
+        ex = MissionExecutive()
+        goal = ex.start(0.0, [0, 0, 0], goal_stamp_ns=0)
+        ex.on_structure(1.0, 0, GRAPH, BARS)
+        assert not ex.on_service_lost(1.5, "perception")  # its frame has arrived
+        assert ex.on_service_lost(2.0, "motion_controller")  # it will take the path
+        assert ex.phase is Phase.PAUSED and "paused while planning_route" in ex.report.message
+        ex.on_service_back(3.0, "motion_controller")
+        nxt = ex.resume(3.1, [0, 0, 0], goal_stamp_ns=10)
+        assert nxt.goal_id == goal.goal_id + 1 and ex.phase is Phase.PLANNING_ROUTE
+
+    def test_retries_are_bounded(self) -> None:
+        ex = MissionExecutive(max_replans=1)
+        _to_executing(ex)
+        ex.on_service_lost(10.0, "motion_controller")
+        ex.on_service_back(11.0, "motion_controller")
+        goal = ex.resume(11.1, [0, 0, 0], goal_stamp_ns=0)
+        ex.on_route(12.0, goal.goal_id, 4.0)
+        ex.on_path(13.0, goal.goal_id, 4.0)
+        assert ex.on_service_lost(14.0, "motion_controller")
+        r = ex.report
+        assert r.phase is Phase.FAILED
+        assert r.message == ("goal 1: motion_controller lost (liveliness token gone) while "
+                             "executing, after 1 re-plans of this frame")
+
+    def test_every_bar_already_inspected_is_done_at_resume(self) -> None:
+        ex = MissionExecutive()
+        _to_executing(ex)
+        for pose in _walk():
+            ex.on_pose(pose)
+        ex.on_service_lost(30.0, "sim_robot")
+        ex.on_service_back(31.0, "sim_robot")
+        goal = ex.resume(31.0, [2.0, 2.0, 0.0], goal_stamp_ns=0)
+        assert goal.inspected_bars == (0, 1)
+        assert ex.phase is Phase.DONE and "before the pause" in ex.report.message
+
+    def test_resume_errors(self) -> None:
+        ex = MissionExecutive()
+        with pytest.raises(InvalidInputError, match="cannot resume while idle"):
+            ex.resume(0.0, [0, 0, 0], goal_stamp_ns=0)
+        _to_executing(ex)
+        ex.on_service_lost(10.0, "motion_controller")
+        with pytest.raises(InvalidInputError, match="motion_controller still lost"):
+            ex.resume(10.5, [0, 0, 0], goal_stamp_ns=0)
+        with pytest.raises(InvalidInputError, match="max_replans"):
+            MissionExecutive(max_replans=-1)
+        with pytest.raises(InvalidInputError, match="services_back_s"):
+            Deadlines(services_back_s=0.0)

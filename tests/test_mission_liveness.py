@@ -1,0 +1,79 @@
+"""The mission notices a stage's service dying while the robot drives (real processes on
+loopback): SIGKILL of the motion controller pauses the mission at once, naming it; once the
+controller is restarted the mission re-plans the same frame from the current pose with the
+bars already inspected, and goes on to DONE with every bar inspected."""
+
+from __future__ import annotations
+
+import signal
+import time
+from pathlib import Path
+
+import pytest
+
+from bridgenav.msgs import MissionState
+from bridgenav.services.demo import DEMO_SERVICES, Observer, Stack, demo_settings, free_door
+
+_FINAL = {MissionState.DONE, MissionState.FAILED, MissionState.STOPPED}
+
+
+def _status_where(obs: Observer, pred, since_s: float):  # type: ignore[no-untyped-def]
+    """The first mission status received after ``since_s`` that satisfies ``pred``."""
+    return next((r for r in obs.received("mission/status")
+                 if r.t_s >= since_s and pred(r.msg)), None)
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(150)
+def test_controller_killed_while_driving_pauses_then_resumes_to_done(tmp_path: Path) -> None:
+    settings = demo_settings("L", 1)
+    settings["mission"] |= {"services_back_timeout_s": 40.0}
+    with Stack(tmp_path, door=free_door()) as stack:
+        stack.start("hub")
+        obs = stack.observer()
+        for name in DEMO_SERVICES[1:]:
+            stack.start(name, **settings[name])
+        stack.wait_live(DEMO_SERVICES, timeout_s=60)
+        t_live = time.monotonic()
+
+        # drive until the first bar is inspected (the L has two), so there is progress to keep
+        executing = obs.wait_for(lambda o: _status_where(
+            o, lambda m: m.state is MissionState.EXECUTING
+            and 0 < sum(b.inspected for b in m.coverage) < len(m.coverage), t_live), 90)
+        assert executing is not None, stack.procs["mission"].log_tail()
+        first_goal = obs.last("mission/goal").msg
+
+        controller = stack.procs["motion_controller"]
+        t_kill = time.monotonic()
+        controller.signal(signal.SIGKILL)
+        controller.popen.wait(timeout=10)
+        paused = obs.wait_for(lambda o: _status_where(
+            o, lambda m: m.state is MissionState.PAUSED, t_kill), 10)
+        assert paused is not None, stack.procs["mission"].log_tail()
+        assert "motion_controller gone" in paused.msg.message
+        assert paused.t_s - t_kill < 3.0, paused.t_s - t_kill
+        # still paused (not failed, not executing) while the controller is away
+        time.sleep(1.0)
+        assert obs.last("mission/status").msg.state is MissionState.PAUSED
+
+        t_restart = time.monotonic()
+        stack.start("motion_controller", **settings["motion_controller"])
+        replan = obs.wait_for(lambda o: next(
+            (r for r in o.received("mission/goal") if r.t_s > t_restart), None), 30)
+        assert replan is not None, stack.procs["mission"].log_tail()
+        goal = replan.msg
+        assert goal.goal_id == first_goal.goal_id + 1 and goal.request_frame is False
+        assert goal.frame_index == first_goal.frame_index
+        inspected = {b.bar_id for b in paused.msg.coverage if b.inspected}
+        assert inspected and set(goal.inspected_bars) == inspected
+
+        final = obs.wait_for(lambda o: _status_where(o, lambda m: m.state in _FINAL, t_restart),
+                             90)
+        assert final is not None, stack.procs["mission"].log_tail()
+        assert final.msg.state is MissionState.DONE, final.msg.message
+        assert final.msg.goal_id == goal.goal_id
+        assert final.msg.coverage and all(b.inspected for b in final.msg.coverage)
+        assert not [p.name for p in stack.dead()]
+        print(f"\nSIGKILL -> paused status {paused.t_s - t_kill:.2f} s; restart -> re-plan goal "
+              f"{replan.t_s - t_restart:.2f} s; live -> done {final.t_s - t_live:.1f} s; "
+              f"bars inspected before the kill {sorted(inspected)}")
