@@ -324,12 +324,17 @@ class TestMotionController:
         abort = bench.wait_message(keys.progress(A), ControlProgress,
                                    pred=lambda m: m.plan_id == 5 and m.state == "aborted")
         assert "no pose" in abort.message
-        bench.wait_message(keys.cmd_vel(A), VelocityCommand,
-                           pred=lambda m: m.plan_id == 5 and (m.v_mps, m.omega_radps) == (0, 0))
-        # ... and then no more commands
-        n = len(bench.got[keys.cmd_vel(A)])
-        time.sleep(0.3)
-        assert len(bench.got[keys.cmd_vel(A)]) == n
+        # ... and then the command stream goes quiet, its last command a zero one. (Waiting for
+        # "a zero command" would also match the first command of the ramp from rest.)
+        deadline = time.monotonic() + 10.0
+        while True:
+            n = len(bench.got[keys.cmd_vel(A)])
+            time.sleep(0.3)
+            if len(bench.got[keys.cmd_vel(A)]) == n:
+                break
+            assert time.monotonic() < deadline, "commands never stopped after the abort"
+        last = decode(bench.got[keys.cmd_vel(A)][-1][1], VelocityCommand)
+        assert last.plan_id == 5 and (last.v_mps, last.omega_radps) == (0.0, 0.0)
         bench.alive("motion_controller")
 
 
