@@ -36,10 +36,10 @@ this machine's one wall clock:
 
 Then the link comes back. The controller has aborted its trajectory (no fresh pose for
 ``pose_timeout_s``), so nothing moves the robot: no fresh non-zero command arrives and the
-pose stays put, however long the base station has been back. A new goal, sent from the base
-station as an operator would, goes through the whole pipeline (a fresh frame, perception,
-route, path over the link); only after that fresh path has reached the robot does it move,
-under the new plan's commands.
+pose stays put until a fresh plan arrives. The mission saw the motion controller's token go
+and paused; once the base station is back it re-plans the frame from the robot's current pose
+(a new goal, route and path over the link). Only after that fresh path has reached the robot
+does it move, and only under the new plan's commands.
 """
 
 from __future__ import annotations
@@ -60,7 +60,6 @@ LINK_LOSS = {"hub": "robot", "sim_robot": "robot", "perception": "robot", "missi
 BASE_SERVICES = ("route_planner", "path_planner", "motion_controller")
 SHAPE, SEED = "cross", 0
 STOP_WITHIN_S = 0.5
-FRESH_GOAL_ID = 1000
 
 
 def _moving(r: dict[str, Any]) -> bool:
@@ -111,11 +110,12 @@ def test_link_loss_stops_the_robot_and_only_a_fresh_plan_moves_it(tmp_path: Path
         assert back is not None, watch.rows()[-2:]
         # A second of poses with everything reconnected and no new plan.
         assert rec.wait_for(lambda r: True, "pose", 5, after_ns=back["recv_ns"] + 1_000_000_000)
-        here = rec.rows("pose")[-1]
-        goal = net.send_goal("base", FRESH_GOAL_ID, (here["x_m"], here["y_m"], here["yaw_rad"]))
-        fresh = rec.wait_for(lambda r: r["plan_id"] == FRESH_GOAL_ID, "path", 90, after_ns=up_ns,
+        interrupted = max((r for r in rec.rows("path") if r["recv_ns"] < cut_ns),
+                          key=lambda r: r["recv_ns"])["plan_id"]
+        fresh = rec.wait_for(lambda r: r["plan_id"] != interrupted, "path", 90, after_ns=up_ns,
                              alive=procs.values())
-        assert fresh is not None, (goal.stderr(), procs["path_planner"].stderr()[-1500:])
+        assert fresh is not None, (procs["mission"].stderr()[-1500:],
+                                   procs["path_planner"].stderr()[-1500:])
         moved = rec.wait_for(_moving, "pose", 30, after_ns=up_ns)
         assert moved is not None, procs["motion_controller"].stderr()[-1500:]
         poses, cmds = rec.rows("pose"), rec.rows("cmd_vel")
@@ -156,8 +156,8 @@ def test_link_loss_stops_the_robot_and_only_a_fresh_plan_moves_it(tmp_path: Path
                 and _fresh_nonzero(c)]
     assert moved["stamp_ns"] > fresh["recv_ns"]
     driving = [c for c in cmds if c["recv_ns"] > fresh["recv_ns"] and _fresh_nonzero(c)]
-    assert driving and {c["plan_id"] for c in driving} == {FRESH_GOAL_ID}
-    print(f"fresh plan {FRESH_GOAL_ID} reached the robot "
+    assert driving and {c["plan_id"] for c in driving} == {fresh["plan_id"]}
+    print(f"fresh plan {fresh['plan_id']} (the mission's re-plan) reached the robot "
           f"{(fresh['recv_ns'] - up_ns) / 1e9:.1f} s after the link came up; the robot moved "
           f"{(moved['stamp_ns'] - fresh['recv_ns']) / 1e9:.2f} s after it")
 
