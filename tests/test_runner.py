@@ -330,7 +330,7 @@ class TestServiceInProcess:
         events = client.declare_subscriber(keys.events("ara1", "probe"),
                                            zenoh.handlers.FifoChannel(64))
         pub = client.declare_publisher(keys.pose("ara1"))
-        assert wait_until(lambda: pub.matching_status, 10)
+        assert wait_until(lambda: pub.matching_status.matching, 10)
 
         def pose(x: float, seq: int) -> bytes:
             return encode(RobotPose(header=Header(stamp_ns=1, frame_id="map", seq=seq),
