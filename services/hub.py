@@ -1,4 +1,4 @@
-"""The hub: the robot's one door in, and the client that looks through it.
+"""The hub: a machine's one door in, and the client that looks through it.
 
 Zenoh peers do not relay for other peers (measured with eclipse-zenoh 1.10: two peers that
 are both connected to a router, but not to each other, exchange nothing; the router's peer
@@ -8,9 +8,14 @@ brokering was removed in Zenoh 1.9). So the stack has a star topology per machin
   ``tcp/127.0.0.1:7447``; on a robot also on its network address);
 - every service is a Zenoh ``client`` of that door (``ZenohSettings`` defaults), so the hub
   routes every key and every liveliness token between them;
-- any outside client - ``bridgenav status``, a base-station laptop, a recorder - connects to
-  the same door and sees everything, late joiners included (the router answers liveliness
-  queries and history subscriptions for tokens declared before it joined).
+- a tool on the same machine - ``bridgenav status``, a recorder - connects to the same door
+  and sees everything, late joiners included (the router answers liveliness queries and
+  history subscriptions for tokens declared before it joined);
+- across the link, the base station runs its own hub (``HubSettings`` with a config that
+  connects router to router, ``BRIDGENAV_INSTANCE=hub_base``) and its processes are clients
+  of that one: nothing on the base station connects to the robot's door directly, since
+  several sessions across the link stall the robot's hub when the link drops (see
+  ``deploy/README.md``).
 
 Between local processes Zenoh's shared memory carries large payloads through the router, so
 the extra hop is cheap (``bench/transport.py`` measures it).
