@@ -900,7 +900,7 @@ def _end_at_through_bars(strips: list[_Strip], min_piece_m: float) -> list[_Stri
             margin = overlap + min_piece_m
             if not sk.t0 + margin < s_star < sk.t1 - margin:
                 continue
-            reach = 0.5 * sk.width / sin + 0.5 * sj.width * np.sqrt(max(1 - sin * sin, 0)) / sin
+            reach = 0.5 * sk.width / sin + 0.5 * sj.width * cos / sin
             if abs(t1 - t_star) <= reach + 1e-9 and t0 < t_star:
                 t1 = min(t1, t_star)
             if abs(t0 - t_star) <= reach + 1e-9 and t1 > t_star:
