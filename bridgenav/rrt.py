@@ -50,9 +50,9 @@ from bridgenav.pibc import (
     MAX_STEP_M,
     MAX_STEP_RAD,
     SteelRegion,
+    _region,
     all_safe,
     poses_safe,
-    prepare_steel,
 )
 from bridgenav.robot import RobotModel, as_poses
 
@@ -604,16 +604,6 @@ def _leg_name(index: int, a: NDArray[np.float64], b: NDArray[np.float64]) -> str
     )
 
 
-def _as_region(steel: SteelRegion | shapely.Geometry, margin_m: float | None) -> SteelRegion:
-    if isinstance(steel, SteelRegion):
-        if margin_m is not None and not math.isclose(margin_m, steel.margin_m, abs_tol=1e-12):
-            raise InvalidInputError(
-                f"margin_m = {margin_m} differs from the prepared region's {steel.margin_m}"
-            )
-        return steel
-    return prepare_steel(steel, margin_m=0.0 if margin_m is None else margin_m)
-
-
 def plan_leg(
     region: SteelRegion,
     start_pose: ArrayLike,
@@ -862,7 +852,7 @@ def plan_path(
     >>> np.round(path.poses[-1], 3).tolist()
     [0.0, 1.0, 1.571]
     """
-    region = _as_region(steel, margin_m)
+    region = _region(steel, margin_m)
     robot = RobotModel() if robot is None else robot
     for label, value in (("time_budget_s", time_budget_s), ("step_m", step_m),
                          ("goal_tolerance_m", goal_tolerance_m), ("via_radius_m", via_radius_m)):
