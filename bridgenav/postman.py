@@ -394,10 +394,8 @@ def inspection_route(
         touched[g.eu[multi]] = True
         touched[g.ev[multi]] = True
 
-    degree = np.bincount(g.eu[multi], minlength=g.vid.size) + np.bincount(
-        g.ev[multi], minlength=g.vid.size
-    )
-    odd = np.flatnonzero(degree % 2 == 1)
+    odd_req = _odd_of(g, req_pos)
+    odd = odd_req if n_pieces == 1 else _odd_of(g, multi)
 
     if method == "paper":
         added, n_terminals = _paper_join(simple, odd, s, t)
@@ -409,7 +407,7 @@ def inspection_route(
         lower = None
         if label == "heuristic-mst":
             # The same T-join for R alone ignores only the pieces' connection: a lower bound.
-            base = _instance(simple, _odd_of(g, req_pos), s, t, touched_req)
+            base = _instance(simple, odd_req, s, t, touched_req)
             base_join, _, _ = _solve_tjoin(base, backend)
             lower = required_m + math.fsum(g.elen[base_join].tolist())
 
@@ -428,7 +426,7 @@ def inspection_route(
         start=int(g.vid[s]),
         end=int(g.vid[t]),
         required_m=required_m,
-        n_odd=int(_odd_of(g, req_pos).size),
+        n_odd=int(odd_req.size),
         n_terminals=n_terminals,
         n_pieces=n_pieces,
         lower_bound_m=lower,
@@ -626,12 +624,7 @@ def _tjoin_networkx(inst: _Instance) -> NDArray[np.int64]:
     }
     chosen: list[int] = []
     for i, j in matching:
-        src, v = int(term[i]), int(term[j])
-        row = pred[i]
-        while v != src:
-            u = int(row[v])
-            chosen.append(edge_of[(min(u, v), max(u, v))])
-            v = u
+        chosen += _path_edges(edge_of, pred[i], int(term[i]), int(term[j]))
     return np.asarray(chosen, dtype=np.int64)
 
 
