@@ -648,8 +648,7 @@ def _overlap(ia: NDArray[np.float64], lo: float, hi: float) -> float:
 
 
 def _find_strips(
-    grid: OccupancyGrid, centres: NDArray[np.float64], origin: NDArray[np.float64],
-    width: float, cfg: SegmentationConfig,
+    sides: list[_Side], centres: NDArray[np.float64], cfg: SegmentationConfig
 ) -> list[_Strip]:
     """Bars as pairs of facing, parallel edge lines of the outline a flange width apart.
 
@@ -663,7 +662,7 @@ def _find_strips(
     """
     c = cfg.cell_m
     min_side = 0.5 * cfg.min_piece_length_m  # corners round off a piece's straight sides
-    lines = _edge_lines(_outline_sides(grid, origin, 0.75 * c + 0.005, min_side), c)
+    lines = _edge_lines(sides, c)
     found: list[tuple[float, _Strip]] = []
     for i, a in enumerate(lines):
         n_a = np.array([-a.direction[1], a.direction[0]])  # into the steel
@@ -777,7 +776,7 @@ def _unexplained_strips(
     grid: OccupancyGrid,
     flat: NDArray[np.int64],
     local: NDArray[np.float64],
-    origin: NDArray[np.float64],
+    sides: list[_Side],
     strips: list[_Strip],
     cfg: SegmentationConfig,
 ) -> list[_Strip]:
@@ -806,14 +805,11 @@ def _unexplained_strips(
     lab, n = ndimage.label(mask.reshape(grid.shape), structure=_EIGHT)
     comp = lab.ravel()[flat]
     out: list[_Strip] = []
-    sides: list[_Side] | None = None
     for k in range(1, n + 1):
         sel = comp == k
         if sel.sum() * c * c < cfg.min_width_m * cfg.min_piece_length_m:
             continue
         pts = local[sel]
-        if sides is None:
-            sides = _outline_sides(grid, origin, 0.75 * c + 0.005, 0.5 * cfg.min_piece_length_m)
         pair = _side_pair(sides, pts, c, cfg)
         if pair is not None:
             d, lo, hi = pair
@@ -920,10 +916,12 @@ def _geometric(
 ) -> tuple[NDArray[np.int64], list[ClusterKind], list[BarAxis | None], float]:
     origin = centres.mean(axis=0)
     local = centres - origin
-    strips = _find_strips(grid, local, origin, width, cfg)
+    # Corners round off a piece's straight sides, hence half a piece as the shortest side.
+    sides = _outline_sides(grid, origin, 0.75 * cfg.cell_m + 0.005, 0.5 * cfg.min_piece_length_m)
+    strips = _find_strips(sides, local, cfg)
     if not strips:
         raise SegmentationError("no bar-shaped strip found in the steel")
-    strips += _unexplained_strips(grid, flat, local, origin, strips, cfg)
+    strips += _unexplained_strips(grid, flat, local, sides, strips, cfg)
     strips, edge_bias = _fit_to_points(strips, points_xy - origin, cfg.cell_m)
     strips = _end_at_through_bars(strips, cfg.min_piece_length_m)
     c = cfg.cell_m
