@@ -107,8 +107,6 @@ def status(
     as_json: Annotated[bool, typer.Option("--json", help="print JSON to stdout")] = False,
 ) -> None:
     """List the live bridgenav services seen through the door (liveliness tokens)."""
-    import json
-
     from bridgenav.services import hub, runner
 
     try:
@@ -443,14 +441,12 @@ def plan(
 
 
 def _plan_figure(result: Any) -> Any:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     import numpy as np
     import shapely
+    from matplotlib.figure import Figure  # a bare Figure renders with Agg: no GUI, no pyplot
 
-    fig, ax = plt.subplots(figsize=(7, 7))
+    fig = Figure(figsize=(7, 7))
+    ax = fig.subplots()
     for poly in getattr(result.structure.steel, "geoms", [result.structure.steel]):
         ax.fill(*np.asarray(shapely.get_exterior_ring(poly).coords).T, color="0.85", lw=0)
     xy = result.structure.graph.xy
