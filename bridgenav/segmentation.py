@@ -643,6 +643,18 @@ def _edge_lines(sides: list[_Side], c: float) -> list[_EdgeLine]:
     return lines
 
 
+def _facing(a: _Side | _EdgeLine, b: _Side | _EdgeLine, c: float, cfg: SegmentationConfig) -> bool:
+    """Whether two outline lines bound a strip: near antiparallel (3 degrees plus the jitter of
+    a cell and a half over the shorter), each on the other's steel side, ``min_width_m`` to
+    ``max_width_m`` apart."""
+    tol = np.deg2rad(3.0) + np.arctan(1.5 * c / min(a.length, b.length))
+    if a.direction @ b.direction > -np.cos(tol):
+        return False
+    gap = float((b.point - a.point) @ np.array([-a.direction[1], a.direction[0]]))
+    n_b = np.array([-b.direction[1], b.direction[0]])
+    return cfg.min_width_m <= gap <= cfg.max_width_m and (a.point - b.point) @ n_b > 0
+
+
 def _overlap(ia: NDArray[np.float64], lo: float, hi: float) -> float:
     return float(np.clip(np.minimum(ia[:, 1], hi) - np.maximum(ia[:, 0], lo), 0.0, None).sum())
 
@@ -665,14 +677,8 @@ def _find_strips(
     lines = _edge_lines(sides, c)
     found: list[tuple[float, _Strip]] = []
     for i, a in enumerate(lines):
-        n_a = np.array([-a.direction[1], a.direction[0]])  # into the steel
         for b in lines[i + 1 :]:
-            tol = np.deg2rad(3.0) + np.arctan(1.5 * c / min(a.length, b.length))
-            if a.direction @ b.direction > -np.cos(tol):
-                continue
-            gap = float((b.point - a.point) @ n_a)
-            n_b = np.array([-b.direction[1], b.direction[0]])
-            if gap < cfg.min_width_m or gap > cfg.max_width_m or (a.point - b.point) @ n_b <= 0:
+            if not _facing(a, b, c, cfg):
                 continue
             d = a.direction - b.direction
             d /= np.hypot(*d)
@@ -845,14 +851,8 @@ def _side_pair(
     mine = [sd for sd in sides if tree.query(sd.point)[0] <= 2.0 * c]
     best: tuple[float, NDArray[np.float64], float, float] | None = None
     for i, a in enumerate(mine):
-        n_a = np.array([-a.direction[1], a.direction[0]])
         for b in mine[i + 1 :]:
-            tol = np.deg2rad(3.0) + np.arctan(1.5 * c / min(a.length, b.length))
-            if a.direction @ b.direction > -np.cos(tol):
-                continue
-            gap = float((b.point - a.point) @ n_a)
-            n_b = np.array([-b.direction[1], b.direction[0]])
-            if gap < cfg.min_width_m or gap > cfg.max_width_m or (a.point - b.point) @ n_b <= 0:
+            if not _facing(a, b, c, cfg):
                 continue
             score = min(a.length, b.length)
             if best is None or score > best[0]:
