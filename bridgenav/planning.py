@@ -20,6 +20,7 @@ from bridgenav.postman import Route, inspection_route
 from bridgenav.robot import RobotModel
 from bridgenav.rrt import Path, plan_path
 from bridgenav.trajectory import Trajectory, time_parameterize
+from bridgenav.transform import wrap_angle
 
 __all__ = ["FramePlan", "plan_frame", "route_waypoints"]
 
@@ -198,7 +199,7 @@ def route_waypoints(
     pts = pts[np.concatenate([[True], step > 1e-9])]
     seg = np.diff(pts, axis=0)
     heading = np.arctan2(seg[:, 1], seg[:, 0])
-    turn = np.abs((np.diff(heading) + math.pi) % (2.0 * math.pi) - math.pi)
+    turn = np.abs(wrap_angle(np.diff(heading)))
     keep = [0]
     for i in range(1, len(pts) - 1):
         if turn[i - 1] < max_turn_rad and _offset_m(pts[keep[-1]], pts[i + 1],
