@@ -34,6 +34,7 @@ narrower than the 0.50 m a single turn in place needs, it still finds a way roun
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 import time
@@ -902,15 +903,10 @@ def plan_path(
             step_m=step_m, shortcut_rounds=shortcut_rounds, goal_tolerance_m=goal_tolerance_m,
             via_radius_m=via_radius_m,
         )
-        legs.append(_with_first(leg, first))
+        legs.append(dataclasses.replace(leg, first_pose=first))
         chunks.append(leg.poses[1:])
         first += len(leg.poses) - 1
         current = leg.poses[-1]
     poses = np.vstack(chunks)
     turning = float(np.abs(np.diff(poses[:, 2])).sum()) if len(poses) > 1 else 0.0
     return Path(poses, tuple(legs), path_length_m(poses), turning, region.margin_m)
-
-
-def _with_first(leg: Leg, first: int) -> Leg:
-    return Leg(leg.index, leg.waypoint_xy, leg.goal_xy, leg.poses, first, leg.length_m,
-               leg.turning_rad, leg.method, leg.iterations, leg.planning_time_s)
