@@ -67,6 +67,7 @@ from threadpoolctl import threadpool_limits
 
 from bridgenav.boundary import OccupancyGrid, _check_xy, rasterize, trace
 from bridgenav.errors import ConvergenceWarning, InvalidInputError, SegmentationError
+from bridgenav.structure_graph import _span
 
 __all__ = [
     "BarAxis",
@@ -400,21 +401,12 @@ def _neighbours(
     stops = np.append(start[1:], key.size)
     pairs: list[tuple[int, int]] = []
     for k, s0, s1 in zip(uniq, start, stops, strict=True):
-        if _extent(mids[s0:s1]) + grid.cell_m >= min_length_m:
+        if _span(mids[s0:s1]) + grid.cell_m >= min_length_m:
             pairs.append((int(k // n), int(k % n)))
     for a, b in pairs:
         degrees[a] += 1
         degrees[b] += 1
     return pairs, degrees
-
-
-def _extent(pts: NDArray[np.float64]) -> float:
-    if pts.shape[0] < 2:
-        return 0.0
-    c = pts - pts.mean(axis=0)
-    _, vecs = np.linalg.eigh(c.T @ c)
-    t = c @ vecs[:, -1]
-    return float(t.max() - t.min())
 
 
 def _pca_axis(centres: NDArray[np.float64]) -> tuple[BarAxis, float]:
@@ -1047,8 +1039,6 @@ def _geometric(
 def _fill_nearest(
     grid: OccupancyGrid, flat: NDArray[np.int64], labels: NDArray[np.int64]
 ) -> NDArray[np.int64]:
-    g = np.full(grid.shape[0] * grid.shape[1], -1, dtype=np.int64)
-    g[flat] = labels
-    g = g.reshape(grid.shape)
+    g = _to_grid(grid, flat, labels)
     _, (ri, ci) = ndimage.distance_transform_edt(g < 0, return_indices=True)
     return g[ri, ci].ravel()[flat]
