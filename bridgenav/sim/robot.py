@@ -59,8 +59,8 @@ class SimRobot:
             raise InvalidInputError(f"pose must be one (3,) pose, got {len(p)}")
         if not (math.isfinite(rate_hz) and rate_hz >= 100):
             raise InvalidInputError(f"rate_hz = {rate_hz!r}; expected >= 100 Hz")
-        for name, value, low in (("slip_v", slip_v, 0.0), ("slip_omega", slip_omega, 0.0)):
-            if not (math.isfinite(value) and value > low):
+        for name, value in (("slip_v", slip_v), ("slip_omega", slip_omega)):
+            if not (math.isfinite(value) and value > 0):
                 raise InvalidInputError(f"{name} = {value!r}; expected a finite value > 0")
         for name, value in (("noise_v_mps", noise_v_mps),
                             ("noise_omega_radps", noise_omega_radps)):
