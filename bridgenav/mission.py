@@ -563,7 +563,7 @@ class MissionExecutive:
 
     @property
     def executed_poses(self) -> NDArray[np.float64]:
-        """(M, 3) poses recorded while executing the current frame."""
+        """(M, 3) poses recorded in the current frame (while executing and while paused)."""
         f = self._frame
         if f is None or not f.poses:
             return np.empty((0, 3))
