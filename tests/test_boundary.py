@@ -45,11 +45,14 @@ class TestNcbe:
         assert poly.area < 0.9 * poly.convex_hull.area  # it follows the concave outline
 
     def test_ordered_ring(self) -> None:
-        poly = ncbe(uniform(shapely.box(0.0, 0.0, 2.0, 0.5), 20_000))
+        true = shapely.box(0.0, 0.0, 2.0, 0.5)
+        poly = ncbe(uniform(true, 20_000))
         ring = np.asarray(poly.exterior.coords)
         assert np.allclose(ring[0], ring[-1])
-        steps = np.hypot(*np.diff(ring, axis=0).T)
-        assert steps.max() < 2.1  # consecutive vertices follow the outline, no jumps across
+        # Consecutive vertices follow the outline, no jumps across: the midpoint of every
+        # step lies on the true outline (within two cells), never inside the box.
+        mids = shapely.points(0.5 * (ring[1:] + ring[:-1]))
+        assert shapely.distance(true.exterior, mids).max() < 0.04
 
     def test_too_few_points(self) -> None:
         with pytest.raises(InvalidInputError, match="empty"):
