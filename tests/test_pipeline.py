@@ -16,6 +16,8 @@ from bridgenav.cli import app
 from bridgenav.errors import InvalidInputError, NoPlaneError, SegmentationError
 from bridgenav.pipeline import PerceptionConfig, Structure, perceive, perceive_xy
 from bridgenav.segmentation import SegmentationConfig
+from bridgenav.sim.camera import DepthCamera
+from bridgenav.sim.structures import make_structure
 from bridgenav.transform import Transform
 
 
@@ -126,11 +128,8 @@ class TestDegenerateAndBadInput:
 
 class TestSimulatedFrame:
     def test_i_shape_frame_in_map(self) -> None:
-        sim = pytest.importorskip("bridgenav.sim.camera")
-        from bridgenav.sim.structures import make_structure
-
         structure = make_structure("I", seed=2)
-        frame = sim.DepthCamera().capture(structure, structure.view_pose, seed=2)
+        frame = DepthCamera().capture(structure, structure.view_pose, seed=2)
         s = perceive(frame.points, transform=frame.map_from_camera)
         assert sorted(c.kind for c in s.clusters) == ["bar"] * 5 + ["junction"] * 2
         assert contracted_degrees(s) == [1, 1, 1, 1, 3, 3]
@@ -140,7 +139,6 @@ class TestSimulatedFrame:
 
 class TestCli:
     def test_perceive_writes_json_and_figure(self, tmp_path: Path) -> None:
-        pytest.importorskip("bridgenav.sim.camera")
         runner = CliRunner()
         cloud, truth = tmp_path / "t.pcd", tmp_path / "t.json"
         out = runner.invoke(app, ["synth", "T", "--seed", "4", "--out", str(cloud),
