@@ -136,7 +136,8 @@ class _Controller:
         t = max(0.0, now_s - c.start_s)
         duration = c.trajectory.duration_s
         reference = c.trajectory.at_time(min(t, duration))
-        c.max_error_m = max(c.max_error_m, _distance(reference, here))
+        c.max_error_m = max(c.max_error_m,
+                            math.hypot(reference.x_m - here[0], reference.y_m - here[1]))
         to_end = float(np.hypot(*(c.final_xy - here[:2])))
         if t >= duration and to_end <= s.goal_tolerance_m:
             self.finish("done", now_s, to_end, f"end reached {t - duration:.2f} s after the "
@@ -151,17 +152,6 @@ class _Controller:
         self.send(float(v), float(omega), c.plan_id)
         if now_s - c.last_progress_s >= 1.0 / s.progress_rate_hz:
             self.progress("tracking", now_s)
-
-
-def _distance(reference: Any, pose: np.ndarray) -> float:
-    """xy distance between a trajectory reference ([t, x, y, ...] or with ``x_m``/``y_m``)
-    and a pose."""
-    if hasattr(reference, "x_m"):
-        x, y = float(reference.x_m), float(reference.y_m)
-    else:
-        r = np.asarray(reference, dtype=np.float64).reshape(-1)
-        x, y = (float(r[1]), float(r[2])) if len(r) >= 6 else (float(r[0]), float(r[1]))
-    return math.hypot(x - pose[0], y - pose[1])
 
 
 def run(settings: MotionControllerSettings) -> None:
