@@ -185,7 +185,7 @@ class ServiceSettings(BaseSettings):
 
 
 class HubSettings(ServiceSettings):
-    """The hub: a Zenoh router session that is the robot's one door (``bridgenav run hub``)."""
+    """The hub: a Zenoh router session, its machine's one door (``bridgenav run hub``)."""
 
     service_name: ClassVar[str] = "hub"
     zenoh: HubZenoh = HubZenoh()
