@@ -35,7 +35,7 @@ angles and thickness from their ranges, and rotates the whole structure about th
 Paper shapes are sized for one frame of the default camera (:mod:`bridgenav.sim.camera`, the
 ``mast`` mount): from :attr:`SteelStructure.view_pose` it sees every bar to within its last
 0.1 m and 100k-400k points. Arms (junction centre to free end, :data:`ARM_RANGES_M`) stay at the
-low end of the issue's 1.0-2.0 m: cross 1.0-1.2, I 1.0-1.15 (web too), T and K 1.0-1.3. The L has
+low end of the issue's 1.0-2.0 m: cross 1.0-1.2, I 1.0-1.1 (web too), T and K 1.0-1.3. The L has
 the least steel, so it gets longer arms (1.3-1.6 m) and flanges from the wide end of the range
 (0.60-0.70 m) to fill the frame like the others.
 """
