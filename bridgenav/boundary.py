@@ -274,7 +274,7 @@ def ncbe(
     InvalidInputError
         Bad points (see :func:`rasterize`).
     SegmentationError
-        The points cover less than the minimum island area.
+        The traced outline has no area (no island is dropped here: every point counts).
 
     Notes
     -----
