@@ -315,8 +315,8 @@ def segment(points_xy: ArrayLike, config: SegmentationConfig | None = None) -> S
         )
     flat = grid.occupied_index
     centres = grid.cell_centres(flat)
+    on_steel = grid.occupied.ravel()[grid.point_cell]
     if cfg.selection == "geometric":
-        on_steel = grid.occupied.ravel()[grid.point_cell]
         cell_lab, kinds, axes, edge_bias = _geometric(grid, flat, centres, xy[on_steel], width, cfg)
         cell_grid = _to_grid(grid, flat, cell_lab)
         neighbours, degrees = _neighbours(grid, cell_grid, len(kinds), cfg.border_min_length_m)
@@ -324,9 +324,7 @@ def segment(points_xy: ArrayLike, config: SegmentationConfig | None = None) -> S
     else:
         cell_grid, kinds, axes, neighbours, scores = _paper(grid, flat, centres, width, cfg)
         edge_bias = 0.5 * cfg.cell_m
-    point_labels = np.where(
-        grid.occupied.ravel()[grid.point_cell], cell_grid.ravel()[grid.point_cell], -1
-    ).astype(np.int64)
+    point_labels = np.where(on_steel, cell_grid.ravel()[grid.point_cell], -1).astype(np.int64)
     return Segmentation(
         labels=point_labels,
         grid=grid,
