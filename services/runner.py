@@ -258,12 +258,6 @@ class TypedPublisher(Generic[M]):
             )
         self._pub.put(encode(msg))
 
-    @property
-    def matching(self) -> bool:
-        """True when some subscriber matches this key."""
-        # zenoh 1.10 returns a MatchingStatus object (always truthy), not the bool its stub says.
-        return bool(self._pub.matching_status.matching)
-
 
 class Service:
     """The context :func:`service` gives a running process (see the module docstring)."""
