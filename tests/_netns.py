@@ -74,7 +74,7 @@ import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 IP = shutil.which("ip") or "/usr/sbin/ip"
 ROBOT_ADDR = "10.213.0.1"
@@ -195,16 +195,21 @@ def remove_stale(names: Sequence[str] = ()) -> list[str]:
 
 
 @dataclass
-class NsProc:
-    """A process running inside one namespace, its output in files."""
+class LoggedProc:
+    """A launched process, its output in files: the handle of :meth:`NetnsPair.start`
+    (:class:`NsProc`) and of ``conftest.py``'s ``launch`` fixture."""
 
-    side: Side
-    name: str
     argv: list[str]
     popen: subprocess.Popen[bytes]
     stdout_path: Path
     stderr_path: Path
     started: float = field(default_factory=time.monotonic)
+    default_log_timeout_s: ClassVar[float] = 15.0
+
+    @property
+    def label(self) -> str:
+        """How a failure message names the process."""
+        return repr(self.argv[:3])
 
     @property
     def pid(self) -> int:
@@ -219,16 +224,17 @@ class NsProc:
     def stdout(self) -> str:
         return self.stdout_path.read_text(errors="replace")
 
-    def wait_for_log(self, pattern: str, timeout_s: float = 20.0) -> re.Match[str]:
+    def wait_for_log(self, pattern: str, timeout_s: float | None = None) -> re.Match[str]:
         """Wait for ``pattern`` in stderr; fail with the output when it never comes."""
         import pytest
 
         rx = re.compile(pattern)
-        wait_until(lambda: rx.search(self.stderr()) or not self.alive(), timeout_s, 0.02)
+        timeout = self.default_log_timeout_s if timeout_s is None else timeout_s
+        wait_until(lambda: rx.search(self.stderr()) or not self.alive(), timeout, 0.02)
         m = rx.search(self.stderr())
         if m is None:
             state = f"exited {self.popen.returncode}" if not self.alive() else "timed out"
-            pytest.fail(f"{self.side}/{self.name} {state} waiting for {pattern!r}\n"
+            pytest.fail(f"{self.label} {state} waiting for {pattern!r}\n"
                         f"--- stderr ---\n{self.stderr()[-4000:]}")
         return m
 
@@ -239,6 +245,19 @@ class NsProc:
 
     def wait(self, timeout_s: float = 10.0) -> int:
         return self.popen.wait(timeout=timeout_s)
+
+
+@dataclass(kw_only=True)
+class NsProc(LoggedProc):
+    """A process running inside one namespace, its output in files."""
+
+    side: Side
+    name: str
+    default_log_timeout_s: ClassVar[float] = 20.0
+
+    @property
+    def label(self) -> str:
+        return f"{self.side}/{self.name}"
 
 
 class NetnsPair:
@@ -366,7 +385,7 @@ class NetnsPair:
         with out.open("wb") as fo, err.open("wb") as fe:
             popen = subprocess.Popen(full, stdout=fo, stderr=fe, stdin=subprocess.DEVNULL,
                                      env={**base, **(env or {})}, start_new_session=True)
-        proc = NsProc(side, name or tag, full, popen, out, err)
+        proc = NsProc(full, popen, out, err, side=side, name=name or tag)
         self.procs.append(proc)
         return proc
 

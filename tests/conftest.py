@@ -21,39 +21,24 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import re
 import signal
 import socket
 import subprocess
-import sys
 import threading
-import time
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import _netns  # the process handle, the polling wait and the clean environment are shared
 import pytest
-
-_CLEAN_ENV_PREFIXES = ("BRIDGENAV_", "NOTIFY_SOCKET", "WATCHDOG_", "JOURNAL_STREAM")
+from _netns import LoggedProc
 
 
 def _free_tcp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
-
-
-def _wait_until(predicate: Callable[[], Any], timeout_s: float, interval_s: float = 0.01) -> Any:
-    """Poll ``predicate`` until it returns something truthy; that value, or None on timeout."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() >= deadline:
-            return None
-        time.sleep(interval_s)
 
 
 @pytest.fixture
@@ -63,7 +48,7 @@ def free_port() -> Callable[[], int]:
 
 @pytest.fixture
 def wait_until() -> Callable[..., Any]:
-    return _wait_until
+    return _netns.wait_until
 
 
 @pytest.fixture
@@ -111,44 +96,8 @@ def hub(open_session: Callable[..., Any], free_port: Callable[[], int]) -> Door:
     return Door(endpoint, open_session(mode="router", listen=[endpoint]))
 
 
-@dataclass
-class Proc:
-    """A launched process with its output in files."""
-
-    argv: list[str]
-    popen: subprocess.Popen[bytes]
-    stdout_path: Path
-    stderr_path: Path
-    started: float = field(default_factory=time.monotonic)
-
-    @property
-    def pid(self) -> int:
-        return self.popen.pid
-
-    def stderr(self) -> str:
-        return self.stderr_path.read_text(errors="replace")
-
-    def stdout(self) -> str:
-        return self.stdout_path.read_text(errors="replace")
-
-    def wait_for_log(self, pattern: str, timeout_s: float = 15.0) -> re.Match[str]:
-        """Wait for ``pattern`` in stderr; fail with the output if it never comes."""
-        rx = re.compile(pattern)
-        found = _wait_until(lambda: rx.search(self.stderr()) or self.popen.poll() is not None,
-                            timeout_s, 0.02)
-        m = rx.search(self.stderr())
-        if m is None:
-            state = "exited" if self.popen.poll() is not None else "timed out"
-            pytest.fail(f"{state} waiting for {pattern!r} from {self.argv[:3]}; "
-                        f"found={found!r}\n--- stderr ---\n{self.stderr()[-4000:]}")
-        return m
-
-    def signal(self, sig: int) -> None:
-        if self.popen.poll() is None:
-            os.kill(self.popen.pid, sig)
-
-    def wait(self, timeout_s: float = 10.0) -> int:
-        return self.popen.wait(timeout=timeout_s)
+class Proc(LoggedProc):
+    """A launched process with its output in files (``_netns.LoggedProc``)."""
 
 
 @pytest.fixture
@@ -157,7 +106,7 @@ def launch(tmp_path: Path) -> Iterator[Callable[..., Proc]]:
 
     def start(argv: Sequence[str], *, env: dict[str, str] | None = None,
               name: str | None = None, cwd: Path | None = None) -> Proc:
-        base = {k: v for k, v in os.environ.items() if not k.startswith(_CLEAN_ENV_PREFIXES)}
+        base = {k: v for k, v in os.environ.items() if not k.startswith(_netns._CLEAN_ENV_PREFIXES)}
         base["PYTHONUNBUFFERED"] = "1"
         tag = name or f"proc{len(procs)}"
         out, err = tmp_path / f"{tag}.stdout", tmp_path / f"{tag}.stderr"
@@ -188,10 +137,7 @@ def launch(tmp_path: Path) -> Iterator[Callable[..., Proc]]:
 
 @pytest.fixture
 def bridgenav_cmd() -> list[str]:
-    script = Path(sys.executable).with_name("bridgenav")
-    if script.is_file():
-        return [str(script)]
-    return [sys.executable, "-c", "from bridgenav.cli import main; main()"]
+    return _netns.bridgenav_cmd()
 
 
 @pytest.fixture
