@@ -77,9 +77,6 @@ from bridgenav.transform import Transform
 MIN_VISIBLE_M = 0.2
 MIN_VISIBLE_WIDTH_M = 0.4
 BORDER_M = 0.25  # perception's l_b: a member joins a junction along a visible cut this long
-INTERIOR_MARGIN_M = 0.35  # more than half the widest flange: both edges of a bar are in view
-MIN_REGION_M2 = 0.04
-INTERIOR = False  # clipped regions smaller than 0.2 m x 0.2 m are not scored
 NOISE_LEVELS = {"low": 0.5, "default": 1.0, "high": 3.0}
 STAGES = ("preprocess", "segment", "boundaries", "graph")
 
@@ -93,10 +90,10 @@ class Truth:
     regions: list[tuple[str, shapely.Polygon]]  # ("bar" | "junction", polygon)
 
 
-def _footprint_map(camera: DepthCamera, pose: np.ndarray, top_z_m: float) -> shapely.Polygon:
+def _footprint_map(camera: DepthCamera, pose: np.ndarray) -> shapely.Polygon:
+    # base_link sits on the steel top: the steel plane is z = 0 of base_link
     fp = camera.footprint(plane_z_m=0.0)
     c, s = math.cos(pose[2]), math.sin(pose[2])
-    del top_z_m  # base_link sits on the steel top: the plane is z = 0 of base_link
     return shapely.affinity.affine_transform(fp, [c, -s, s, c, float(pose[0]), float(pose[1])])
 
 
@@ -314,7 +311,7 @@ def make_frames(case: str, seeds: Sequence[int], noise: float) -> list[Frame]:
             structure = make_structure(case.split("-")[0], seed=seed)
         pose = _mid_pose(structure, camera) if case.endswith("-mid") else structure.view_pose
         shot = camera.capture(structure, pose, seed=seed)
-        view = _footprint_map(camera, np.asarray(pose), structure.top_z_m)
+        view = _footprint_map(camera, np.asarray(pose))
         truth = frame_truth(structure, view)
         frames.append(Frame(case, seed, np.asarray(shot.points), shot.map_from_camera, truth))
     return frames
