@@ -29,10 +29,10 @@ import statistics
 import sys
 import time
 from dataclasses import dataclass
+from importlib.metadata import version
 
 import networkx as nx
 import numpy as np
-import ruckig
 import shapely
 
 from bridgenav.pibc import SteelRegion, poses_safe, prepare_steel
@@ -43,6 +43,7 @@ from bridgenav.sim.structures import PAPER_SHAPES, make_structure
 from bridgenav.trajectory import profile_duration_s, time_parameterize
 
 MARGIN_M = 0.01
+PIBC_SEED = 7  # the random poses of the PIBC throughput table
 ROBOT = RobotModel()
 
 try:
@@ -154,12 +155,11 @@ def ompl_leg(region: SteelRegion, start: np.ndarray, goal: np.ndarray, budget_s:
     ss.setStartAndGoalStates(a, b, 0.02)
     ss.setPlanner(og.RRTConnect(si))
     t = time.perf_counter()
-    status = ss.solve(budget_s)
+    ss.solve(budget_s)
     solved = ss.haveExactSolutionPath()
     if solved:
         ss.simplifySolution()
     dt = time.perf_counter() - t
-    del status
     return dt, solved
 
 
@@ -221,7 +221,7 @@ def bench_pibc(cases: list[Case], repeat: int, n: int) -> None:
           " agree |")
     print("|---|---|---|---|---|---|")
     for c in cases:
-        rng = np.random.default_rng(7)
+        rng = np.random.default_rng(PIBC_SEED)
         minx, miny, maxx, maxy = c.region.geometry.bounds
         poses = np.column_stack([rng.uniform(minx, maxx, n), rng.uniform(miny, maxy, n),
                                  rng.uniform(-math.pi, math.pi, n)])
@@ -272,9 +272,10 @@ def main(argv: list[str] | None = None) -> None:
     print("# bench/motion.py" + (" --quick" if args.quick else ""))
     print(f"python {platform.python_version()}, numpy {np.__version__}, shapely "
           f"{shapely.__version__}, networkx {nx.__version__}, ruckig "
-          f"{getattr(ruckig, '__version__', '0.19')}, OMPL "
-          f"{'installed' if OMPL else 'not installed'}; CPUs {os.cpu_count()}; planner seeds "
-          f"0..{repeat - 1} (per repeat), structure seeds {list(seeds)}, margin {MARGIN_M} m. "
+          f"{version('ruckig')}, OMPL "
+          f"{version('ompl') if OMPL else 'not installed'}; CPUs {os.cpu_count()}; planner seeds "
+          f"0..{repeat - 1} (per repeat), structure seeds {list(seeds)}, PIBC pose seed "
+          f"{PIBC_SEED}, margin {MARGIN_M} m. "
           "OMPL's global RNG is not seedable from its Python bindings: its runs are unseeded.")
     cases = [make_case(shape, seed) for shape in PAPER_SHAPES for seed in seeds]
     bench_planning(cases, repeat)
