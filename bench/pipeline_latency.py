@@ -36,11 +36,11 @@ from bridgenav.control import TrackingController
 from bridgenav.mission import route_endpoints
 from bridgenav.msgs import (
     Header,
-    MissionGoal,
-    PointCloud,
-    Pose2D,
-    RigidTransform,
-    RobotPose,
+    MissionGoalMsg,
+    PointCloudMsg,
+    Pose2DMsg,
+    RigidTransformMsg,
+    RobotPoseMsg,
     encode,
     keys,
 )
@@ -60,7 +60,7 @@ _TOPICS = ("perception/structure", "plan/route", "plan/path", "control/trajector
 _MARGIN_M = 0.02  # the path planner's default
 
 
-def _in_process(points: np.ndarray, cloud: PointCloud, pose: np.ndarray, seed: int
+def _in_process(points: np.ndarray, cloud: PointCloudMsg, pose: np.ndarray, seed: int
                 ) -> list[float]:
     """Cumulative seconds at the end of each stage, calling the library directly."""
     robot = RobotModel()
@@ -89,9 +89,9 @@ def bench_end_to_end(*, shape: str = "cross", rounds: int = 5, seed: int = SEED
     structure = make_structure(shape, seed=seed)
     frame = DepthCamera().capture(structure, structure.view_pose, seed=seed)
     pose = np.asarray(structure.view_pose, dtype=np.float64)
-    pose2d = Pose2D(x_m=float(pose[0]), y_m=float(pose[1]), yaw_rad=float(pose[2]))
-    extrinsic = RigidTransform.from_transform(frame.extrinsic)
-    template = PointCloud(header=Header.now("camera"), points=frame.points, robot_pose=pose2d,
+    pose2d = Pose2DMsg(x_m=float(pose[0]), y_m=float(pose[1]), yaw_rad=float(pose[2]))
+    extrinsic = RigidTransformMsg.from_transform(frame.extrinsic)
+    template = PointCloudMsg(header=Header.now("camera"), points=frame.points, robot_pose=pose2d,
                           camera_extrinsic=extrinsic)
     base = [_in_process(frame.points, template, pose, seed) for _ in range(rounds)]
 
@@ -110,7 +110,7 @@ def bench_end_to_end(*, shape: str = "cross", rounds: int = 5, seed: int = SEED
 
         def publish_pose() -> None:
             while not stop.wait(0.02):
-                session.put(keys.pose(), encode(RobotPose(
+                session.put(keys.pose(), encode(RobotPoseMsg(
                     header=Header.now("map"), x_m=pose2d.x_m, y_m=pose2d.y_m,
                     yaw_rad=pose2d.yaw_rad)))
 
@@ -132,9 +132,9 @@ def bench_end_to_end(*, shape: str = "cross", rounds: int = 5, seed: int = SEED
     return rows
 
 
-def _one_round(session: zenoh.Session, obs: Observer, template: PointCloud, pose2d: Pose2D,
+def _one_round(session: zenoh.Session, obs: Observer, template: PointCloudMsg, pose2d: Pose2DMsg,
                goal_id: int) -> list[float]:
-    goal = MissionGoal(header=Header.now("map"), goal_id=goal_id, start=pose2d,
+    goal = MissionGoalMsg(header=Header.now("map"), goal_id=goal_id, start=pose2d,
                        request_frame=True)
     session.put(keys.goal(), encode(goal))
     time.sleep(0.1)  # the route planner holds the goal before the frame comes

@@ -41,7 +41,7 @@ import pydantic
 import zenoh
 
 from bridgenav.config import ZenohSettings
-from bridgenav.msgs import Header, PointCloud, Pose2D, RigidTransform, decode, encode, keys
+from bridgenav.msgs import Header, PointCloudMsg, Pose2DMsg, RigidTransformMsg, decode, encode, keys
 from bridgenav.msgs.codec import MESSAGE_ADAPTER
 from bridgenav.services import runner
 from bridgenav.transform import Transform
@@ -59,12 +59,12 @@ class Row:
     note: str = ""
 
 
-def _cloud(n: int, seed: int) -> PointCloud:
+def _cloud(n: int, seed: int) -> PointCloudMsg:
     pts = np.random.default_rng(seed).normal(scale=2.0, size=(n, 3)).astype(np.float32)
-    return PointCloud(
+    return PointCloudMsg(
         header=Header(stamp_ns=time.time_ns(), frame_id="camera"),
-        points=pts, robot_pose=Pose2D(x_m=1.0, y_m=2.0, yaw_rad=0.5),
-        camera_extrinsic=RigidTransform.from_transform(
+        points=pts, robot_pose=Pose2DMsg(x_m=1.0, y_m=2.0, yaw_rad=0.5),
+        camera_extrinsic=RigidTransformMsg.from_transform(
             Transform.from_xyz_rpy([0.2, 0.0, 0.4], [0.0, 0.6, 0.0])),
     )
 
@@ -92,8 +92,8 @@ def bench_codec(*, n: int = N_POINTS, seed: int = SEED, repeat: int = 50,
     base = _time(pts.tobytes, repeat)
     rows.append(Row("memcpy baseline (tobytes)", *base))
     enc = _time(lambda: encode(cloud), repeat)
-    dec = _time(lambda: decode(frame, PointCloud), repeat)
-    both = _time(lambda: decode(encode(cloud), PointCloud), repeat)
+    dec = _time(lambda: decode(frame, PointCloudMsg), repeat)
+    both = _time(lambda: decode(encode(cloud), PointCloudMsg), repeat)
     rows.append(Row("encode", *enc))
     rows.append(Row("decode (zero-copy arrays)", *dec))
     rows.append(Row("encode + decode", *both,
@@ -140,7 +140,7 @@ def echo_main(mode: str, endpoint: str) -> None:
             att = sample.attachment.to_bytes() if sample.attachment is not None else b"raw"
             what, seq = att[:3], int.from_bytes(att[3:], "little")
             if what == b"msg":
-                decode(data, PointCloud)
+                decode(data, PointCloudMsg)
             elif what == b"arr":
                 np.frombuffer(data, dtype=np.float32).reshape(-1, 3)
             ack.put(_ACK.pack(seq, time.monotonic_ns()))

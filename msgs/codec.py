@@ -39,17 +39,17 @@ from bridgenav.msgs.arrays import ARRAY_DTYPES, DECODE_CONTEXT, ENCODE_CONTEXT
 from bridgenav.msgs.models import (
     SCHEMA_NAME,
     SCHEMA_VERSION,
-    ControlProgress,
-    ErrorEvent,
-    MissionGoal,
-    MissionStatus,
-    Path,
-    PointCloud,
-    RobotPose,
-    Route,
-    Structure,
-    Trajectory,
-    VelocityCommand,
+    ControlProgressMsg,
+    ErrorEventMsg,
+    MissionGoalMsg,
+    MissionStatusMsg,
+    PathMsg,
+    PointCloudMsg,
+    RobotPoseMsg,
+    RouteMsg,
+    StructureMsg,
+    TrajectoryMsg,
+    VelocityCommandMsg,
     _Message,
 )
 
@@ -64,17 +64,17 @@ _ALIGN = 8
 _MAX_ARRAYS = 4096
 
 Message = Annotated[
-    PointCloud
-    | RobotPose
-    | Structure
-    | Route
-    | Path
-    | Trajectory
-    | VelocityCommand
-    | MissionGoal
-    | MissionStatus
-    | ControlProgress
-    | ErrorEvent,
+    PointCloudMsg
+    | RobotPoseMsg
+    | StructureMsg
+    | RouteMsg
+    | PathMsg
+    | TrajectoryMsg
+    | VelocityCommandMsg
+    | MissionGoalMsg
+    | MissionStatusMsg
+    | ControlProgressMsg
+    | ErrorEventMsg,
     Field(discriminator="kind"),
 ]
 """Any bridgenav message: a union discriminated by ``kind``."""
@@ -83,8 +83,9 @@ Message = Annotated[
 KINDS: dict[str, type[_Message]] = {
     cls.model_fields["kind"].default: cls
     for cls in (
-        PointCloud, RobotPose, Structure, Route, Path, Trajectory, VelocityCommand,
-        MissionGoal, MissionStatus, ControlProgress, ErrorEvent,
+        PointCloudMsg, RobotPoseMsg, StructureMsg, RouteMsg, PathMsg, TrajectoryMsg,
+        VelocityCommandMsg,
+        MissionGoalMsg, MissionStatusMsg, ControlProgressMsg, ErrorEventMsg,
     )
 }
 #: Validates any message (a dict or JSON) through the discriminated union; built once.
@@ -115,9 +116,10 @@ def encode(msg: _Message) -> bytes:
 
     Examples
     --------
-    >>> from bridgenav.msgs.models import Header, RobotPose
-    >>> pose = RobotPose(header=Header(stamp_ns=1, frame_id="map"), x_m=1.0, y_m=2.0, yaw_rad=0.5)
-    >>> decode(encode(pose), RobotPose) == pose
+    >>> from bridgenav.msgs.models import Header, RobotPoseMsg
+    >>> pose = RobotPoseMsg(header=Header(stamp_ns=1, frame_id="map"), x_m=1.0, y_m=2.0,
+    ...                     yaw_rad=0.5)
+    >>> decode(encode(pose), RobotPoseMsg) == pose
     True
     """
     kind = getattr(msg, "kind", None)

@@ -2,18 +2,18 @@
 
 Every key lives under ``bridgenav/<robot_id>/``::
 
-    sensor/cloud          PointCloud         sim_robot (or the driver) -> perception
-    state/pose            RobotPose          sim_robot -> perception, motion_controller, mission
-    perception/structure  Structure          perception -> planners, mission
-    plan/route            Route              route_planner -> path_planner, mission
-    plan/path             Path               path_planner -> motion_controller, mission
-    control/trajectory    Trajectory         motion_controller -> mission
-    control/cmd_vel       VelocityCommand    motion_controller -> sim_robot
-    control/progress      ControlProgress    motion_controller -> mission
-    mission/goal          MissionGoal        mission -> route_planner
-    mission/status        MissionStatus      mission -> anyone
+    sensor/cloud          PointCloudMsg      sim_robot (or the driver) -> perception
+    state/pose            RobotPoseMsg       sim_robot -> perception, motion_controller, mission
+    perception/structure  StructureMsg       perception -> planners, mission
+    plan/route            RouteMsg           route_planner -> path_planner, mission
+    plan/path             PathMsg            path_planner -> motion_controller, mission
+    control/trajectory    TrajectoryMsg      motion_controller -> mission
+    control/cmd_vel       VelocityCommandMsg motion_controller -> sim_robot
+    control/progress      ControlProgressMsg motion_controller -> mission
+    mission/goal          MissionGoalMsg     mission -> route_planner
+    mission/status        MissionStatusMsg   mission -> anyone
     health/<process>      liveliness token   each process
-    events/<process>      ErrorEvent         each process
+    events/<process>      ErrorEventMsg      each process
 
 Robot ids and process names are validated: 1-64 characters of ``[A-Za-z0-9_-]``, starting
 with a letter or digit, so they can never inject ``/``, ``*``, ``$`` or ``?`` into a key.
@@ -99,52 +99,52 @@ def _topic(robot_id: str, suffix: str) -> str:
 
 
 def cloud(robot_id: str = DEFAULT_ROBOT_ID) -> str:
-    """Point clouds from the depth camera (:class:`~bridgenav.msgs.PointCloud`)."""
+    """Point clouds from the depth camera (:class:`~bridgenav.msgs.PointCloudMsg`)."""
     return _topic(robot_id, "sensor/cloud")
 
 
 def pose(robot_id: str = DEFAULT_ROBOT_ID) -> str:
-    """The robot pose in ``map`` (:class:`~bridgenav.msgs.RobotPose`)."""
+    """The robot pose in ``map`` (:class:`~bridgenav.msgs.RobotPoseMsg`)."""
     return _topic(robot_id, "state/pose")
 
 
 def structure(robot_id: str = DEFAULT_ROBOT_ID) -> str:
-    """Perceived structure (:class:`~bridgenav.msgs.Structure`)."""
+    """Perceived structure (:class:`~bridgenav.msgs.StructureMsg`)."""
     return _topic(robot_id, "perception/structure")
 
 
 def route(robot_id: str = DEFAULT_ROBOT_ID) -> str:
-    """The inspection route (:class:`~bridgenav.msgs.Route`)."""
+    """The inspection route (:class:`~bridgenav.msgs.RouteMsg`)."""
     return _topic(robot_id, "plan/route")
 
 
 def path(robot_id: str = DEFAULT_ROBOT_ID) -> str:
-    """The footprint-safe path (:class:`~bridgenav.msgs.Path`)."""
+    """The footprint-safe path (:class:`~bridgenav.msgs.PathMsg`)."""
     return _topic(robot_id, "plan/path")
 
 
 def trajectory(robot_id: str = DEFAULT_ROBOT_ID) -> str:
-    """The trajectory being tracked (:class:`~bridgenav.msgs.Trajectory`)."""
+    """The trajectory being tracked (:class:`~bridgenav.msgs.TrajectoryMsg`)."""
     return _topic(robot_id, "control/trajectory")
 
 
 def cmd_vel(robot_id: str = DEFAULT_ROBOT_ID) -> str:
-    """Velocity commands (:class:`~bridgenav.msgs.VelocityCommand`)."""
+    """Velocity commands (:class:`~bridgenav.msgs.VelocityCommandMsg`)."""
     return _topic(robot_id, "control/cmd_vel")
 
 
 def progress(robot_id: str = DEFAULT_ROBOT_ID) -> str:
-    """Tracking progress of the motion controller (:class:`~bridgenav.msgs.ControlProgress`)."""
+    """Tracking progress of the motion controller (:class:`~bridgenav.msgs.ControlProgressMsg`)."""
     return _topic(robot_id, "control/progress")
 
 
 def goal(robot_id: str = DEFAULT_ROBOT_ID) -> str:
-    """Mission goals (:class:`~bridgenav.msgs.MissionGoal`)."""
+    """Mission goals (:class:`~bridgenav.msgs.MissionGoalMsg`)."""
     return _topic(robot_id, "mission/goal")
 
 
 def status(robot_id: str = DEFAULT_ROBOT_ID) -> str:
-    """Mission status (:class:`~bridgenav.msgs.MissionStatus`)."""
+    """Mission status (:class:`~bridgenav.msgs.MissionStatusMsg`)."""
     return _topic(robot_id, "mission/status")
 
 
@@ -154,7 +154,7 @@ def health(robot_id: str, process: str) -> str:
 
 
 def events(robot_id: str, process: str) -> str:
-    """The error events of one process (:class:`~bridgenav.msgs.ErrorEvent`)."""
+    """The error events of one process (:class:`~bridgenav.msgs.ErrorEventMsg`)."""
     return _topic(robot_id, f"events/{validate_name(process, 'process name')}")
 
 

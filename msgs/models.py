@@ -29,27 +29,27 @@ __all__ = [
     "FRAME_IDS",
     "SCHEMA_NAME",
     "SCHEMA_VERSION",
-    "BarCoverage",
-    "Cluster",
-    "ControlProgress",
-    "ErrorEvent",
+    "BarCoverageMsg",
+    "ClusterMsg",
+    "ControlProgressMsg",
+    "ErrorEventMsg",
     "FrameId",
-    "GraphEdge",
-    "GraphVertex",
+    "GraphEdgeMsg",
+    "GraphVertexMsg",
     "Header",
-    "MissionGoal",
+    "MissionGoalMsg",
     "MissionState",
-    "MissionStatus",
-    "Path",
-    "PointCloud",
-    "Pose2D",
-    "RigidTransform",
-    "RobotPose",
-    "Route",
-    "Structure",
-    "StructureDiagnostics",
-    "Trajectory",
-    "VelocityCommand",
+    "MissionStatusMsg",
+    "PathMsg",
+    "PointCloudMsg",
+    "Pose2DMsg",
+    "RigidTransformMsg",
+    "RobotPoseMsg",
+    "RouteMsg",
+    "StructureDiagnosticsMsg",
+    "StructureMsg",
+    "TrajectoryMsg",
+    "VelocityCommandMsg",
 ]
 
 SCHEMA_NAME = "bridgenav"
@@ -151,7 +151,7 @@ class _Message(_Frozen):
 # ---------------------------------------------------------------------------------------
 
 
-class Pose2D(_Frozen):
+class Pose2DMsg(_Frozen):
     """A planar pose (metres, radians); the frame is the enclosing message's."""
 
     x_m: FiniteFloat
@@ -163,14 +163,14 @@ class Pose2D(_Frozen):
         return np.array([self.x_m, self.y_m, self.yaw_rad], dtype=np.float64)
 
 
-class RigidTransform(_Frozen):
+class RigidTransformMsg(_Frozen):
     """A rigid transform ``p_out = rotation @ p_in + translation_m`` (see :class:`Transform`)."""
 
     rotation: Rotation3
     translation_m: Vector3
 
     @model_validator(mode="after")
-    def _check_rotation(self) -> RigidTransform:
+    def _check_rotation(self) -> RigidTransformMsg:
         (a, b, c), (d, e, f), (g, h, i) = self.rotation.tolist()  # 9 floats: plain Python
         worst = max(  # R R^T = I, written out: numpy costs more than it saves at 3 x 3
             abs(a * a + b * b + c * c - 1), abs(d * d + e * e + f * f - 1),
@@ -183,7 +183,7 @@ class RigidTransform(_Frozen):
         return self
 
     @classmethod
-    def from_transform(cls, t: Transform) -> RigidTransform:
+    def from_transform(cls, t: Transform) -> RigidTransformMsg:
         return cls(rotation=t.rotation, translation_m=t.translation)
 
     def to_transform(self) -> Transform:
@@ -195,7 +195,7 @@ class RigidTransform(_Frozen):
 # ---------------------------------------------------------------------------------------
 
 
-class PointCloud(_Message):
+class PointCloudMsg(_Message):
     """A depth-camera cloud with what perception needs to place it in ``map``.
 
     Attributes
@@ -210,9 +210,9 @@ class PointCloud(_Message):
     allowed_frames: ClassVar[frozenset[str]] = frozenset({"camera"})
     kind: Literal["point_cloud"] = "point_cloud"
     points: Points3
-    robot_pose: Pose2D
+    robot_pose: Pose2DMsg
     base_z_m: FiniteFloat = 0.0
-    camera_extrinsic: RigidTransform
+    camera_extrinsic: RigidTransformMsg
 
     def map_from_camera(self) -> Transform:
         """The transform ``map <- camera`` at capture time."""
@@ -221,7 +221,7 @@ class PointCloud(_Message):
         return map_base @ self.camera_extrinsic.to_transform()
 
 
-class RobotPose(_Message):
+class RobotPoseMsg(_Message):
     """The robot's planar pose in ``map`` and its body velocities."""
 
     allowed_frames: ClassVar[frozenset[str]] = frozenset({"map"})
@@ -233,8 +233,8 @@ class RobotPose(_Message):
     omega_radps: FiniteFloat = 0.0
 
     @property
-    def pose(self) -> Pose2D:
-        return Pose2D(x_m=self.x_m, y_m=self.y_m, yaw_rad=self.yaw_rad)
+    def pose(self) -> Pose2DMsg:
+        return Pose2DMsg(x_m=self.x_m, y_m=self.y_m, yaw_rad=self.yaw_rad)
 
 
 # ---------------------------------------------------------------------------------------
@@ -242,7 +242,7 @@ class RobotPose(_Message):
 # ---------------------------------------------------------------------------------------
 
 
-class Cluster(_Frozen):
+class ClusterMsg(_Frozen):
     """A segmented steel region: a bar or a junction, with its boundary in ``map``.
 
     ``polygon`` is (K, 2) float64 metres, K >= 3, not closed (the last vertex does not repeat
@@ -254,7 +254,7 @@ class Cluster(_Frozen):
     polygon: Polygon2
 
 
-class GraphVertex(_Frozen):
+class GraphVertexMsg(_Frozen):
     """A structure-graph vertex (see :class:`bridgenav.structure_graph.Vertex`)."""
 
     id: Id
@@ -263,7 +263,7 @@ class GraphVertex(_Frozen):
     kind: Literal["centre", "border", "end", "junction"]
 
 
-class GraphEdge(_Frozen):
+class GraphEdgeMsg(_Frozen):
     """A structure-graph edge ``u``-``v`` along cluster ``cluster`` (None if unknown)."""
 
     id: Id
@@ -273,7 +273,7 @@ class GraphEdge(_Frozen):
     cluster: Id | None = None
 
 
-class StructureDiagnostics(_Frozen):
+class StructureDiagnosticsMsg(_Frozen):
     """What a consumer needs to trust a structure: sizes, time, named scalar figures."""
 
     n_points: NonNegInt = 0
@@ -284,18 +284,18 @@ class StructureDiagnostics(_Frozen):
     warnings: tuple[Annotated[str, Field(max_length=500)], ...] = ()
 
 
-class Structure(_Message):
+class StructureMsg(_Message):
     """Perception's output: clusters with polygons and the structure graph, in ``map``."""
 
     allowed_frames: ClassVar[frozenset[str]] = frozenset({"map"})
     kind: Literal["structure"] = "structure"
-    clusters: tuple[Cluster, ...]
-    vertices: tuple[GraphVertex, ...]
-    edges: tuple[GraphEdge, ...]
-    diagnostics: StructureDiagnostics = StructureDiagnostics()
+    clusters: tuple[ClusterMsg, ...]
+    vertices: tuple[GraphVertexMsg, ...]
+    edges: tuple[GraphEdgeMsg, ...]
+    diagnostics: StructureDiagnosticsMsg = StructureDiagnosticsMsg()
 
     @model_validator(mode="after")
-    def _check_refs(self) -> Structure:
+    def _check_refs(self) -> StructureMsg:
         for what, items in (("cluster", self.clusters), ("vertex", self.vertices),
                             ("edge", self.edges)):
             ids = [x.id for x in items]
@@ -322,10 +322,10 @@ class Structure(_Message):
         """``vertices`` and ``edges`` keyword arguments built from a graph."""
         return {
             "vertices": tuple(
-                GraphVertex(id=v.id, x_m=v.x_m, y_m=v.y_m, kind=v.kind) for v in graph.vertices
+                GraphVertexMsg(id=v.id, x_m=v.x_m, y_m=v.y_m, kind=v.kind) for v in graph.vertices
             ),
             "edges": tuple(
-                GraphEdge(id=e.id, u=e.u, v=e.v, length_m=e.length_m, cluster=e.cluster)
+                GraphEdgeMsg(id=e.id, u=e.u, v=e.v, length_m=e.length_m, cluster=e.cluster)
                 for e in graph.edges
             ),
         }
@@ -336,7 +336,7 @@ class Structure(_Message):
 # ---------------------------------------------------------------------------------------
 
 
-class Route(_Message):
+class RouteMsg(_Message):
     """The inspection route: a walk over the structure graph (vertex and edge ids).
 
     ``edge_walk[i]`` joins ``walk[i]`` and ``walk[i + 1]``; ``deadhead_m`` is the length
@@ -356,7 +356,7 @@ class Route(_Message):
     structure_stamp_ns: NonNegInt | None = None
 
     @model_validator(mode="after")
-    def _check_walk(self) -> Route:
+    def _check_walk(self) -> RouteMsg:
         if len(self.edge_walk) != len(self.walk) - 1:
             raise ValueError(
                 f"edge_walk has {len(self.edge_walk)} edges for a walk of {len(self.walk)} "
@@ -367,7 +367,7 @@ class Route(_Message):
         return self
 
 
-class Path(_Message):
+class PathMsg(_Message):
     """Footprint-safe poses along the route: (M, 3) float64 ``[x_m, y_m, yaw_rad]`` in ``map``."""
 
     allowed_frames: ClassVar[frozenset[str]] = frozenset({"map"})
@@ -377,7 +377,7 @@ class Path(_Message):
     length_m: NonNegFloat
 
 
-class Trajectory(_Message):
+class TrajectoryMsg(_Message):
     """A time-parameterised trajectory the controller follows.
 
     ``samples`` is (K, 6) float64 ``[t_s, x_m, y_m, yaw_rad, v_mps, omega_radps]`` with ``t_s``
@@ -391,7 +391,7 @@ class Trajectory(_Message):
     samples: Samples6
 
     @model_validator(mode="after")
-    def _check_time(self) -> Trajectory:
+    def _check_time(self) -> TrajectoryMsg:
         t = self.samples[:, 0]
         if t[0] < 0 or (len(t) > 1 and bool(np.any(np.diff(t) < 0))):
             raise ValueError("trajectory times must start at >= 0 and never decrease")
@@ -402,7 +402,7 @@ class Trajectory(_Message):
         return float(self.samples[-1, 0])
 
 
-class VelocityCommand(_Message):
+class VelocityCommandMsg(_Message):
     """A body-velocity command in ``base_link``; never to be applied after ``expires_ns``."""
 
     allowed_frames: ClassVar[frozenset[str]] = frozenset({"base_link"})
@@ -413,7 +413,7 @@ class VelocityCommand(_Message):
     plan_id: Id | None = None
 
     @model_validator(mode="after")
-    def _check_expiry(self) -> VelocityCommand:
+    def _check_expiry(self) -> VelocityCommandMsg:
         if self.expires_ns < self.header.stamp_ns:
             raise ValueError("expires_ns is before header.stamp_ns")
         return self
@@ -428,7 +428,7 @@ class VelocityCommand(_Message):
 # ---------------------------------------------------------------------------------------
 
 
-class MissionGoal(_Message):
+class MissionGoalMsg(_Message):
     """What the mission asks the planners for, in ``map``.
 
     ``start``/``end`` are a structure-graph vertex id or a pose (the nearest vertex is used);
@@ -443,8 +443,8 @@ class MissionGoal(_Message):
     allowed_frames: ClassVar[frozenset[str]] = frozenset({"map"})
     kind: Literal["mission_goal"] = "mission_goal"
     goal_id: Id
-    start: Id | Pose2D
-    end: Id | Pose2D | Literal["farthest", "start"] = "farthest"
+    start: Id | Pose2DMsg
+    end: Id | Pose2DMsg | Literal["farthest", "start"] = "farthest"
     required_edges: tuple[Id, ...] | None = None
     inspected_bars: tuple[Id, ...] = ()
     request_frame: bool = True
@@ -466,7 +466,7 @@ class MissionState(enum.StrEnum):
     STOPPED = "stopped"
 
 
-class BarCoverage(_Frozen):
+class BarCoverageMsg(_Frozen):
     """Inspection progress of one bar (cluster id), measured from the executed poses."""
 
     bar_id: Id
@@ -474,7 +474,7 @@ class BarCoverage(_Frozen):
     fraction: Fraction
 
 
-class MissionStatus(_Message):
+class MissionStatusMsg(_Message):
     """The mission executive's report: state, overall progress in [0, 1], per-bar coverage."""
 
     allowed_frames: ClassVar[frozenset[str]] = frozenset({"map"})
@@ -482,11 +482,11 @@ class MissionStatus(_Message):
     goal_id: Id | None = None
     state: MissionState
     progress: Fraction = 0.0
-    coverage: tuple[BarCoverage, ...] = ()
+    coverage: tuple[BarCoverageMsg, ...] = ()
     message: Annotated[str, Field(max_length=2000)] = ""
 
 
-class ControlProgress(_Message):
+class ControlProgressMsg(_Message):
     """The motion controller's progress along the trajectory of plan ``plan_id``.
 
     ``state`` is ``tracking`` while commands flow, ``done`` once the end of the trajectory
@@ -512,7 +512,7 @@ class ControlProgress(_Message):
 # ---------------------------------------------------------------------------------------
 
 
-class ErrorEvent(_Message):
+class ErrorEventMsg(_Message):
     """A typed error a service published instead of dying (on ``…/events/<service>``).
 
     ``input_key`` is the key of the input that caused it, ``error_type`` the exception class

@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 
 from bridgenav.config import Feet, Limits
 from bridgenav.errors import BridgenavError, InvalidInputError
-from bridgenav.msgs import CodecError, Structure, decode
+from bridgenav.msgs import CodecError, StructureMsg, decode
 from bridgenav.msgs.models import _Message
 from bridgenav.robot import RobotModel
 from bridgenav.services.runner import Service
@@ -96,7 +96,7 @@ class Latest(Generic[M]):
         return np.inf if self.received_s is None else time.monotonic() - self.received_s
 
 
-def steel_of(structure: Structure) -> shapely.Geometry:
+def steel_of(structure: StructureMsg) -> shapely.Geometry:
     """The perceived steel (``map``): the union of the structure's cluster polygons.
 
     Raises
@@ -116,7 +116,7 @@ def steel_of(structure: Structure) -> shapely.Geometry:
     return steel
 
 
-def walk_xy(structure: Structure, walk: tuple[int, ...]) -> NDArray[np.float64]:
+def walk_xy(structure: StructureMsg, walk: tuple[int, ...]) -> NDArray[np.float64]:
     """(K, 2) positions of the route's vertex ids, from the structure it was planned on.
 
     Raises

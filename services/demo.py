@@ -43,19 +43,19 @@ from bridgenav.config import DOOR, ZenohSettings
 from bridgenav.errors import InvalidInputError
 from bridgenav.msgs import (
     CodecError,
-    ControlProgress,
-    ErrorEvent,
-    MissionGoal,
+    ControlProgressMsg,
+    ErrorEventMsg,
+    MissionGoalMsg,
     MissionState,
-    MissionStatus,
-    RobotPose,
-    Route,
-    Structure,
-    Trajectory,
+    MissionStatusMsg,
+    PathMsg,
+    RobotPoseMsg,
+    RouteMsg,
+    StructureMsg,
+    TrajectoryMsg,
     decode,
     keys,
 )
-from bridgenav.msgs import Path as PathMsg
 from bridgenav.services import SERVICES
 from bridgenav.services.runner import zenoh_config
 
@@ -385,10 +385,10 @@ class Observer:
     """
 
     _DECODED: Mapping[str, type] = {
-        "state/pose": RobotPose, "perception/structure": Structure, "plan/route": Route,
-        "plan/path": PathMsg, "control/trajectory": Trajectory,
-        "control/progress": ControlProgress, "mission/goal": MissionGoal,
-        "mission/status": MissionStatus,
+        "state/pose": RobotPoseMsg, "perception/structure": StructureMsg, "plan/route": RouteMsg,
+        "plan/path": PathMsg, "control/trajectory": TrajectoryMsg,
+        "control/progress": ControlProgressMsg, "mission/goal": MissionGoalMsg,
+        "mission/status": MissionStatusMsg,
     }
     _TIMED: tuple[str, ...] = ("sensor/cloud", "control/cmd_vel")
 
@@ -441,7 +441,7 @@ class Observer:
     def _on_event(self, sample: zenoh.Sample) -> None:
         t = time.monotonic()
         try:
-            msg = decode(sample.payload.to_bytes(), ErrorEvent)
+            msg = decode(sample.payload.to_bytes(), ErrorEventMsg)
         except CodecError as err:
             with self._cond:
                 self.decode_errors.append(f"{sample.key_expr}: {err}")
@@ -476,7 +476,7 @@ class Observer:
         with self._cond:
             return list(self.arrivals[topic])
 
-    def error_events(self, service: str | None = None) -> list[ErrorEvent]:
+    def error_events(self, service: str | None = None) -> list[ErrorEventMsg]:
         with self._cond:
             return [r.msg for r in self.events if service is None or r.msg.service == service]
 
@@ -576,7 +576,7 @@ def run_demo(
     settings = demo_settings(shape, seed)
     for name, values in (overrides or {}).items():
         settings[name] = {**settings[name], **values}
-    status: MissionStatus | None = None
+    status: MissionStatusMsg | None = None
     with Stack(wd, door=door) as stack:
         stack.start("hub")
         obs = stack.observer()
@@ -625,7 +625,7 @@ def run_demo(
     return result
 
 
-def _progress_line(status: MissionStatus | None, obs: Observer) -> tuple[str, str]:
+def _progress_line(status: MissionStatusMsg | None, obs: Observer) -> tuple[str, str]:
     """The status line (printed when it changes) and where the robot is (appended)."""
     if status is None:
         return "waiting for the mission's first status", ""

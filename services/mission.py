@@ -29,19 +29,19 @@ import zenoh
 from bridgenav.config import MissionSettings
 from bridgenav.mission import Deadlines, GoalRequest, MissionExecutive, Phase
 from bridgenav.msgs import (
-    BarCoverage,
-    ControlProgress,
-    ErrorEvent,
+    BarCoverageMsg,
+    ControlProgressMsg,
+    ErrorEventMsg,
     Header,
-    MissionGoal,
+    MissionGoalMsg,
     MissionState,
-    MissionStatus,
-    Path,
-    Pose2D,
-    RobotPose,
-    Route,
-    Structure,
-    Trajectory,
+    MissionStatusMsg,
+    PathMsg,
+    Pose2DMsg,
+    RobotPoseMsg,
+    RouteMsg,
+    StructureMsg,
+    TrajectoryMsg,
     keys,
 )
 from bridgenav.services import runner
@@ -87,12 +87,12 @@ class _Alive:
             return [n for n in names if n not in self._alive]
 
 
-def _status(out: TypedPublisher[MissionStatus], ex: MissionExecutive) -> MissionStatus:
+def _status(out: TypedPublisher[MissionStatusMsg], ex: MissionExecutive) -> MissionStatusMsg:
     r = ex.report
-    return MissionStatus(
+    return MissionStatusMsg(
         header=out.header("map"), goal_id=r.goal_id, state=MissionState(r.phase.value),
         progress=min(1.0, max(0.0, r.progress)),
-        coverage=tuple(BarCoverage(bar_id=b.bar_id, inspected=b.inspected,
+        coverage=tuple(BarCoverageMsg(bar_id=b.bar_id, inspected=b.inspected,
                                    fraction=min(1.0, max(0.0, b.fraction))) for b in r.bars),
         message=r.message[:2000],
     )
@@ -111,48 +111,48 @@ class _Mission:
                       services_back_s=settings.services_back_timeout_s),
             end=settings.end, max_replans=settings.max_replans,
         )
-        self.poses = svc.subscriber(keys.pose(rid), RobotPose, capacity=256)
+        self.poses = svc.subscriber(keys.pose(rid), RobotPoseMsg, capacity=256)
         self.inputs = [
-            (svc.subscriber(keys.structure(rid), Structure), Structure, self._structure),
-            (svc.subscriber(keys.route(rid), Route), Route, self._route),
-            (svc.subscriber(keys.path(rid), Path), Path, self._path),
-            (svc.subscriber(keys.trajectory(rid), Trajectory), Trajectory, self._trajectory),
-            (svc.subscriber(keys.progress(rid), ControlProgress), ControlProgress,
+            (svc.subscriber(keys.structure(rid), StructureMsg), StructureMsg, self._structure),
+            (svc.subscriber(keys.route(rid), RouteMsg), RouteMsg, self._route),
+            (svc.subscriber(keys.path(rid), PathMsg), PathMsg, self._path),
+            (svc.subscriber(keys.trajectory(rid), TrajectoryMsg), TrajectoryMsg, self._trajectory),
+            (svc.subscriber(keys.progress(rid), ControlProgressMsg), ControlProgressMsg,
              self._progress),
-            (svc.subscriber(keys.events_all(rid), ErrorEvent), ErrorEvent, self._event),
+            (svc.subscriber(keys.events_all(rid), ErrorEventMsg), ErrorEventMsg, self._event),
         ]
-        self.goal_out = svc.publisher(keys.goal(rid), MissionGoal)
-        self.status_out = svc.publisher(keys.status(rid), MissionStatus)
+        self.goal_out = svc.publisher(keys.goal(rid), MissionGoalMsg)
+        self.status_out = svc.publisher(keys.status(rid), MissionStatusMsg)
         self.alive = _Alive(svc.session, rid)
         self.pose: np.ndarray | None = None
         self.started_s = time.monotonic()
         self.changed = True
 
     # -- inputs ------------------------------------------------------------------------
-    def _structure(self, msg: Structure, now: float) -> bool:
+    def _structure(self, msg: StructureMsg, now: float) -> bool:
         bars = [c.id for c in msg.clusters if c.kind == "bar"]
         return self.ex.on_structure(now, msg.header.stamp_ns, msg.to_graph(), bars)
 
-    def _route(self, msg: Route, now: float) -> bool:
+    def _route(self, msg: RouteMsg, now: float) -> bool:
         return self.ex.on_route(now, msg.plan_id, msg.length_m)
 
-    def _path(self, msg: Path, now: float) -> bool:
+    def _path(self, msg: PathMsg, now: float) -> bool:
         return self.ex.on_path(now, msg.plan_id, msg.length_m)
 
-    def _trajectory(self, msg: Trajectory, now: float) -> bool:
+    def _trajectory(self, msg: TrajectoryMsg, now: float) -> bool:
         return self.ex.on_trajectory(now, msg.plan_id, msg.duration_s)
 
-    def _progress(self, msg: ControlProgress, now: float) -> bool:
+    def _progress(self, msg: ControlProgressMsg, now: float) -> bool:
         return self.ex.on_progress(now, msg.plan_id, msg.state, msg.message)
 
-    def _event(self, msg: ErrorEvent, now: float) -> bool:
+    def _event(self, msg: ErrorEventMsg, now: float) -> bool:
         if msg.service == self.svc.name:
             return False
         return self.ex.on_error(now, msg.service, msg.error_type, msg.message)
 
     # -- the loop ----------------------------------------------------------------------
     def tick(self, now: float) -> None:
-        for pose in drain(self.svc, self.poses, RobotPose):
+        for pose in drain(self.svc, self.poses, RobotPoseMsg):
             self.pose = pose.pose.as_array()
             self.ex.on_pose(self.pose)
         for back, name in self.alive.changes():
@@ -176,8 +176,8 @@ class _Mission:
 
     def _publish_goal(self, goal: GoalRequest, header: Header) -> None:
         x, y, yaw = (float(v) for v in goal.start_pose)
-        self.goal_out.put(MissionGoal(
-            header=header, goal_id=goal.goal_id, start=Pose2D(x_m=x, y_m=y, yaw_rad=yaw),
+        self.goal_out.put(MissionGoalMsg(
+            header=header, goal_id=goal.goal_id, start=Pose2DMsg(x_m=x, y_m=y, yaw_rad=yaw),
             end=goal.end, inspected_bars=goal.inspected_bars,
             request_frame=goal.request_frame, frame_index=goal.frame_index,
         ))

@@ -30,11 +30,11 @@ import zenoh
 from bridgenav.config import MotionControllerSettings
 from bridgenav.control import TrackingController
 from bridgenav.msgs import (
-    ControlProgress,
-    Path,
-    RobotPose,
-    Trajectory,
-    VelocityCommand,
+    ControlProgressMsg,
+    PathMsg,
+    RobotPoseMsg,
+    TrajectoryMsg,
+    VelocityCommandMsg,
     keys,
 )
 from bridgenav.services import runner
@@ -68,14 +68,16 @@ class _Controller:
         self.settings = settings
         self.robot = robot_model(settings.feet, settings.limits)
         rid = svc.robot_id
-        self.cmd = svc.publisher(keys.cmd_vel(rid), VelocityCommand)
-        self.traj_out: TypedPublisher[Trajectory] = svc.publisher(keys.trajectory(rid), Trajectory)
-        self.progress_out = svc.publisher(keys.progress(rid), ControlProgress)
+        self.cmd = svc.publisher(keys.cmd_vel(rid), VelocityCommandMsg)
+        self.traj_out: TypedPublisher[TrajectoryMsg] = svc.publisher(
+            keys.trajectory(rid), TrajectoryMsg
+        )
+        self.progress_out = svc.publisher(keys.progress(rid), ControlProgressMsg)
         self.current: _Tracking | None = None
 
     def send(self, v_mps: float, omega_radps: float, plan_id: int | None) -> None:
         now = time.time_ns()
-        self.cmd.put(VelocityCommand(
+        self.cmd.put(VelocityCommandMsg(
             header=self.cmd.header("base_link", stamp_ns=now), v_mps=v_mps,
             omega_radps=omega_radps, expires_ns=now + int(self.settings.command_ttl_s * 1e9),
             plan_id=plan_id,
@@ -86,7 +88,7 @@ class _Controller:
         c = self.current
         assert c is not None
         c.last_progress_s = now_s
-        self.progress_out.put(ControlProgress(
+        self.progress_out.put(ControlProgressMsg(
             header=self.progress_out.header("map"), plan_id=c.plan_id, state=state,
             elapsed_s=max(0.0, now_s - c.start_s), duration_s=c.trajectory.duration_s,
             max_error_m=c.max_error_m, final_error_m=final_error_m, message=message[:2000],
@@ -103,13 +105,13 @@ class _Controller:
             c.max_error_m)
         self.current = None
 
-    def begin(self, path: Path, now_s: float) -> None:
+    def begin(self, path: PathMsg, now_s: float) -> None:
         if self.current is not None:
             self.finish("aborted", now_s, 0.0, f"preempted by plan {path.plan_id}")
         trajectory = time_parameterize(path.poses, self.robot,
                                        limit_fraction=self.settings.limit_fraction)
         start_ns = time.time_ns() + int(_LEAD_S * 1e9)
-        self.traj_out.put(Trajectory(
+        self.traj_out.put(TrajectoryMsg(
             header=self.traj_out.header("map"), plan_id=path.plan_id, start_ns=start_ns,
             samples=np.ascontiguousarray(trajectory.sample(rate_hz=self.settings.control_rate_hz)),
         ))
@@ -122,7 +124,7 @@ class _Controller:
         self.svc.log.info("plan %d: tracking a %.1f s trajectory over %.2f m", path.plan_id,
                           trajectory.duration_s, path.length_m)
 
-    def step(self, pose: Latest[RobotPose], now_s: float) -> None:
+    def step(self, pose: Latest[RobotPoseMsg], now_s: float) -> None:
         c = self.current
         if c is None:
             return
@@ -158,8 +160,8 @@ def run(settings: MotionControllerSettings) -> None:
     """Serve until SIGTERM/SIGINT."""
     with runner.service(settings) as svc:
         rid = svc.robot_id
-        paths = svc.subscriber(keys.path(rid), Path)
-        pose = Latest(svc, keys.pose(rid), RobotPose)
+        paths = svc.subscriber(keys.path(rid), PathMsg)
+        pose = Latest(svc, keys.pose(rid), RobotPoseMsg)
         ctl = _Controller(svc, settings)
         path_key = str(paths.key_expr)
         svc.ready()
@@ -167,7 +169,7 @@ def run(settings: MotionControllerSettings) -> None:
             for _ in svc.every(1.0 / settings.control_rate_hz):
                 pose.poll()
                 newest = None
-                for path in drain(svc, paths, Path):
+                for path in drain(svc, paths, PathMsg):
                     newest = path
                 now = time.monotonic()
                 if newest is not None:

@@ -22,7 +22,7 @@ from collections import deque
 import numpy as np
 
 from bridgenav.config import PathPlannerSettings
-from bridgenav.msgs import Path, RobotPose, Route, Structure, keys
+from bridgenav.msgs import PathMsg, RobotPoseMsg, RouteMsg, StructureMsg, keys
 from bridgenav.planning import route_waypoints
 from bridgenav.rrt import plan_path
 from bridgenav.services import runner
@@ -41,20 +41,20 @@ def run(settings: PathPlannerSettings) -> None:
     robot = robot_model(settings.feet)
     with runner.service(settings) as svc:
         rid = svc.robot_id
-        routes = svc.subscriber(keys.route(rid), Route)
-        structures = svc.subscriber(keys.structure(rid), Structure)
-        pose = Latest(svc, keys.pose(rid), RobotPose)
-        out = svc.publisher(keys.path(rid), Path)
+        routes = svc.subscriber(keys.route(rid), RouteMsg)
+        structures = svc.subscriber(keys.structure(rid), StructureMsg)
+        pose = Latest(svc, keys.pose(rid), RobotPoseMsg)
+        out = svc.publisher(keys.path(rid), PathMsg)
         route_key = str(routes.key_expr)
-        recent: deque[Structure] = deque(maxlen=_KEEP_STRUCTURES)
-        pending: list[tuple[Route, float]] = []
+        recent: deque[StructureMsg] = deque(maxlen=_KEEP_STRUCTURES)
+        pending: list[tuple[RouteMsg, float]] = []
         svc.ready()
         for _ in svc.every(_POLL_S):
-            recent.extend(drain(svc, structures, Structure))
+            recent.extend(drain(svc, structures, StructureMsg))
             pose.poll()
             now = time.monotonic()
-            pending.extend((r, now) for r in drain(svc, routes, Route))
-            still: list[tuple[Route, float]] = []
+            pending.extend((r, now) for r in drain(svc, routes, RouteMsg))
+            still: list[tuple[RouteMsg, float]] = []
             for route, since in pending:
                 with svc.guard(route_key, route):
                     structure = _structure_for(route, recent)
@@ -80,7 +80,7 @@ def run(settings: PathPlannerSettings) -> None:
                         margin_m=settings.margin_m,
                     )
                     took = time.perf_counter() - t0
-                    out.put(Path(header=out.header("map"), plan_id=route.plan_id,
+                    out.put(PathMsg(header=out.header("map"), plan_id=route.plan_id,
                                  poses=np.ascontiguousarray(path.poses), length_m=path.length_m))
                     methods = [leg.method for leg in path.legs]
                     svc.log.info("route %d: path of %d poses, %.2f m, %d legs (%d searched), "
@@ -89,7 +89,7 @@ def run(settings: PathPlannerSettings) -> None:
             pending = still
 
 
-def _structure_for(route: Route, recent: deque[Structure]) -> Structure | None:
+def _structure_for(route: RouteMsg, recent: deque[StructureMsg]) -> StructureMsg | None:
     if route.structure_stamp_ns is None:
         return recent[-1] if recent else None
     return next((s for s in reversed(recent)

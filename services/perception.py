@@ -14,11 +14,11 @@ import numpy as np
 
 from bridgenav.config import PerceptionSettings
 from bridgenav.msgs import (
-    Cluster,
+    ClusterMsg,
     Header,
-    PointCloud,
-    Structure,
-    StructureDiagnostics,
+    PointCloudMsg,
+    StructureDiagnosticsMsg,
+    StructureMsg,
     keys,
 )
 from bridgenav.pipeline import PerceptionConfig, perceive
@@ -28,10 +28,10 @@ from bridgenav.services import runner
 __all__ = ["run", "structure_message"]
 
 
-def structure_message(perceived: Perceived, *, header: Header) -> Structure:
+def structure_message(perceived: Perceived, *, header: Header) -> StructureMsg:
     """The wire message of a perceived structure (polygons without holes: their outlines)."""
     clusters = tuple(
-        Cluster(id=c.id, kind=c.kind, polygon=np.asarray(c.polygon.exterior.coords)[:-1])
+        ClusterMsg(id=c.id, kind=c.kind, polygon=np.asarray(c.polygon.exterior.coords)[:-1])
         for c in perceived.clusters
     )
     d = perceived.diagnostics
@@ -42,11 +42,11 @@ def structure_message(perceived: Perceived, *, header: Header) -> Structure:
     warnings = (f"holes dropped from cluster polygons {holes}",) if holes else ()
     if not d.plane_level:
         warnings += ("the steel plane is not level at z = 0 in map: x, y are plane coordinates",)
-    return Structure(
+    return StructureMsg(
         header=header,
         clusters=clusters,
-        **Structure.graph_fields(perceived.graph),
-        diagnostics=StructureDiagnostics(
+        **StructureMsg.graph_fields(perceived.graph),
+        diagnostics=StructureDiagnosticsMsg(
             n_points=d.n_points_steel, duration_s=d.timings_s.get("total", 0.0),
             values=values, warnings=warnings,
         ),
@@ -58,11 +58,11 @@ def run(settings: PerceptionSettings) -> None:
     config = PerceptionConfig()
     with runner.service(settings) as svc:
         rid = svc.robot_id
-        clouds = svc.subscriber(keys.cloud(rid), PointCloud)
-        out = svc.publisher(keys.structure(rid), Structure)
+        clouds = svc.subscriber(keys.cloud(rid), PointCloudMsg)
+        out = svc.publisher(keys.structure(rid), StructureMsg)
         svc.ready()
 
-        def handle(cloud: PointCloud) -> None:
+        def handle(cloud: PointCloudMsg) -> None:
             perceived = perceive(cloud.points, config, transform=cloud.map_from_camera())
             msg = structure_message(perceived,
                                     header=out.header("map", stamp_ns=cloud.header.stamp_ns))
@@ -71,4 +71,4 @@ def run(settings: PerceptionSettings) -> None:
                          cloud.header.seq, len(msg.clusters), len(msg.edges),
                          1e3 * msg.diagnostics.duration_s)
 
-        svc.serve(clouds, PointCloud, handle)
+        svc.serve(clouds, PointCloudMsg, handle)

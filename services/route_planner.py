@@ -20,7 +20,7 @@ from collections import deque
 
 from bridgenav.config import RoutePlannerSettings
 from bridgenav.mission import required_edges, route_endpoints
-from bridgenav.msgs import MissionGoal, Pose2D, Route, Structure, keys
+from bridgenav.msgs import MissionGoalMsg, Pose2DMsg, RouteMsg, StructureMsg, keys
 from bridgenav.postman import inspection_route
 from bridgenav.services import runner
 from bridgenav.services.common import MissingInputError, drain
@@ -31,14 +31,14 @@ _POLL_S = 0.02
 _KEEP_STRUCTURES = 8
 
 
-def plan_route(goal: MissionGoal, structure: Structure, *, method: str = "exact"
-               ) -> tuple[Route, float]:
+def plan_route(goal: MissionGoalMsg, structure: StructureMsg, *, method: str = "exact"
+               ) -> tuple[RouteMsg, float]:
     """The route answering ``goal`` on ``structure`` (header to be set) and the planning
     time in seconds. Raises what :func:`inspection_route` raises."""
     graph = structure.to_graph()
 
-    def where(x: int | Pose2D | str) -> object:
-        return x.as_array() if isinstance(x, Pose2D) else x
+    def where(x: int | Pose2DMsg | str) -> object:
+        return x.as_array() if isinstance(x, Pose2DMsg) else x
 
     start, end = route_endpoints(graph, where(goal.start), where(goal.end))  # type: ignore[arg-type]
     required = required_edges(graph, inspected_bars=goal.inspected_bars,
@@ -54,18 +54,18 @@ def run(settings: RoutePlannerSettings) -> None:
     """Serve until SIGTERM/SIGINT."""
     with runner.service(settings) as svc:
         rid = svc.robot_id
-        goals = svc.subscriber(keys.goal(rid), MissionGoal)
-        structures = svc.subscriber(keys.structure(rid), Structure)
-        out = svc.publisher(keys.route(rid), Route)
+        goals = svc.subscriber(keys.goal(rid), MissionGoalMsg)
+        structures = svc.subscriber(keys.structure(rid), StructureMsg)
+        out = svc.publisher(keys.route(rid), RouteMsg)
         goal_key, structure_key = str(goals.key_expr), str(structures.key_expr)
-        recent: deque[Structure] = deque(maxlen=_KEEP_STRUCTURES)
-        pending: list[tuple[MissionGoal, float]] = []
+        recent: deque[StructureMsg] = deque(maxlen=_KEEP_STRUCTURES)
+        pending: list[tuple[MissionGoalMsg, float]] = []
         svc.ready()
         for _ in svc.every(_POLL_S):
-            recent.extend(drain(svc, structures, Structure))
+            recent.extend(drain(svc, structures, StructureMsg))
             now = time.monotonic()
-            pending.extend((g, now) for g in drain(svc, goals, MissionGoal))
-            still: list[tuple[MissionGoal, float]] = []
+            pending.extend((g, now) for g in drain(svc, goals, MissionGoalMsg))
+            still: list[tuple[MissionGoalMsg, float]] = []
             for goal, since in pending:
                 with svc.guard(goal_key, goal):
                     structure = _structure_for(goal, recent)
@@ -80,7 +80,7 @@ def run(settings: RoutePlannerSettings) -> None:
                         still.append((goal, since))
                         continue
                     route, took_s = plan_route(goal, structure, method=settings.method)
-                    out.put(Route(
+                    out.put(RouteMsg(
                         header=out.header("map"), plan_id=goal.goal_id, walk=route.walk,
                         edge_walk=route.edge_walk, length_m=route.length_m,
                         deadhead_m=route.deadhead_m, method=route.method,
@@ -93,7 +93,7 @@ def run(settings: RoutePlannerSettings) -> None:
             pending = still
 
 
-def _structure_for(goal: MissionGoal, recent: deque[Structure]) -> Structure | None:
+def _structure_for(goal: MissionGoalMsg, recent: deque[StructureMsg]) -> StructureMsg | None:
     if goal.request_frame:
         fresh = [s for s in recent if s.header.stamp_ns >= goal.header.stamp_ns]
         return fresh[0] if fresh else None

@@ -4,12 +4,12 @@ A service is a small module with a ``run(settings)`` function over these helpers
 
     def run(settings: PerceptionSettings) -> None:
         with runner.service(settings) as svc:
-            clouds = svc.subscriber(keys.cloud(svc.robot_id), PointCloud)   # RingChannel(1)
-            out = svc.publisher(keys.structure(svc.robot_id), Structure)    # QoS of the kind
+            clouds = svc.subscriber(keys.cloud(svc.robot_id), PointCloudMsg)   # RingChannel(1)
+            out = svc.publisher(keys.structure(svc.robot_id), StructureMsg)    # QoS of the kind
             svc.ready()                                  # liveliness token + systemd READY=1
-            for cloud in svc.messages(clouds, PointCloud):      # ends on SIGTERM / SIGINT
+            for cloud in svc.messages(clouds, PointCloudMsg):      # ends on SIGTERM / SIGINT
                 with svc.guard(clouds.key_expr, cloud):  # BridgenavError -> event, go on
-                    out.put(Structure(header=out.header("map"), **perceive(cloud)))
+                    out.put(StructureMsg(header=out.header("map"), **perceive(cloud)))
 
 :func:`service` loads nothing itself: ``run_service`` (the ``bridgenav run`` command) builds
 the settings from their sources and calls the registered function. Inside :func:`service`:
@@ -51,7 +51,7 @@ import zenoh
 
 from bridgenav.config import ServiceSettings, ZenohSettings, load_settings
 from bridgenav.errors import BridgenavError, InvalidInputError
-from bridgenav.msgs import CodecError, ErrorEvent, FrameId, Header, decode, encode, keys
+from bridgenav.msgs import CodecError, ErrorEventMsg, FrameId, Header, decode, encode, keys
 from bridgenav.msgs.models import _Message
 
 __all__ = [
@@ -274,7 +274,7 @@ class Service:
         self.events_key = keys.events(self.robot_id, self.name)
         self._events = TypedPublisher(
             session.declare_publisher(self.events_key, **_qos_kwargs(QOS["error_event"])),
-            ErrorEvent,
+            ErrorEventMsg,
         )
         self._token: zenoh.LivelinessToken | None = None
         self._ready = threading.Event()
@@ -386,7 +386,7 @@ class Service:
         if self._closed:
             return
         try:
-            self._events.put(ErrorEvent(
+            self._events.put(ErrorEventMsg(
                 header=self._events.header("map"), service=self.name,
                 input_key=input_key[:500], error_type=error_type,
                 message=str(err)[:2000] or error_type, input_seq=input_seq,

@@ -27,12 +27,12 @@ import numpy as np
 from bridgenav.config import SimRobotSettings
 from bridgenav.errors import BridgenavError
 from bridgenav.msgs import (
-    MissionGoal,
-    PointCloud,
-    Pose2D,
-    RigidTransform,
-    RobotPose,
-    VelocityCommand,
+    MissionGoalMsg,
+    PointCloudMsg,
+    Pose2DMsg,
+    RigidTransformMsg,
+    RobotPoseMsg,
+    VelocityCommandMsg,
     keys,
 )
 from bridgenav.pibc import poses_safe, prepare_steel
@@ -57,14 +57,14 @@ class _Camera(threading.Thread):
     """Captures and publishes a frame on request or on a period, off the kinematics loop."""
 
     def __init__(self, svc: Service, settings: SimRobotSettings, structure: SteelStructure,
-                 out: TypedPublisher[PointCloud], pose: _SharedPose) -> None:
+                 out: TypedPublisher[PointCloudMsg], pose: _SharedPose) -> None:
         super().__init__(name="sim-camera", daemon=True)
         self.svc = svc
         self.structure = structure
         self.out = out
         self.pose = pose
         self.camera = DepthCamera(CameraConfig(extrinsic=mount(settings.camera_mount)))
-        self.extrinsic = RigidTransform.from_transform(self.camera.config.extrinsic)
+        self.extrinsic = RigidTransformMsg.from_transform(self.camera.config.extrinsic)
         self.period_s = 1.0 / settings.cloud_rate_hz if settings.cloud_rate_hz > 0 else None
         self.seed = settings.seed
         self.requested = threading.Event()
@@ -87,10 +87,10 @@ class _Camera(threading.Thread):
         stamp = time.time_ns()
         pose = self.pose.get()
         shot = self.camera.capture(self.structure, pose, seed=self.seed + frame)
-        self.out.put(PointCloud(
+        self.out.put(PointCloudMsg(
             header=self.out.header("camera", stamp_ns=stamp),
             points=np.ascontiguousarray(shot.points),
-            robot_pose=Pose2D(x_m=float(pose[0]), y_m=float(pose[1]), yaw_rad=float(pose[2])),
+            robot_pose=Pose2DMsg(x_m=float(pose[0]), y_m=float(pose[1]), yaw_rad=float(pose[2])),
             base_z_m=self.structure.top_z_m, camera_extrinsic=self.extrinsic,
         ))
         self.svc.log.info("frame %d: %d points from (%.3f, %.3f, %.3f)", frame,
@@ -126,14 +126,14 @@ def run(settings: SimRobotSettings) -> None:
     shared = _SharedPose(start)
     with runner.service(settings) as svc:
         rid = svc.robot_id
-        cmd = Latest(svc, keys.cmd_vel(rid), VelocityCommand)
-        goals = svc.subscriber(keys.goal(rid), MissionGoal)
-        poses = svc.publisher(keys.pose(rid), RobotPose)
-        camera = _Camera(svc, settings, structure, svc.publisher(keys.cloud(rid), PointCloud),
+        cmd = Latest(svc, keys.cmd_vel(rid), VelocityCommandMsg)
+        goals = svc.subscriber(keys.goal(rid), MissionGoalMsg)
+        poses = svc.publisher(keys.pose(rid), RobotPoseMsg)
+        camera = _Camera(svc, settings, structure, svc.publisher(keys.cloud(rid), PointCloudMsg),
                          shared)
 
         def listen_for_requests() -> None:
-            for goal in svc.messages(goals, MissionGoal):
+            for goal in svc.messages(goals, MissionGoalMsg):
                 if goal.request_frame:
                     camera.requested.set()
 
@@ -169,7 +169,7 @@ def run(settings: SimRobotSettings) -> None:
                     ), input_key=cmd.key)
             was_safe = safe
             if tick % pose_every == 0:
-                poses.put(RobotPose(
+                poses.put(RobotPoseMsg(
                     header=poses.header("map", stamp_ns=now_ns),
                     x_m=float(pose[0]), y_m=float(pose[1]), yaw_rad=float(pose[2]),
                     v_mps=float(v), omega_radps=float(omega),

@@ -823,21 +823,21 @@ def _summary(topic: str, payload: bytes) -> dict[str, Any]:
     if topic == "raw":
         return {"payload": payload.decode(errors="replace")[:200]}
     from bridgenav.msgs import (
-        ControlProgress,
-        ErrorEvent,
-        MissionStatus,
-        Path,
-        RobotPose,
-        Route,
-        Structure,
-        Trajectory,
-        VelocityCommand,
+        ControlProgressMsg,
+        ErrorEventMsg,
+        MissionStatusMsg,
+        PathMsg,
+        RobotPoseMsg,
+        RouteMsg,
+        StructureMsg,
+        TrajectoryMsg,
+        VelocityCommandMsg,
         decode,
     )
 
-    kind = {"pose": RobotPose, "cmd_vel": VelocityCommand, "path": Path, "route": Route,
-            "status": MissionStatus, "structure": Structure, "trajectory": Trajectory,
-            "progress": ControlProgress, "events": ErrorEvent}[topic]
+    kind = {"pose": RobotPoseMsg, "cmd_vel": VelocityCommandMsg, "path": PathMsg, "route": RouteMsg,
+            "status": MissionStatusMsg, "structure": StructureMsg, "trajectory": TrajectoryMsg,
+            "progress": ControlProgressMsg, "events": ErrorEventMsg}[topic]
     msg: Any = decode(payload, kind)
     row: dict[str, Any] = {"stamp_ns": msg.header.stamp_ns, "seq": msg.header.seq}
     if topic == "pose":
@@ -934,7 +934,7 @@ def _goal(args: argparse.Namespace) -> int:
     """Publish one mission goal (as an operator would), wait for its route."""
     import zenoh
 
-    from bridgenav.msgs import Header, MissionGoal, Pose2D, Route, decode, encode, keys
+    from bridgenav.msgs import Header, MissionGoalMsg, Pose2DMsg, RouteMsg, decode, encode, keys
 
     with zenoh.open(_connect_config(args.config)) as session:
         routes = session.declare_subscriber(keys.route(args.robot),
@@ -944,9 +944,9 @@ def _goal(args: argparse.Namespace) -> int:
         if not wait_until(lambda: pub.matching_status.matching, args.timeout_s):
             print("no subscriber of the goal key", file=sys.stderr, flush=True)
             return 1
-        pub.put(encode(MissionGoal(
+        pub.put(encode(MissionGoalMsg(
             header=Header(stamp_ns=time.time_ns(), frame_id="map", seq=0),
-            goal_id=args.goal_id, start=Pose2D(x_m=args.x, y_m=args.y, yaw_rad=args.yaw),
+            goal_id=args.goal_id, start=Pose2DMsg(x_m=args.x, y_m=args.y, yaw_rad=args.yaw),
             end="farthest", request_frame=True)))
         print(f"goal {args.goal_id} published", file=sys.stderr, flush=True)
         deadline = time.monotonic() + args.timeout_s
@@ -955,7 +955,7 @@ def _goal(args: argparse.Namespace) -> int:
             if sample is None:
                 time.sleep(0.01)
                 continue
-            if decode(sample.payload.to_bytes(), Route).plan_id == args.goal_id:
+            if decode(sample.payload.to_bytes(), RouteMsg).plan_id == args.goal_id:
                 print(f"route of goal {args.goal_id} seen", file=sys.stderr, flush=True)
                 return 0
     print(f"no route of goal {args.goal_id} within {args.timeout_s} s", file=sys.stderr)

@@ -18,27 +18,27 @@ from pydantic import ValidationError
 from bridgenav.msgs import (
     KINDS,
     MESSAGE_ADAPTER,
-    BarCoverage,
-    Cluster,
+    BarCoverageMsg,
+    ClusterMsg,
     CodecError,
-    ControlProgress,
-    ErrorEvent,
-    GraphEdge,
-    GraphVertex,
+    ControlProgressMsg,
+    ErrorEventMsg,
+    GraphEdgeMsg,
+    GraphVertexMsg,
     Header,
-    MissionGoal,
+    MissionGoalMsg,
     MissionState,
-    MissionStatus,
-    Path,
-    PointCloud,
-    Pose2D,
-    RigidTransform,
-    RobotPose,
-    Route,
-    Structure,
-    StructureDiagnostics,
-    Trajectory,
-    VelocityCommand,
+    MissionStatusMsg,
+    PathMsg,
+    PointCloudMsg,
+    Pose2DMsg,
+    RigidTransformMsg,
+    RobotPoseMsg,
+    RouteMsg,
+    StructureDiagnosticsMsg,
+    StructureMsg,
+    TrajectoryMsg,
+    VelocityCommandMsg,
     decode,
     encode,
     peek_kind,
@@ -53,27 +53,27 @@ def _h(frame: str, seq: int = 3) -> Header:
     return Header(stamp_ns=1_700_000_000_000_000_000, frame_id=frame, seq=seq)
 
 
-def _cloud(n: int = 100, seed: int = RNG_SEED) -> PointCloud:
+def _cloud(n: int = 100, seed: int = RNG_SEED) -> PointCloudMsg:
     pts = np.random.default_rng(seed).normal(size=(n, 3)).astype(np.float32)
-    return PointCloud(
-        header=_h("camera"), points=pts, robot_pose=Pose2D(x_m=1.0, y_m=-2.0, yaw_rad=0.3),
+    return PointCloudMsg(
+        header=_h("camera"), points=pts, robot_pose=Pose2DMsg(x_m=1.0, y_m=-2.0, yaw_rad=0.3),
         base_z_m=0.05,
-        camera_extrinsic=RigidTransform.from_transform(
+        camera_extrinsic=RigidTransformMsg.from_transform(
             Transform.from_xyz_rpy([0.2, 0.0, 0.4], [0.0, 0.6, 0.0])),
     )
 
 
-def _structure() -> Structure:
+def _structure() -> StructureMsg:
     graph = StructureGraph.from_edges({0: (0.0, 0.0), 1: (2.0, 0.0), 2: (2.0, 1.5)},
                                       [(0, 1), (1, 2)], kind="end")
-    return Structure(
+    return StructureMsg(
         header=_h("map"),
         clusters=(
-            Cluster(id=0, kind="bar", polygon=[[0, -0.3], [2, -0.3], [2, 0.3], [0, 0.3]]),
-            Cluster(id=1, kind="junction", polygon=[[1.7, -0.3], [2.3, -0.3], [2.3, 0.3]]),
+            ClusterMsg(id=0, kind="bar", polygon=[[0, -0.3], [2, -0.3], [2, 0.3], [0, 0.3]]),
+            ClusterMsg(id=1, kind="junction", polygon=[[1.7, -0.3], [2.3, -0.3], [2.3, 0.3]]),
         ),
-        **Structure.graph_fields(graph),
-        diagnostics=StructureDiagnostics(n_points=1234, duration_s=0.25,
+        **StructureMsg.graph_fields(graph),
+        diagnostics=StructureDiagnosticsMsg(n_points=1234, duration_s=0.25,
                                          values={"chosen_k": 3.0, "r_score.k3": 0.91},
                                          warnings=("sparse cluster 4",)),
     )
@@ -85,23 +85,24 @@ def _samples() -> list:
     return [
         _cloud(),
         _cloud(0),
-        RobotPose(header=_h("map"), x_m=1.0, y_m=2.0, yaw_rad=-3.1, v_mps=0.2, omega_radps=0.1),
+        RobotPoseMsg(header=_h("map"), x_m=1.0, y_m=2.0, yaw_rad=-3.1, v_mps=0.2, omega_radps=0.1),
         _structure(),
-        Route(header=_h("map"), plan_id=4, walk=(0, 1, 2, 1), edge_walk=(0, 1, 1),
+        RouteMsg(header=_h("map"), plan_id=4, walk=(0, 1, 2, 1), edge_walk=(0, 1, 1),
               length_m=5.0, deadhead_m=1.5, method="exact"),
-        Path(header=_h("map"), plan_id=4, poses=rng.normal(size=(40, 3)), length_m=5.2),
-        Trajectory(header=_h("map"), plan_id=4, start_ns=10, samples=traj),
-        VelocityCommand(header=_h("base_link"), v_mps=0.1, omega_radps=-0.2,
+        PathMsg(header=_h("map"), plan_id=4, poses=rng.normal(size=(40, 3)), length_m=5.2),
+        TrajectoryMsg(header=_h("map"), plan_id=4, start_ns=10, samples=traj),
+        VelocityCommandMsg(header=_h("base_link"), v_mps=0.1, omega_radps=-0.2,
                         expires_ns=1_700_000_000_200_000_000, plan_id=4),
-        MissionGoal(header=_h("map"), goal_id=4, start=0, end=Pose2D(x_m=1, y_m=2, yaw_rad=0),
+        MissionGoalMsg(header=_h("map"), goal_id=4, start=0, end=Pose2DMsg(x_m=1, y_m=2, yaw_rad=0),
                     required_edges=(0, 1), inspected_bars=(3,)),
-        MissionGoal(header=_h("map"), goal_id=5, start=Pose2D(x_m=0, y_m=0, yaw_rad=1), end=2),
-        MissionStatus(header=_h("map"), goal_id=4, state=MissionState.EXECUTING, progress=0.5,
-                      coverage=(BarCoverage(bar_id=0, inspected=True, fraction=1.0),),
+        MissionGoalMsg(header=_h("map"), goal_id=5, start=Pose2DMsg(x_m=0, y_m=0, yaw_rad=1),
+                       end=2),
+        MissionStatusMsg(header=_h("map"), goal_id=4, state=MissionState.EXECUTING, progress=0.5,
+                      coverage=(BarCoverageMsg(bar_id=0, inspected=True, fraction=1.0),),
                       message="driving leg 2 of 3"),
-        ErrorEvent(header=_h("map"), service="perception", input_key="bridgenav/ara1/x",
+        ErrorEventMsg(header=_h("map"), service="perception", input_key="bridgenav/ara1/x",
                    error_type="CodecError", message="truncated", input_seq=9),
-        ControlProgress(header=_h("map"), plan_id=4, state="done", elapsed_s=31.5,
+        ControlProgressMsg(header=_h("map"), plan_id=4, state="done", elapsed_s=31.5,
                         duration_s=31.2, max_error_m=0.012, final_error_m=0.004),
     ]
 
@@ -149,7 +150,7 @@ class TestRoundTrip:
 
     def test_decoded_arrays_are_readonly_views(self) -> None:
         data = encode(_cloud(1000))
-        pts = decode(data, PointCloud).points
+        pts = decode(data, PointCloudMsg).points
         assert not pts.flags.writeable and pts.flags.c_contiguous
         assert pts.dtype == np.dtype("<f4") and pts.shape == (1000, 3)
         assert np.shares_memory(pts, np.frombuffer(data, dtype=np.uint8))  # no copy
@@ -159,7 +160,7 @@ class TestRoundTrip:
     def test_decode_accepts_zbytes_bytearray_memoryview(self) -> None:
         data = encode(SAMPLES[2])
         for wrapped in (zenoh.ZBytes(data), bytearray(data), memoryview(data)):
-            assert decode(wrapped, RobotPose) == SAMPLES[2]
+            assert decode(wrapped, RobotPoseMsg) == SAMPLES[2]
 
     def test_map_from_camera(self) -> None:
         cloud = _cloud(5)
@@ -170,10 +171,10 @@ class TestRoundTrip:
         np.testing.assert_allclose(t.translation, expect.translation)
 
     def test_structure_graph_round_trip(self) -> None:
-        msg = decode(encode(_structure()), Structure)
+        msg = decode(encode(_structure()), StructureMsg)
         g = msg.to_graph()
         assert [e.length_m for e in g.edges] == [2.0, 1.5]
-        assert Structure.graph_fields(g)["edges"] == msg.edges
+        assert StructureMsg.graph_fields(g)["edges"] == msg.edges
 
     def test_message_adapter_validates_python(self) -> None:
         d = SAMPLES[2].model_dump()
@@ -193,11 +194,11 @@ class TestModels:
 
     def test_extra_field_forbidden(self) -> None:
         with pytest.raises(ValidationError, match="Extra inputs are not permitted"):
-            RobotPose(header=_h("map"), x_m=0, y_m=0, yaw_rad=0, z_m=1.0)
+            RobotPoseMsg(header=_h("map"), x_m=0, y_m=0, yaw_rad=0, z_m=1.0)
 
     @pytest.mark.parametrize(("cls", "frame"), [
-        (PointCloud, "map"), (RobotPose, "camera"), (VelocityCommand, "map"),
-        (Structure, "base_link"),
+        (PointCloudMsg, "map"), (RobotPoseMsg, "camera"), (VelocityCommandMsg, "map"),
+        (StructureMsg, "base_link"),
     ])
     def test_wrong_frame(self, cls, frame: str) -> None:
         sample = next(m for m in SAMPLES if type(m) is cls)
@@ -218,12 +219,12 @@ class TestModels:
         assert h.stamp_ns > 1_600_000_000 * 10**9 and h.seq == 5
 
     def test_points_dtype_is_cast_same_kind(self) -> None:
-        cloud = PointCloud.model_validate({**_cloud(3).model_dump(),
+        cloud = PointCloudMsg.model_validate({**_cloud(3).model_dump(),
                                            "points": np.zeros((3, 3), np.float64)})
         assert cloud.points.dtype == np.float32
 
     def test_empty_list_is_an_empty_cloud(self) -> None:
-        cloud = PointCloud.model_validate({**_cloud(3).model_dump(), "points": []})
+        cloud = PointCloudMsg.model_validate({**_cloud(3).model_dump(), "points": []})
         assert cloud.points.shape == (0, 3)
 
     @pytest.mark.parametrize(("points", "match"), [
@@ -235,12 +236,12 @@ class TestModels:
     ])
     def test_bad_points(self, points, match: str) -> None:
         with pytest.raises(ValidationError, match=match):
-            PointCloud.model_validate({**_cloud(3).model_dump(), "points": points})
+            PointCloudMsg.model_validate({**_cloud(3).model_dump(), "points": points})
 
     def test_invalid_depth_pixels_travel_as_nan(self) -> None:
         pts = np.array([[0, 0, np.nan], [1, 2, 3], [np.inf, 0, 0]], np.float32)
-        cloud = PointCloud.model_validate({**_cloud(3).model_dump(), "points": pts})
-        back = decode(encode(cloud), PointCloud)
+        cloud = PointCloudMsg.model_validate({**_cloud(3).model_dump(), "points": pts})
+        back = decode(encode(cloud), PointCloudMsg)
         assert back.points.tobytes() == pts.tobytes()  # bit for bit; preprocess drops them
 
     @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
@@ -248,75 +249,75 @@ class TestModels:
         poses = np.zeros((5000, 3))
         poses[4321, 2] = bad  # past the size where the fast sum-of-squares check applies
         with pytest.raises(ValidationError, match="NaN or Inf"):
-            Path(header=_h("map"), plan_id=0, poses=poses, length_m=1.0)
+            PathMsg(header=_h("map"), plan_id=0, poses=poses, length_m=1.0)
         with pytest.raises(ValidationError, match="NaN or Inf"):
-            Path(header=_h("map"), plan_id=0, poses=poses[4000:], length_m=1.0)
+            PathMsg(header=_h("map"), plan_id=0, poses=poses[4000:], length_m=1.0)
 
     def test_huge_finite_values_are_finite(self) -> None:
         poses = np.full((5000, 3), 1e300)  # the sum of squares overflows: decided exactly
-        assert Path(header=_h("map"), plan_id=0, poses=poses, length_m=1.0).poses[0, 0] == 1e300
+        assert PathMsg(header=_h("map"), plan_id=0, poses=poses, length_m=1.0).poses[0, 0] == 1e300
 
     def test_arrays_are_readonly_after_validation(self) -> None:
         pts = np.zeros((3, 3), np.float32)
-        cloud = PointCloud.model_validate({**_cloud(3).model_dump(), "points": pts})
+        cloud = PointCloudMsg.model_validate({**_cloud(3).model_dump(), "points": pts})
         assert not cloud.points.flags.writeable
         assert pts.flags.writeable  # the caller's array is left alone
 
     def test_non_contiguous_input_is_made_contiguous(self) -> None:
         pts = np.zeros((3, 6), np.float32)[:, ::2]
-        cloud = PointCloud.model_validate({**_cloud(3).model_dump(), "points": pts})
+        cloud = PointCloudMsg.model_validate({**_cloud(3).model_dump(), "points": pts})
         assert cloud.points.flags.c_contiguous
-        assert decode(encode(cloud), PointCloud) == cloud
+        assert decode(encode(cloud), PointCloudMsg) == cloud
 
     def test_big_endian_input_travels_little_endian(self) -> None:
         pts = np.arange(9, dtype=">f4").reshape(3, 3)
-        cloud = PointCloud.model_validate({**_cloud(3).model_dump(), "points": pts})
+        cloud = PointCloudMsg.model_validate({**_cloud(3).model_dump(), "points": pts})
         assert cloud.points.dtype.str == "<f4"
-        np.testing.assert_array_equal(decode(encode(cloud), PointCloud).points, pts)
+        np.testing.assert_array_equal(decode(encode(cloud), PointCloudMsg).points, pts)
 
     def test_improper_rotation(self) -> None:
         with pytest.raises(ValidationError, match="proper rotation"):
-            RigidTransform(rotation=np.diag([1.0, 1.0, -1.0]), translation_m=np.zeros(3))
+            RigidTransformMsg(rotation=np.diag([1.0, 1.0, -1.0]), translation_m=np.zeros(3))
         with pytest.raises(ValidationError, match="proper rotation"):
-            RigidTransform(rotation=np.eye(3) * 2, translation_m=np.zeros(3))
+            RigidTransformMsg(rotation=np.eye(3) * 2, translation_m=np.zeros(3))
 
     def test_polygon_needs_three_vertices(self) -> None:
         with pytest.raises(ValidationError, match="at least 3 rows"):
-            Cluster(id=0, kind="bar", polygon=[[0, 0], [1, 0]])
+            ClusterMsg(id=0, kind="bar", polygon=[[0, 0], [1, 0]])
 
     @pytest.mark.parametrize(("change", "match"), [
-        ({"edges": (GraphEdge(id=0, u=0, v=9, length_m=1.0),)}, "unknown vertex"),
-        ({"edges": (GraphEdge(id=0, u=0, v=1, length_m=1.0, cluster=7),)}, "unknown cluster 7"),
-        ({"vertices": (GraphVertex(id=0, x_m=0, y_m=0, kind="end"),) * 2}, "duplicate vertex"),
+        ({"edges": (GraphEdgeMsg(id=0, u=0, v=9, length_m=1.0),)}, "unknown vertex"),
+        ({"edges": (GraphEdgeMsg(id=0, u=0, v=1, length_m=1.0, cluster=7),)}, "unknown cluster 7"),
+        ({"vertices": (GraphVertexMsg(id=0, x_m=0, y_m=0, kind="end"),) * 2}, "duplicate vertex"),
     ])
     def test_structure_references(self, change: dict, match: str) -> None:
         with pytest.raises(ValidationError, match=match):
-            Structure(**{**dict(_structure()), **change})
+            StructureMsg(**{**dict(_structure()), **change})
 
     def test_route_walk_and_edges_agree(self) -> None:
         with pytest.raises(ValidationError, match="expected 2"):
-            Route(header=_h("map"), plan_id=0, walk=(0, 1, 2), edge_walk=(0,), length_m=1,
+            RouteMsg(header=_h("map"), plan_id=0, walk=(0, 1, 2), edge_walk=(0,), length_m=1,
                   deadhead_m=0, method="exact")
         with pytest.raises(ValidationError, match="deadhead_m exceeds"):
-            Route(header=_h("map"), plan_id=0, walk=(0, 1), edge_walk=(0,), length_m=1,
+            RouteMsg(header=_h("map"), plan_id=0, walk=(0, 1), edge_walk=(0,), length_m=1,
                   deadhead_m=2, method="exact")
 
     def test_trajectory_time_never_decreases(self) -> None:
         s = np.zeros((3, 6))
         s[:, 0] = [0.0, 0.2, 0.1]
         with pytest.raises(ValidationError, match="never decrease"):
-            Trajectory(header=_h("map"), plan_id=0, start_ns=0, samples=s)
+            TrajectoryMsg(header=_h("map"), plan_id=0, start_ns=0, samples=s)
 
     def test_command_expiry(self) -> None:
         with pytest.raises(ValidationError, match="expires_ns is before"):
-            VelocityCommand(header=_h("base_link"), v_mps=0, omega_radps=0, expires_ns=5)
+            VelocityCommandMsg(header=_h("base_link"), v_mps=0, omega_radps=0, expires_ns=5)
         cmd = SAMPLES[7]
         assert cmd.is_fresh(cmd.expires_ns) and not cmd.is_fresh(cmd.expires_ns + 1)
 
     def test_status_bounds(self) -> None:
         with pytest.raises(ValidationError, match="less than or equal to 1"):
-            MissionStatus(header=_h("map"), state="done", progress=1.5)
-        assert MissionStatus(header=_h("map"), state="done").state is MissionState.DONE
+            MissionStatusMsg(header=_h("map"), state="done", progress=1.5)
+        assert MissionStatusMsg(header=_h("map"), state="done").state is MissionState.DONE
 
 
 class TestBadBytes:
@@ -327,15 +328,15 @@ class TestBadBytes:
     @pytest.mark.parametrize("cut", [0, 3, 10, 19, 25, 300, -1, -200])
     def test_truncated(self, cut: int) -> None:
         with pytest.raises(CodecError, match=r"truncated|not a bridgenav frame"):
-            decode(self.data[:cut], PointCloud)
+            decode(self.data[:cut], PointCloudMsg)
 
     def test_trailing_bytes(self) -> None:
         with pytest.raises(CodecError, match="trailing bytes"):
-            decode(self.data + b"\0", PointCloud)
+            decode(self.data + b"\0", PointCloudMsg)
 
     def test_not_a_frame(self) -> None:
         with pytest.raises(CodecError, match="not a bridgenav frame"):
-            decode(b'{"kind": "point_cloud"}', PointCloud)
+            decode(b'{"kind": "point_cloud"}', PointCloudMsg)
 
     def test_corrupt_json_header(self) -> None:
         bad = bytearray(self.data)
@@ -345,7 +346,7 @@ class TestBadBytes:
 
     def test_wrong_kind(self) -> None:
         with pytest.raises(CodecError, match="expected 'robot_pose', got 'point_cloud'"):
-            decode(self.data, RobotPose)
+            decode(self.data, RobotPoseMsg)
 
     def test_unknown_kind(self) -> None:
         meta, body, buffers, _ = _frame(self.data)
@@ -355,10 +356,10 @@ class TestBadBytes:
     def test_unknown_schema_version(self) -> None:
         meta, body, buffers, _ = _frame(self.data)
         with pytest.raises(CodecError, match="unknown schema version 2 of 'point_cloud'"):
-            decode(_reframe({**meta, "version": 2}, body, buffers), PointCloud)
+            decode(_reframe({**meta, "version": 2}, body, buffers), PointCloudMsg)
         body2 = body.replace(b'"schema_version":1', b'"schema_version":2')
         with pytest.raises(CodecError, match="schema_version"):
-            decode(_reframe(meta, body2, buffers), PointCloud)
+            decode(_reframe(meta, body2, buffers), PointCloudMsg)
 
     def test_unknown_layout_and_flags(self) -> None:
         meta, body, buffers, _ = _frame(self.data)
@@ -394,12 +395,12 @@ class TestBadBytes:
             decode(_reframe({**meta, "arrays": arrays}, body, buffers))
 
     def test_nan_in_buffer(self) -> None:
-        path = next(m for m in SAMPLES if isinstance(m, Path))
+        path = next(m for m in SAMPLES if isinstance(m, PathMsg))
         meta, body, buffers, _ = _frame(encode(path))
         bad = np.frombuffer(buffers, np.float64).copy()
         bad[7] = np.nan
         with pytest.raises(CodecError, match=r"poses: Value error, array .* holds NaN or Inf"):
-            decode(_reframe(meta, body, bad.tobytes()), Path)
+            decode(_reframe(meta, body, bad.tobytes()), PathMsg)
 
     def test_placeholder_out_of_range(self) -> None:
         meta, body, buffers, _ = _frame(self.data)
@@ -411,8 +412,8 @@ class TestBadBytes:
             decode("BNAV")  # type: ignore[arg-type]
 
     def test_encode_non_message(self) -> None:
-        with pytest.raises(CodecError, match="cannot encode an object of type Pose2D"):
-            encode(Pose2D(x_m=0, y_m=0, yaw_rad=0))  # type: ignore[arg-type]
+        with pytest.raises(CodecError, match="cannot encode an object of type Pose2DMsg"):
+            encode(Pose2DMsg(x_m=0, y_m=0, yaw_rad=0))  # type: ignore[arg-type]
 
     def test_peek_kind_of_garbage(self) -> None:
         with pytest.raises(CodecError, match="not a readable"):
@@ -430,7 +431,7 @@ class TestProperties:
     @given(n=st.integers(0, 2000), seed=st.integers(0, 2**32 - 1))
     def test_cloud_round_trip_is_exact(self, n: int, seed: int) -> None:
         cloud = _cloud(n, seed)
-        back = decode(encode(cloud), PointCloud)
+        back = decode(encode(cloud), PointCloudMsg)
         assert back == cloud
         assert back.points.tobytes() == cloud.points.tobytes()
 

@@ -35,12 +35,12 @@ from bridgenav.config import (
 )
 from bridgenav.errors import InvalidInputError, NoPathError
 from bridgenav.msgs import (
-    ErrorEvent,
+    ErrorEventMsg,
     Header,
-    PointCloud,
-    Pose2D,
-    RigidTransform,
-    RobotPose,
+    PointCloudMsg,
+    Pose2DMsg,
+    RigidTransformMsg,
+    RobotPoseMsg,
     decode,
     encode,
     keys,
@@ -79,13 +79,13 @@ ECHO_SERVICE = textwrap.dedent("""
 """)
 
 
-def _cloud(n: int, seq: int = 0) -> PointCloud:
+def _cloud(n: int, seq: int = 0) -> PointCloudMsg:
     pts = np.random.default_rng(seq).random((n, 3), dtype=np.float32)
-    return PointCloud(
+    return PointCloudMsg(
         header=Header(stamp_ns=time.time_ns(), frame_id="camera", seq=seq),
         points=pts,
-        robot_pose=Pose2D(x_m=0.0, y_m=0.0, yaw_rad=0.0),
-        camera_extrinsic=RigidTransform.from_transform(Transform.identity()),
+        robot_pose=Pose2DMsg(x_m=0.0, y_m=0.0, yaw_rad=0.0),
+        camera_extrinsic=RigidTransformMsg.from_transform(Transform.identity()),
     )
 
 
@@ -295,9 +295,9 @@ def in_process_service(hub):
             with runner.service(settings, stop=stop) as svc:
                 box["svc"] = svc
                 # Not the pose default RingChannel(1): every bad input must reach the handler.
-                sub = svc.subscriber(keys.pose("ara1"), RobotPose, capacity=64)
+                sub = svc.subscriber(keys.pose("ara1"), RobotPoseMsg, capacity=64)
                 svc.ready()
-                svc.serve(sub, RobotPose, handler)
+                svc.serve(sub, RobotPoseMsg, handler)
 
         t = threading.Thread(target=body, daemon=True)
         t.start()
@@ -318,7 +318,7 @@ class TestServiceInProcess:
                                                        wait_until, in_process_service) -> None:
         seen: list[float] = []
 
-        def handler(pose: RobotPose) -> None:
+        def handler(pose: RobotPoseMsg) -> None:
             if pose.x_m < 0:
                 raise NoPathError(f"no path from x={pose.x_m}")
             seen.append(pose.x_m)
@@ -333,7 +333,7 @@ class TestServiceInProcess:
         assert wait_until(lambda: pub.matching_status.matching, 10)
 
         def pose(x: float, seq: int) -> bytes:
-            return encode(RobotPose(header=Header(stamp_ns=1, frame_id="map", seq=seq),
+            return encode(RobotPoseMsg(header=Header(stamp_ns=1, frame_id="map", seq=seq),
                                     x_m=x, y_m=0.0, yaw_rad=0.0))
 
         # Declarations propagate asynchronously: resend garbage until its event comes back,
@@ -342,11 +342,11 @@ class TestServiceInProcess:
         assert first is not None
         pub.put(encode(_cloud(3)))  # a point cloud where poses are expected
         pub.put(pose(-1.0, 7))  # decodes, but the handler raises a BridgenavError
-        got = [decode(first.payload.to_bytes(), ErrorEvent)]
+        got = [decode(first.payload.to_bytes(), ErrorEventMsg)]
         while not any(e.error_type == "NoPathError" for e in got):
             sample = _recv(events, 5)
             assert sample is not None, [e.message for e in got]
-            got.append(decode(sample.payload.to_bytes(), ErrorEvent))
+            got.append(decode(sample.payload.to_bytes(), ErrorEventMsg))
         kinds = {e.error_type: e for e in got}
         assert set(kinds) == {"CodecError", "NoPathError"}
         assert all(e.service == "probe" and e.input_key == keys.pose("ara1") for e in got)
@@ -446,7 +446,7 @@ class TestServiceProcess:
             return _recv(out, 0.1)
 
         sample = wait_until(exchange, 10)
-        assert sample is not None and decode(sample.payload.to_bytes(), RobotPose).x_m == 5.0
+        assert sample is not None and decode(sample.payload.to_bytes(), RobotPoseMsg).x_m == 5.0
         assert proc.popen.poll() is None
         pub.put(encode(_cloud(13)))
         assert proc.wait(10) == 1

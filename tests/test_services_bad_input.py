@@ -24,28 +24,28 @@ import zenoh
 
 from bridgenav.config import ZenohSettings
 from bridgenav.msgs import (
-    Cluster,
-    ControlProgress,
-    ErrorEvent,
-    GraphEdge,
-    GraphVertex,
+    ClusterMsg,
+    ControlProgressMsg,
+    ErrorEventMsg,
+    GraphEdgeMsg,
+    GraphVertexMsg,
     Header,
-    MissionGoal,
+    MissionGoalMsg,
     MissionState,
-    MissionStatus,
-    PointCloud,
-    Pose2D,
-    RigidTransform,
-    RobotPose,
-    Route,
-    Structure,
-    Trajectory,
-    VelocityCommand,
+    MissionStatusMsg,
+    PathMsg,
+    PointCloudMsg,
+    Pose2DMsg,
+    RigidTransformMsg,
+    RobotPoseMsg,
+    RouteMsg,
+    StructureMsg,
+    TrajectoryMsg,
+    VelocityCommandMsg,
     decode,
     encode,
     keys,
 )
-from bridgenav.msgs import Path as PathMsg
 from bridgenav.services.demo import Stack, free_door
 from bridgenav.services.runner import zenoh_config
 from bridgenav.sim.camera import DepthCamera
@@ -64,7 +64,7 @@ class Bench:
     stack: Stack
     session: zenoh.Session
     cond: threading.Condition = field(default_factory=threading.Condition)
-    events: list[ErrorEvent] = field(default_factory=list)
+    events: list[ErrorEventMsg] = field(default_factory=list)
     got: dict[str, list[tuple[float, bytes]]] = field(default_factory=dict)
     subs: list[Any] = field(default_factory=list)
 
@@ -87,8 +87,8 @@ class Bench:
             return self.cond.wait_for(predicate, timeout_s)
 
     def wait_event(self, robot: str, service: str, input_key: str, error_type: str,
-                   match: str = "", timeout_s: float = 15.0) -> ErrorEvent:
-        def find() -> ErrorEvent | None:
+                   match: str = "", timeout_s: float = 15.0) -> ErrorEventMsg:
+        def find() -> ErrorEventMsg | None:
             return next((e for e in self.events if e.service == service
                          and e.input_key == input_key and e.error_type == error_type
                          and match in e.message), None)
@@ -138,7 +138,7 @@ def bench(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Bench]:
         b = Bench(stack, session)
 
         def on_event(sample: zenoh.Sample) -> None:
-            ev = decode(sample.payload.to_bytes(), ErrorEvent)
+            ev = decode(sample.payload.to_bytes(), ErrorEventMsg)
             with b.cond:
                 b.events.append(ev)
                 b.cond.notify_all()
@@ -163,42 +163,42 @@ def _h(frame: str) -> Header:
     return Header(stamp_ns=time.time_ns(), frame_id=frame)  # type: ignore[arg-type]
 
 
-def _pose(x: float, y: float, yaw: float) -> RobotPose:
-    return RobotPose(header=_h("map"), x_m=x, y_m=y, yaw_rad=yaw)
+def _pose(x: float, y: float, yaw: float) -> RobotPoseMsg:
+    return RobotPoseMsg(header=_h("map"), x_m=x, y_m=y, yaw_rad=yaw)
 
 
-def _bar_structure(width_m: float = 0.6, length_m: float = 3.0) -> Structure:
+def _bar_structure(width_m: float = 0.6, length_m: float = 3.0) -> StructureMsg:
     """One straight bar along x from 0 to ``length_m``: end -- centre -- end."""
     w = width_m / 2
-    return Structure(
+    return StructureMsg(
         header=_h("map"),
-        clusters=(Cluster(id=0, kind="bar",
+        clusters=(ClusterMsg(id=0, kind="bar",
                           polygon=[[0, -w], [length_m, -w], [length_m, w], [0, w]]),),
-        vertices=(GraphVertex(id=0, x_m=0.3, y_m=0.0, kind="end"),
-                  GraphVertex(id=1, x_m=length_m / 2, y_m=0.0, kind="centre"),
-                  GraphVertex(id=2, x_m=length_m - 0.3, y_m=0.0, kind="end")),
-        edges=(GraphEdge(id=0, u=0, v=1, length_m=length_m / 2 - 0.3, cluster=0),
-               GraphEdge(id=1, u=1, v=2, length_m=length_m / 2 - 0.3, cluster=0)),
+        vertices=(GraphVertexMsg(id=0, x_m=0.3, y_m=0.0, kind="end"),
+                  GraphVertexMsg(id=1, x_m=length_m / 2, y_m=0.0, kind="centre"),
+                  GraphVertexMsg(id=2, x_m=length_m - 0.3, y_m=0.0, kind="end")),
+        edges=(GraphEdgeMsg(id=0, u=0, v=1, length_m=length_m / 2 - 0.3, cluster=0),
+               GraphEdgeMsg(id=1, u=1, v=2, length_m=length_m / 2 - 0.3, cluster=0)),
     )
 
 
-def _two_bars_apart() -> Structure:
+def _two_bars_apart() -> StructureMsg:
     """Two bars 2 m apart: no walk covers both."""
     s = _bar_structure()
-    return Structure(
+    return StructureMsg(
         header=_h("map"),
-        clusters=(*s.clusters, Cluster(id=1, kind="bar",
+        clusters=(*s.clusters, ClusterMsg(id=1, kind="bar",
                                        polygon=[[0, 1.7], [3, 1.7], [3, 2.3], [0, 2.3]])),
-        vertices=(*s.vertices, GraphVertex(id=3, x_m=0.3, y_m=2.0, kind="end"),
-                  GraphVertex(id=4, x_m=2.7, y_m=2.0, kind="end")),
-        edges=(*s.edges, GraphEdge(id=2, u=3, v=4, length_m=2.4, cluster=1)),
+        vertices=(*s.vertices, GraphVertexMsg(id=3, x_m=0.3, y_m=2.0, kind="end"),
+                  GraphVertexMsg(id=4, x_m=2.7, y_m=2.0, kind="end")),
+        edges=(*s.edges, GraphEdgeMsg(id=2, u=3, v=4, length_m=2.4, cluster=1)),
     )
 
 
-def _cloud(points: np.ndarray) -> PointCloud:
-    return PointCloud(header=_h("camera"), points=points.astype(np.float32),
-                      robot_pose=Pose2D(x_m=0.0, y_m=0.0, yaw_rad=0.0),
-                      camera_extrinsic=RigidTransform.from_transform(DepthCamera().config.extrinsic))
+def _cloud(points: np.ndarray) -> PointCloudMsg:
+    return PointCloudMsg(header=_h("camera"), points=points.astype(np.float32),
+                      robot_pose=Pose2DMsg(x_m=0.0, y_m=0.0, yaw_rad=0.0),
+                      camera_extrinsic=RigidTransformMsg.from_transform(DepthCamera().config.extrinsic))
 
 
 # ---------------------------------------------------------------------------------------
@@ -220,13 +220,13 @@ class TestPerception:
         bench.wait_event(A, "perception", key, "InvalidInputError", "NaN")
         structure = make_structure("T")
         frame = DepthCamera().capture(structure, structure.view_pose)
-        good = PointCloud(
+        good = PointCloudMsg(
             header=_h("camera"), points=frame.points,
-            robot_pose=Pose2D(x_m=float(frame.pose[0]), y_m=float(frame.pose[1]),
+            robot_pose=Pose2DMsg(x_m=float(frame.pose[0]), y_m=float(frame.pose[1]),
                               yaw_rad=float(frame.pose[2])),
-            camera_extrinsic=RigidTransform.from_transform(frame.extrinsic))
+            camera_extrinsic=RigidTransformMsg.from_transform(frame.extrinsic))
         bench.put(key, good)
-        out = bench.wait_message(keys.structure(A), Structure,
+        out = bench.wait_message(keys.structure(A), StructureMsg,
                                  pred=lambda m: m.header.stamp_ns == good.header.stamp_ns)
         assert sorted(c.kind for c in out.clusters) == ["bar", "bar", "bar", "junction"]
         bench.alive("perception")
@@ -243,20 +243,20 @@ class TestRoutePlanner:
         # disconnected bars: no route covers both
         bench.put(structure_key, _two_bars_apart())
         time.sleep(0.2)  # the structure is the planner's newest before the goal comes
-        bench.put(goal_key, MissionGoal(header=_h("map"), goal_id=7, start=0, end="farthest",
+        bench.put(goal_key, MissionGoalMsg(header=_h("map"), goal_id=7, start=0, end="farthest",
                                         request_frame=False))
         bench.wait_event(A, "route_planner", goal_key, "NoRouteError")
         # an end vertex that does not exist
         bench.put(structure_key, _bar_structure())
         time.sleep(0.2)
-        bench.put(goal_key, MissionGoal(header=_h("map"), goal_id=8, start=0, end=42,
+        bench.put(goal_key, MissionGoalMsg(header=_h("map"), goal_id=8, start=0, end=42,
                                         request_frame=False))
         bench.wait_event(A, "route_planner", goal_key, "InvalidInputError",
                          "end vertex 42 is not in the graph")
-        bench.put(goal_key, MissionGoal(header=_h("map"), goal_id=9,
-                                        start=Pose2D(x_m=0.4, y_m=0.0, yaw_rad=0.0),
+        bench.put(goal_key, MissionGoalMsg(header=_h("map"), goal_id=9,
+                                        start=Pose2DMsg(x_m=0.4, y_m=0.0, yaw_rad=0.0),
                                         request_frame=False))
-        route = bench.wait_message(keys.route(A), Route, pred=lambda m: m.plan_id == 9)
+        route = bench.wait_message(keys.route(A), RouteMsg, pred=lambda m: m.plan_id == 9)
         assert route.walk == (0, 1, 2) and route.length_m == pytest.approx(2.4)
         bench.alive("route_planner")
 
@@ -271,7 +271,7 @@ class TestPathPlanner:
         bench.wait_event(A, "path_planner", pose_key, "CodecError", "wrong message kind")
         # a route whose structure never comes
         bench.put(pose_key, _pose(0.5, 0.0, 0.0))
-        bench.put(route_key, Route(header=_h("map"), plan_id=1, walk=(0, 1), edge_walk=(0,),
+        bench.put(route_key, RouteMsg(header=_h("map"), plan_id=1, walk=(0, 1), edge_walk=(0,),
                                    length_m=1.2, deadhead_m=0.0, method="exact",
                                    structure_stamp_ns=12345))
         bench.wait_event(A, "path_planner", route_key, "MissingInputError", "no structure")
@@ -279,7 +279,7 @@ class TestPathPlanner:
         narrow = _bar_structure(width_m=0.15)
         bench.put(structure_key, narrow)
         bench.put(pose_key, _pose(0.5, 0.0, 0.0))
-        bench.put(route_key, Route(header=_h("map"), plan_id=2, walk=(0, 1, 2), edge_walk=(0, 1),
+        bench.put(route_key, RouteMsg(header=_h("map"), plan_id=2, walk=(0, 1, 2), edge_walk=(0, 1),
                                    length_m=2.4, deadhead_m=0.0, method="exact",
                                    structure_stamp_ns=narrow.header.stamp_ns))
         bench.wait_event(A, "path_planner", route_key, "NoPathError")
@@ -288,7 +288,7 @@ class TestPathPlanner:
         for _ in range(5):  # a fresh pose for the planner
             bench.put(pose_key, _pose(0.5, 0.0, 0.0))
             time.sleep(0.02)
-        bench.put(route_key, Route(header=_h("map"), plan_id=3, walk=(0, 1, 2), edge_walk=(0, 1),
+        bench.put(route_key, RouteMsg(header=_h("map"), plan_id=3, walk=(0, 1, 2), edge_walk=(0, 1),
                                    length_m=2.4, deadhead_m=0.0, method="exact",
                                    structure_stamp_ns=wide.header.stamp_ns))
         path = bench.wait_message(keys.path(A), PathMsg, pred=lambda m: m.plan_id == 3)
@@ -315,13 +315,13 @@ class TestMotionController:
             time.sleep(0.02)
         bench.put(path_key, PathMsg(header=_h("map"), plan_id=5,
                                     poses=[[0.0, 0.0, 0.0], [0.3, 0.0, 0.0]], length_m=0.3))
-        traj = bench.wait_message(keys.trajectory(A), Trajectory, pred=lambda m: m.plan_id == 5)
+        traj = bench.wait_message(keys.trajectory(A), TrajectoryMsg, pred=lambda m: m.plan_id == 5)
         assert traj.samples[-1, 1] == pytest.approx(0.3)
-        cmd = bench.wait_message(keys.cmd_vel(A), VelocityCommand,
+        cmd = bench.wait_message(keys.cmd_vel(A), VelocityCommandMsg,
                                  pred=lambda m: m.plan_id == 5 and m.v_mps > 0)
         assert 0 < cmd.expires_ns - cmd.header.stamp_ns <= int(0.2e9)
         # the robot (the test) stops reporting poses: tracking aborts with a zero command
-        abort = bench.wait_message(keys.progress(A), ControlProgress,
+        abort = bench.wait_message(keys.progress(A), ControlProgressMsg,
                                    pred=lambda m: m.plan_id == 5 and m.state == "aborted")
         assert "no pose" in abort.message
         # ... and then the command stream goes quiet, its last command a zero one. (Waiting for
@@ -333,7 +333,7 @@ class TestMotionController:
             if len(bench.got[keys.cmd_vel(A)]) == n:
                 break
             assert time.monotonic() < deadline, "commands never stopped after the abort"
-        last = decode(bench.got[keys.cmd_vel(A)][-1][1], VelocityCommand)
+        last = decode(bench.got[keys.cmd_vel(A)][-1][1], VelocityCommandMsg)
         assert last.plan_id == 5 and (last.v_mps, last.omega_radps) == (0.0, 0.0)
         bench.alive("motion_controller")
 
@@ -349,13 +349,13 @@ class TestSimRobot:
         bench.put(goal_key, _pose(0, 0, 0))
         bench.wait_event(SIM, "sim_robot", goal_key, "CodecError", "wrong message kind")
         n0 = len(bench.got[keys.pose(SIM)])
-        start = bench.wait_message(keys.pose(SIM), RobotPose, since=n0)
+        start = bench.wait_message(keys.pose(SIM), RobotPoseMsg, since=n0)
         now = time.time_ns()
         expires = now + int(0.4e9)
-        bench.put(cmd_key, VelocityCommand(header=Header(stamp_ns=now, frame_id="base_link"),
+        bench.put(cmd_key, VelocityCommandMsg(header=Header(stamp_ns=now, frame_id="base_link"),
                                            v_mps=0.1, omega_radps=0.0, expires_ns=expires))
         time.sleep(1.0)
-        after = [decode(d, RobotPose) for _, d in bench.got[keys.pose(SIM)][n0:]]
+        after = [decode(d, RobotPoseMsg) for _, d in bench.got[keys.pose(SIM)][n0:]]
         moving = [p for p in after if p.v_mps > 0]
         stopped = [p for p in after if p.header.stamp_ns > expires]
         assert moving and stopped
@@ -366,9 +366,9 @@ class TestSimRobot:
         assert len({(p.x_m, p.y_m) for p in stopped}) == 1
         travelled = np.hypot(stopped[0].x_m - start.x_m, stopped[0].y_m - start.y_m)
         assert 0.005 < travelled < 0.042  # 0.1 m/s x 0.97 slip for at most 0.4 s
-        bench.put(goal_key, MissionGoal(header=_h("map"), goal_id=0, start=0))
+        bench.put(goal_key, MissionGoalMsg(header=_h("map"), goal_id=0, start=0))
         assert bench.wait(lambda: bench.got[keys.cloud(SIM)], 15.0)
-        cloud = decode(bench.got[keys.cloud(SIM)][0][1], PointCloud)
+        cloud = decode(bench.got[keys.cloud(SIM)][0][1], PointCloudMsg)
         assert cloud.header.frame_id == "camera" and len(cloud.points) > 10_000
         bench.alive("sim_robot")
 
@@ -385,10 +385,10 @@ class TestMission:
         bench.wait_event(SOLO, "mission", route_key, "CodecError", "wrong message kind")
         assert not bench.got[keys.goal(SOLO)]  # no pose yet: no mission
         bench.put(pose_key, _pose(1.0, 2.0, 0.5))
-        goal = bench.wait_message(keys.goal(SOLO), MissionGoal)
-        assert goal.request_frame and goal.start == Pose2D(x_m=1.0, y_m=2.0, yaw_rad=0.5)
+        goal = bench.wait_message(keys.goal(SOLO), MissionGoalMsg)
+        assert goal.request_frame and goal.start == Pose2DMsg(x_m=1.0, y_m=2.0, yaw_rad=0.5)
         # nobody perceives for robot "solo": the frame deadline (2 s) fails the mission
-        failed = bench.wait_message(keys.status(SOLO), MissionStatus,
+        failed = bench.wait_message(keys.status(SOLO), MissionStatusMsg,
                                     pred=lambda m: m.state == MissionState.FAILED)
         assert failed.goal_id == goal.goal_id and "no structure" in failed.message
         bench.alive("mission")
