@@ -28,9 +28,11 @@ from shapely.geometry import Polygon
 
 from bridgenav.boundary import cluster_polygons
 from bridgenav.errors import InvalidInputError
+from bridgenav.graph_construction import D_MIN_M, build_structure_graph
 from bridgenav.preprocess import PreprocessConfig, preprocess
-from bridgenav.segmentation import BarAxis, ClusterKind, Segmentation, SegmentationConfig, segment
-from bridgenav.structure_graph import D_MIN_M, StructureGraph, build_structure_graph
+from bridgenav.segmentation import Segmentation, SegmentationConfig, segment
+from bridgenav.strip_rule import BarAxis, ClusterKind
+from bridgenav.structure_graph import StructureGraph
 from bridgenav.transform import Transform
 
 __all__ = [

@@ -7,8 +7,9 @@ import pytest
 import shapely
 from perception_cases import rect, sample, steel
 
-from bridgenav.boundary import cluster_polygons, ncbe, rasterize, trace
+from bridgenav.boundary import cluster_polygons, ncbe
 from bridgenav.errors import InvalidInputError, SegmentationError
+from bridgenav.occupancy import rasterize, trace
 
 
 def iou(a: shapely.Geometry, b: shapely.Geometry) -> float:

@@ -1,4 +1,4 @@
-"""Algorithm 2 (bridgenav.structure_graph.build_structure_graph) on exact polygons."""
+"""Algorithm 2 (bridgenav.graph_construction.build_structure_graph) on exact polygons."""
 
 from __future__ import annotations
 
@@ -10,7 +10,8 @@ import shapely
 from shapely.geometry import box
 
 from bridgenav.errors import InvalidInputError
-from bridgenav.structure_graph import D_MIN_M, StructureGraph, build_structure_graph
+from bridgenav.graph_construction import D_MIN_M, build_structure_graph
+from bridgenav.structure_graph import StructureGraph
 
 # A cross: junction [-0.3, 0.3]^2 and four 1.2 m arms of 0.6 m flange.
 CROSS = [
