@@ -284,8 +284,9 @@ def make_combined(name: str, seed: int) -> SteelStructure:
                   (1, 6, w(), 2))
     else:
         raise ValueError(f"unknown combined shape {name!r}")
-    layout = sim._Layout(np.asarray(nodes, dtype=float), pieces, 0.025, None)
-    return sim._build(name, seed, sim._rotated(layout, float(rng.uniform(0.0, 2 * math.pi))))
+    layout = sim.StructureLayout(np.asarray(nodes, dtype=float), pieces, 0.025, None)
+    return sim.build_structure(sim._rotated(layout, float(rng.uniform(0.0, 2 * math.pi))),
+                               name=name, seed=seed)
 
 
 def _mid_pose(structure: SteelStructure, camera: DepthCamera) -> np.ndarray:

@@ -184,10 +184,17 @@ def demo(
 @app.command()
 @_exit_codes
 def synth(
-    shape: Annotated[str, typer.Argument(help="L | T | cross | K | I | truss | grid")],
     out: Annotated[
         Path, typer.Option(help="point cloud to write (.pcd, .ply or .npy), camera frame")
     ],
+    shape: Annotated[
+        str | None,
+        typer.Argument(help="L | T | cross | K | I | truss | grid | girders (or --layout)"),
+    ] = None,
+    layout: Annotated[
+        Path | None,
+        typer.Option(help="a structure of your own: GeoJSON member centrelines with width_m"),
+    ] = None,
     seed: Annotated[int, typer.Option(help="structure and frame seed (0 = nominal shape)")] = 0,
     truth: Annotated[
         Path | None, typer.Option(help="write the ground truth, pose and extrinsic (JSON)")
@@ -203,7 +210,14 @@ def synth(
     from bridgenav.sim.camera import CameraConfig, DepthCamera, mount
     from bridgenav.sim.structures import make_structure
 
-    structure = make_structure(shape, seed=seed)
+    if (shape is None) == (layout is None):
+        raise InvalidInputError("give either a SHAPE or --layout FILE")
+    if layout is not None:
+        from bridgenav.layout import load_layout
+
+        structure = load_layout(layout)
+    else:
+        structure = make_structure(shape, seed=seed)
     if pose is None:
         xyyaw = [float(v) for v in structure.view_pose]
     else:
@@ -228,7 +242,7 @@ def synth(
             raise InvalidInputError(f"cannot write truth JSON {truth}: {err}") from err
     x, y, yaw = xyyaw
     typer.echo(
-        f"{shape} seed {seed}: {len(frame.points)} points from pose ({x:.3f}, {y:.3f}, "
+        f"{structure.name} seed {seed}: {len(frame.points)} points from pose ({x:.3f}, {y:.3f}, "
         f"{yaw:.3f}) -> {out}"
     )
 

@@ -176,7 +176,7 @@ def test_seeds_differ(shape):
 @pytest.mark.parametrize(
     ("shape", "n_members", "n_junctions", "n_ends"),
     [("L", 2, 1, 2), ("T", 3, 1, 3), ("cross", 4, 1, 4), ("K", 4, 1, 4), ("I", 5, 2, 4),
-     ("truss", 25, 13, 2), ("grid", 33, 18, 6)],
+     ("truss", 25, 13, 2), ("grid", 33, 18, 6), ("girders", 23, 14, 4)],
 )
 def test_shape_topology(shape, n_members, n_junctions, n_ends):
     for seed in (0, 5):

@@ -28,9 +28,12 @@ Shapes (``make_structure(shape, seed=...)``): the paper's five, ``L``, ``T``, ``
 (diagonals at 52-68 degrees to the stem) and ``I`` (two T junctions joined by a web: five bar
 pieces); and two layouts far larger than one camera frame, ``truss`` (a Warren truss laid flat,
 six panels plus an overhang at each end: 13-15 m, 25 members) and ``grid`` (three girders and six
-cross-beams: 12 m, 33 members). ``seed=0`` is the nominal shape; any other seed draws flange
-widths in 0.50-0.70 m (DESIGN.md: narrower flanges leave no mobile-mode turn), arm lengths,
-angles and thickness from their ranges, and rotates the whole structure about the origin.
+cross-beams: 12 m, 33 members), and ``girders``, a 30 m two-girder bridge with seven
+cross-frames (23 members). :func:`build_structure` builds any :class:`StructureLayout`
+(:mod:`bridgenav.layout` reads one from a GeoJSON file). ``seed=0`` is the nominal shape;
+any other seed draws flange widths in 0.50-0.70 m (DESIGN.md: narrower flanges leave no
+mobile-mode turn), arm lengths, angles and thickness from their ranges, and rotates the whole
+structure about the origin.
 
 Paper shapes are sized for one frame of the default camera (:mod:`bridgenav.sim.camera`, the
 ``mast`` mount): from :attr:`SteelStructure.view_pose` it sees every bar to within its last
@@ -50,7 +53,7 @@ from typing import Any
 
 import numpy as np
 import shapely
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 from shapely.geometry import mapping, shape
 
 from bridgenav.errors import InvalidInputError
@@ -63,10 +66,13 @@ __all__ = [
     "Junction",
     "Member",
     "SteelStructure",
+    "StructureGeometryError",
+    "StructureLayout",
+    "build_structure",
     "make_structure",
 ]
 
-SHAPES: tuple[str, ...] = ("L", "T", "cross", "K", "I", "truss", "grid")
+SHAPES: tuple[str, ...] = ("L", "T", "cross", "K", "I", "truss", "grid", "girders")
 PAPER_SHAPES: tuple[str, ...] = ("L", "T", "cross", "K", "I")
 TRUTH_SCHEMA = "bridgenav.sim.truth/1"
 
@@ -146,7 +152,7 @@ class SteelStructure:
 
     Attributes
     ----------
-    name : the shape (one of :data:`SHAPES`).
+    name : the shape (one of :data:`SHAPES`), or a user layout's name.
     seed : the seed it was drawn with (0 = nominal).
     members, junctions : the regions that tile the steel (see the module docstring).
     graph : the ground-truth structure graph (vertex kinds ``junction`` and ``end``).
@@ -284,14 +290,40 @@ def _geojson(geom: shapely.Geometry) -> dict[str, Any]:
 # Layout: nodes and pieces, then the geometry of cuts, junctions and members.
 
 
+class StructureGeometryError(InvalidInputError):
+    """A layout whose junction steel cannot be built: a junction outline that is not a valid
+    polygon, or a piece swallowed by the junctions at its ends.
+
+    Attributes
+    ----------
+    pieces : indices (into :attr:`StructureLayout.pieces`) of the pieces involved.
+    """
+
+    def __init__(self, message: str, pieces: Sequence[int]) -> None:
+        super().__init__(message)
+        self.pieces = tuple(int(p) for p in pieces)
+
+
 @dataclass(frozen=True, slots=True)
-class _Layout:
-    nodes: NDArray[np.float64]  # (K, 2) xy
-    pieces: tuple[tuple[int, int, float, int], ...]  # (node a, node b, width_m, beam id)
-    thickness_m: float
-    # Where to look for the view pose: None = anywhere (paper shapes: the whole structure
-    # must be in view); else a point and a radius near one end of a large layout.
-    view_region: tuple[float, float, float] | None
+class StructureLayout:
+    """The skeleton of a structure: nodes joined by straight flange pieces (``map``, metres).
+
+    Attributes
+    ----------
+    nodes : (K, 2) float64 node positions. A node with one piece is a free end, with two or
+        more a junction.
+    pieces : ``(node a, node b, width_m, beam id)`` per piece; the piece's member id is its
+        index. Pieces of one continuous flange share a beam id.
+    thickness_m : plate thickness of every flange.
+    view_region : where :func:`build_structure` looks for the view pose: None = anywhere
+        (the whole structure must be in view, as for the paper shapes); else ``(x, y,
+        radius)`` near one end of a layout larger than one frame.
+    """
+
+    nodes: NDArray[np.float64]
+    pieces: tuple[tuple[int, int, float, int], ...]
+    thickness_m: float = _NOMINAL_THICKNESS_M
+    view_region: tuple[float, float, float] | None = None
 
 
 def make_structure(shape: str, *, seed: int = 0) -> SteelStructure:
@@ -301,7 +333,7 @@ def make_structure(shape: str, *, seed: int = 0) -> SteelStructure:
     ----------
     shape : str
         One of :data:`SHAPES`: ``"L"``, ``"T"``, ``"cross"``, ``"K"``, ``"I"``, ``"truss"``,
-        ``"grid"``.
+        ``"grid"``, ``"girders"``.
     seed : int, default 0
         0 gives the nominal shape (mid-range widths and arms, right angles, unrotated);
         any other non-negative seed draws widths, lengths, angles, thickness and a rotation.
@@ -344,7 +376,7 @@ def _make_cached(shape: str, seed: int) -> SteelStructure:
     layout = _LAYOUTS[shape](rng)
     if rng is not None:
         layout = _rotated(layout, float(rng.uniform(0.0, 2.0 * math.pi)))
-    return _build(shape, seed, layout)
+    return build_structure(layout, name=shape, seed=seed)
 
 
 def _draw(rng: np.random.Generator | None, nominal: float, lo: float, hi: float) -> float:
@@ -369,17 +401,17 @@ def _unit(angle_rad: float) -> NDArray[np.float64]:
     return np.array([math.cos(angle_rad), math.sin(angle_rad)])
 
 
-def _layout_l(rng: np.random.Generator | None) -> _Layout:
+def _layout_l(rng: np.random.Generator | None) -> StructureLayout:
     turn = math.radians(_draw(rng, 90.0, 75.0, 105.0))
     a, b = _arm(rng, "L"), _arm(rng, "L")
     nodes = np.array([[0.0, 0.0], [a, 0.0], b * _unit(turn)])
     # The L has the least steel of the five: its flanges come from the wide end of the range
     # so one frame still holds >= 100k points of it.
     w0, w1 = _width(rng, 0.65, *L_WIDTH_RANGE_M), _width(rng, 0.65, *L_WIDTH_RANGE_M)
-    return _Layout(nodes, ((0, 1, w0, 0), (0, 2, w1, 1)), _thickness(rng), None)
+    return StructureLayout(nodes, ((0, 1, w0, 0), (0, 2, w1, 1)), _thickness(rng), None)
 
 
-def _layout_t(rng: np.random.Generator | None) -> _Layout:
+def _layout_t(rng: np.random.Generator | None) -> StructureLayout:
     stub_angle = math.radians(_draw(rng, 90.0, 75.0, 105.0))
     wt, ws = _width(rng), _width(rng)
     nodes = np.array([
@@ -387,10 +419,10 @@ def _layout_t(rng: np.random.Generator | None) -> _Layout:
         _arm(rng, "T") * _unit(stub_angle),
     ])
     pieces = ((0, 1, wt, 0), (0, 2, wt, 0), (0, 3, ws, 1))
-    return _Layout(nodes, pieces, _thickness(rng), None)
+    return StructureLayout(nodes, pieces, _thickness(rng), None)
 
 
-def _layout_cross(rng: np.random.Generator | None) -> _Layout:
+def _layout_cross(rng: np.random.Generator | None) -> StructureLayout:
     angle = math.radians(_draw(rng, 90.0, 75.0, 105.0))
     wa, wb = _width(rng), _width(rng)
     nodes = np.array([
@@ -398,10 +430,10 @@ def _layout_cross(rng: np.random.Generator | None) -> _Layout:
         _arm(rng, "cross") * _unit(angle), -_arm(rng, "cross") * _unit(angle),
     ])
     pieces = ((0, 1, wa, 0), (0, 2, wa, 0), (0, 3, wb, 1), (0, 4, wb, 1))
-    return _Layout(nodes, pieces, _thickness(rng), None)
+    return StructureLayout(nodes, pieces, _thickness(rng), None)
 
 
-def _layout_k(rng: np.random.Generator | None) -> _Layout:
+def _layout_k(rng: np.random.Generator | None) -> StructureLayout:
     # The stem runs along y; the two diagonals leave its middle to the right, each at
     # 22-38 degrees from the perpendicular (52-68 degrees to the stem): sharper angles make
     # the junction swallow most of a 1.0-1.3 m arm.
@@ -413,10 +445,10 @@ def _layout_k(rng: np.random.Generator | None) -> _Layout:
         _arm(rng, "K") * _unit(up), _arm(rng, "K") * _unit(down),
     ])
     pieces = ((0, 1, w_stem, 0), (0, 2, w_stem, 0), (0, 3, _width(rng), 1), (0, 4, _width(rng), 2))
-    return _Layout(nodes, pieces, _thickness(rng), None)
+    return StructureLayout(nodes, pieces, _thickness(rng), None)
 
 
-def _layout_i(rng: np.random.Generator | None) -> _Layout:
+def _layout_i(rng: np.random.Generator | None) -> StructureLayout:
     # Two parallel flanges (along x) joined at their middles by a web (along y): two T
     # junctions, five bar pieces.
     web = _arm(rng, "I")
@@ -433,10 +465,10 @@ def _layout_i(rng: np.random.Generator | None) -> _Layout:
         (0, 1, w_web, 1),
         (1, 4, w_top, 2), (1, 5, w_top, 2),
     )
-    return _Layout(nodes, pieces, _thickness(rng), None)
+    return StructureLayout(nodes, pieces, _thickness(rng), None)
 
 
-def _layout_truss(rng: np.random.Generator | None) -> _Layout:
+def _layout_truss(rng: np.random.Generator | None) -> StructureLayout:
     # A Warren truss laid flat: bottom chord along y=0 with an overhang at each end, top
     # chord along y=height, diagonals zig-zagging between them. Chords are the wider flanges.
     n_panels = 6
@@ -460,10 +492,10 @@ def _layout_truss(rng: np.random.Generator | None) -> _Layout:
         pieces.append((b0 + k, t0 + k, _width(rng, 0.55, 0.50, 0.60), beam))
         pieces.append((t0 + k, b0 + k + 1, _width(rng, 0.55, 0.50, 0.60), beam + 1))
         beam += 2
-    return _Layout(np.array(nodes), tuple(pieces), _thickness(rng), (0.0, 0.0, 2.5))
+    return StructureLayout(np.array(nodes), tuple(pieces), _thickness(rng), (0.0, 0.0, 2.5))
 
 
-def _layout_grid(rng: np.random.Generator | None) -> _Layout:
+def _layout_grid(rng: np.random.Generator | None) -> StructureLayout:
     # Three girders along x and six cross-beams between the outer girders (T junctions on the
     # outer girders, crosses on the middle one), possibly skewed; girders overhang both ends.
     n_girders, n_beams = 3, 6
@@ -492,7 +524,33 @@ def _layout_grid(rng: np.random.Generator | None) -> _Layout:
         w = _width(rng, 0.55, 0.50, 0.60)
         pieces += [(index[(g, b)], index[(g + 1, b)], w, n_girders + b)
                    for g in range(n_girders - 1)]
-    return _Layout(np.array(nodes), tuple(pieces), _thickness(rng), (-overhang, 0.0, 2.5))
+    return StructureLayout(np.array(nodes), tuple(pieces), _thickness(rng), (-overhang, 0.0, 2.5))
+
+
+def _layout_girders(rng: np.random.Generator | None) -> StructureLayout:
+    # A 30 m two-girder bridge seen from above: two girders along x, 30 m long, joined by
+    # seven cross-frames (T junctions on both girders), the girders overhanging the end
+    # cross-frames by 1 m. The paper's open route matters most here: 30 m is ten frames.
+    n_frames = 7
+    length = 30.0
+    overhang = _draw(rng, 1.0, 0.9, 1.1)
+    spacing = _draw(rng, 2.4, 2.2, 2.6)
+    bay = (length - 2.0 * overhang) / (n_frames - 1)
+    xs = overhang + bay * np.arange(n_frames)
+    nodes: list[NDArray[np.float64]] = []
+    pieces: list[tuple[int, int, float, int]] = []
+    for g in range(2):
+        y = g * spacing
+        w = _width(rng, 0.65, 0.60, 0.70)
+        first = len(nodes)
+        nodes.append(np.array([0.0, y]))
+        nodes += [np.array([x, y]) for x in xs]
+        nodes.append(np.array([length, y]))
+        pieces += [(first + k, first + k + 1, w, g) for k in range(n_frames + 1)]
+    stride = n_frames + 2
+    for k in range(n_frames):
+        pieces.append((1 + k, stride + 1 + k, _width(rng, 0.55, 0.50, 0.60), 2 + k))
+    return StructureLayout(np.array(nodes), tuple(pieces), _thickness(rng), (0.0, 0.0, 2.5))
 
 
 _LAYOUTS = {
@@ -503,17 +561,18 @@ _LAYOUTS = {
     "I": _layout_i,
     "truss": _layout_truss,
     "grid": _layout_grid,
+    "girders": _layout_girders,
 }
 
 
-def _rotated(layout: _Layout, angle_rad: float) -> _Layout:
+def _rotated(layout: StructureLayout, angle_rad: float) -> StructureLayout:
     c, s = math.cos(angle_rad), math.sin(angle_rad)
     rot = np.array([[c, -s], [s, c]])
     region = layout.view_region
     if region is not None:
         x, y = rot @ np.array(region[:2])
         region = (float(x), float(y), region[2])
-    return _Layout(layout.nodes @ rot.T, layout.pieces, layout.thickness_m, region)
+    return StructureLayout(layout.nodes @ rot.T, layout.pieces, layout.thickness_m, region)
 
 
 def _rectangle(origin: NDArray[np.float64], u: NDArray[np.float64], s0: float, s1: float,
@@ -558,7 +617,43 @@ def _snap(corners: Sequence[NDArray[np.float64]] | NDArray[np.float64]) -> shape
     return shapely.remove_repeated_points(shapely.Polygon(xy), 0.0)
 
 
-def _build(name: str, seed: int, layout: _Layout) -> SteelStructure:
+def build_structure(layout: StructureLayout, *, name: str, seed: int = 0,
+                    view_pose: ArrayLike | None = None) -> SteelStructure:
+    """The steel and ground truth of a layout: junction and member polygons, graph, view pose.
+
+    Parameters
+    ----------
+    layout : StructureLayout
+        Nodes and pieces in ``map``. Pieces must meet only at shared nodes (not checked
+        here: :mod:`bridgenav.layout` checks user layouts).
+    name : str
+        The structure's name (a shape, or a layout file's stem).
+    seed : int
+        Recorded in the result (0 for a user layout).
+    view_pose : (3,) array_like, optional
+        ``[x_m, y_m, yaw_rad]`` to use as :attr:`SteelStructure.view_pose` (not checked for
+        safety here); default: searched (see :func:`make_structure`).
+
+    Returns
+    -------
+    SteelStructure
+
+    Raises
+    ------
+    StructureGeometryError
+        A junction outline is not a valid polygon (flanges at too sharp an angle), a piece is
+        swallowed by the junctions at its ends (shorter than their overlap plus 5 cm), or the
+        tiles overlap; the error names the pieces.
+    InvalidInputError
+        No safe view pose exists (``view_pose`` not given).
+
+    Notes
+    -----
+    For each junction node, each incident piece is cut where its flange stops overlapping
+    every other incident flange (pairwise rectangle intersections); the junction outline runs
+    through the cut corners, mitring reflex gaps. O(sum over nodes of degree^2) shapely
+    intersections plus the view-pose search.
+    """
     nodes = layout.nodes
     k = len(nodes)
     incident: list[list[int]] = [[] for _ in range(k)]
@@ -582,17 +677,26 @@ def _build(name: str, seed: int, layout: _Layout) -> SteelStructure:
     # the tiles is clean (no float slivers).
     cut_corners: dict[tuple[int, int], tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
     junctions: list[Junction] = []
-    for n in order:
-        if not is_junction[n]:
-            continue
+    junction_nodes = [n for n in order if is_junction[n]]
+    for n in junction_nodes:
+        for p in incident[n]:
+            u, length = outward(p, n)
+            others = [(*outward(q, n), layout.pieces[q][2]) for q in incident[n] if q != p]
+            cuts[(p, n)] = _cut_distance(nodes[n], u, length, layout.pieces[p][2], others)
+    # A piece swallowed by its junctions would leave them outlines that fold over.
+    for i, (a, b, _w, _beam) in enumerate(layout.pieces):
+        length = outward(i, a)[1]
+        left_m = length - cuts.get((i, a), 0.0) - cuts.get((i, b), 0.0)
+        if left_m < 0.05:
+            raise StructureGeometryError(
+                f"{name}: piece {i} ({length:.3f} m) is swallowed by the junctions at its "
+                f"ends ({left_m:.3f} m of it left outside them; at least 0.05 m needed)", [i])
+    for n in junction_nodes:
         node = nodes[n]
         inc = incident[n]
         dirs = {p: outward(p, n) for p in inc}
         inc = sorted(inc, key=lambda p: math.atan2(dirs[p][0][1], dirs[p][0][0]) % (2 * math.pi))
         widths = {p: layout.pieces[p][2] for p in inc}
-        for p in inc:
-            others = [(dirs[q][0], dirs[q][1], widths[q]) for q in inc if q != p]
-            cuts[(p, n)] = _cut_distance(node, dirs[p][0], dirs[p][1], widths[p], others)
         outline: list[NDArray[np.float64]] = []
         for i, p in enumerate(inc):
             u, w = dirs[p][0], widths[p]
@@ -610,7 +714,9 @@ def _build(name: str, seed: int, layout: _Layout) -> SteelStructure:
                 outline.append(left + ab[0] * u)
         poly = _snap(outline)
         if not poly.is_valid:
-            raise AssertionError(f"{name} seed {seed}: junction at node {n} is not a valid polygon")
+            raise StructureGeometryError(
+                f"{name}: the junction of pieces {sorted(inc)} at ({node[0]:.3f}, "
+                f"{node[1]:.3f}) is not a valid polygon (flanges at too sharp an angle?)", inc)
         junctions.append(Junction(vid[n], poly, _ro(node.copy()), tuple(inc)))
 
     members: list[Member] = []
@@ -619,8 +725,6 @@ def _build(name: str, seed: int, layout: _Layout) -> SteelStructure:
         u, length = outward(i, a)
         s0 = cuts.get((i, a), 0.0)
         s1 = length - cuts.get((i, b), 0.0)
-        if s1 - s0 < 0.05:
-            raise AssertionError(f"{name} seed {seed}: piece {i} is swallowed by its junctions")
         rect = _rectangle(nodes[a], u, s0, s1, w)
         if (i, a) in cut_corners:
             rect[0], rect[3] = cut_corners[(i, a)]
@@ -639,12 +743,18 @@ def _build(name: str, seed: int, layout: _Layout) -> SteelStructure:
     tiles = [j.polygon for j in junctions] + [m.polygon for m in members]
     steel = shapely.unary_union(tiles, grid_size=_GRID_M)
     if abs(steel.area - sum(t.area for t in tiles)) > 1e-6 * steel.area:
-        raise AssertionError(f"{name} seed {seed}: members and junctions overlap")
+        overlapping = [m.id for m in members
+                       if any(m.polygon.intersection(t).area > 1e-9 for t in tiles
+                              if t is not m.polygon)]
+        raise StructureGeometryError(f"{name}: members {overlapping} overlap other steel",
+                                     overlapping)
     shapely.prepare(steel)
 
     from bridgenav.sim.camera import find_view_pose  # lazy: camera imports this module
 
-    if layout.view_region is None:
+    if view_pose is not None:
+        view = np.array(view_pose, dtype=np.float64).reshape(3)
+    elif layout.view_region is None:
         required = _required_points(members, junctions, vid, is_junction, order)
         view = find_view_pose(steel, required_xy=required)
     else:
