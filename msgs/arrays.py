@@ -7,7 +7,10 @@ every value is finite. The validated array is C-contiguous, little-endian and re
 read-only *view*: the producer must not mutate the array it handed over afterwards).
 
 On the wire (:mod:`bridgenav.msgs.codec`) an array is never a JSON list: the JSON body holds
-a placeholder ``{"$array": i}`` and the raw buffer travels beside it. Outside the codec,
+a placeholder ``{"$array": i}`` and the raw buffer travels beside it. A decoded field must be
+a placeholder, and its buffer must have exactly the declared dtype: the same-kind cast is
+for producers in this process, never for bytes off the wire (a uint8 buffer widened to
+float64 would cost 8x the frame's size). Outside the codec,
 ``model_dump_json()`` renders arrays as nested lists for debugging.
 """
 
@@ -22,7 +25,7 @@ from pydantic import GetCoreSchemaHandler, GetJsonSchemaHandler
 from pydantic.json_schema import JsonSchemaValue
 from pydantic_core import core_schema
 
-__all__ = ["ARRAY_DTYPES", "DECODE_CONTEXT", "ENCODE_CONTEXT", "ArraySpec"]
+__all__ = ["ARRAY_DTYPES", "DECODE_CONTEXT", "DECODE_USED", "ENCODE_CONTEXT", "ArraySpec"]
 
 #: dtypes allowed on the wire, by their little-endian ``dtype.str``.
 ARRAY_DTYPES: dict[str, np.dtype] = {
@@ -34,6 +37,8 @@ ARRAY_DTYPES: dict[str, np.dtype] = {
 ENCODE_CONTEXT = "bridgenav.msgs.arrays.out"
 #: Validation-context key: the codec passes the list of decoded buffers, indexed by placeholder.
 DECODE_CONTEXT = "bridgenav.msgs.arrays.in"
+#: Validation-context key: a set the validator adds each resolved placeholder index to.
+DECODE_USED = "bridgenav.msgs.arrays.used"
 
 
 @dataclass(frozen=True, slots=True)
@@ -88,8 +93,14 @@ class ArraySpec:
         }
 
     def _validate(self, value: Any, info: core_schema.ValidationInfo) -> NDArray[Any]:
-        if isinstance(value, dict):
-            value = _resolve_placeholder(value, info)
+        ctx = info.context
+        if isinstance(ctx, dict) and DECODE_CONTEXT in ctx:
+            value = _resolve_placeholder(value, ctx)
+            if value.dtype != self.np_dtype:
+                raise ValueError(f"expected dtype {self.dtype} for an array {self.describe()}, "
+                                 f"got a {value.dtype} buffer (never widened on the wire)")
+        elif isinstance(value, dict):
+            raise ValueError("an array placeholder is only valid inside an encoded message")
         arr = self.coerce(value)
         if not arr.flags.writeable and arr.flags.c_contiguous:
             return arr
@@ -164,14 +175,17 @@ def _all_finite(arr: NDArray[np.floating]) -> bool:
     return bool(np.isfinite(flat).all())
 
 
-def _resolve_placeholder(value: dict[str, Any], info: core_schema.ValidationInfo) -> Any:
-    ctx = info.context
-    if set(value) != {"$array"} or not isinstance(value["$array"], int):
-        raise ValueError("expected an array, got an object")
-    if not isinstance(ctx, dict) or DECODE_CONTEXT not in ctx:
-        raise ValueError("an array placeholder is only valid inside an encoded message")
+def _resolve_placeholder(value: Any, ctx: dict[str, Any]) -> NDArray[Any]:
+    if (not isinstance(value, dict) or set(value) != {"$array"}
+            or type(value["$array"]) is not int):
+        raise ValueError("expected an array placeholder {\"$array\": i} (arrays travel as "
+                         "buffers, never as JSON)")
     buffers: list[NDArray[Any]] = ctx[DECODE_CONTEXT]
+    used: set[int] = ctx[DECODE_USED]
     i = value["$array"]
     if not 0 <= i < len(buffers):
         raise ValueError(f"array placeholder {i} refers to no buffer (have {len(buffers)})")
+    if i in used:
+        raise ValueError(f"array buffer {i} is referenced twice")
+    used.add(i)
     return buffers[i]

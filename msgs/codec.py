@@ -16,7 +16,18 @@ Frame layout (all integers little-endian)::
     ...     ...   array buffers, C order, little-endian, each at an 8-aligned offset
 
 The meta part is read first, so a wrong kind or an unknown version is reported before any
-validation. The buffers are not checksummed: the transport (TCP, TLS) protects them, and a
+validation.
+
+Decoding refuses before it allocates. The meta part is at most :data:`MAX_META_BYTES` and
+the body :data:`MAX_BODY_BYTES`; both are parsed by pydantic's JSON parser (never Python's
+``json``, which accepts ``Infinity`` and recurses without bound), whose nesting limit (about
+200 levels) is below Python's recursion limit. Every number in the meta part is a strict
+integer in [0, 2**63 - 1]; an array has 1 to :data:`MAX_NDIM` dimensions, exactly the dtype
+its field declares (a uint8 buffer is never widened to float64) and no dimension larger than
+the kind's element cap (``max_array_elements`` of the model), which also bounds the
+elements of all the frame's arrays together. Every buffer must be referenced by the body
+exactly once. The models themselves bound the integers (int64) and floats (finite) of the
+body. The buffers are not checksummed: the transport (TCP, TLS) protects them, and a
 CRC over a 3.6 MB cloud costs more than the whole codec (see ``bench/transport.py``).
 
 Decoding is zero-copy for arrays: they are read-only views into the bytes given to
@@ -32,11 +43,12 @@ import zlib
 from typing import Annotated, Any, TypeVar, overload
 
 import numpy as np
-from pydantic import Field, TypeAdapter, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
 from bridgenav.errors import InvalidInputError
-from bridgenav.msgs.arrays import ARRAY_DTYPES, DECODE_CONTEXT, ENCODE_CONTEXT
+from bridgenav.msgs.arrays import ARRAY_DTYPES, DECODE_CONTEXT, DECODE_USED, ENCODE_CONTEXT
 from bridgenav.msgs.models import (
+    INT64_MAX,
     SCHEMA_NAME,
     SCHEMA_VERSION,
     ControlProgressMsg,
@@ -54,14 +66,41 @@ from bridgenav.msgs.models import (
 )
 
 __all__ = [
-    "KINDS", "MAGIC", "MESSAGE_ADAPTER", "CodecError", "Message", "decode", "encode", "peek_kind",
+    "INT64_MAX", "KINDS", "MAGIC", "MAX_ARRAYS", "MAX_BODY_BYTES", "MAX_META_BYTES", "MAX_NDIM",
+    "MESSAGE_ADAPTER", "CodecError", "Message", "decode", "encode", "peek_kind",
 ]
 
 MAGIC = b"BNAV"
 _LAYOUT = 1
 _PREFIX = struct.Struct("<4sBBHIII")
 _ALIGN = 8
-_MAX_ARRAYS = 4096
+#: The most arrays one frame may carry (a structure has one polygon per cluster).
+MAX_ARRAYS = 4096
+#: The most dimensions of an array on the wire.
+MAX_NDIM = 4
+#: The largest meta part: the array table of MAX_ARRAYS arrays fits with room to spare.
+MAX_META_BYTES = 256 * 1024
+#: The largest JSON body (a structure of a few thousand clusters and vertices is ~1 MB).
+MAX_BODY_BYTES = 4 * 1024 * 1024
+
+
+_Count = Annotated[int, Field(ge=0, le=INT64_MAX)]
+
+
+class _Meta(BaseModel):
+    """The meta part, strictly: strings where strings belong, integers in int64, no floats."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+    kind: Annotated[str, Field(max_length=64)]
+    schema_name: Annotated[str, Field(alias="schema", max_length=64)]
+    version: _Count
+    arrays: Annotated[
+        list[tuple[Annotated[str, Field(max_length=8)],
+                   Annotated[list[_Count], Field(min_length=1, max_length=MAX_NDIM)],
+                   _Count, _Count]],
+        Field(max_length=MAX_ARRAYS),
+    ]
 
 Message = Annotated[
     PointCloudMsg
@@ -189,6 +228,9 @@ def decode(data: Any, expected: type[M] | None = None) -> _Message:
         raise CodecError(f"unknown frame layout {layout} (this build reads {_LAYOUT})")
     if flags != 0:
         raise CodecError(f"unsupported frame flags 0x{flags:02x}")
+    if meta_len > MAX_META_BYTES or body_len > MAX_BODY_BYTES:
+        raise CodecError(f"oversized frame header: meta {meta_len} B (at most {MAX_META_BYTES}),"
+                         f" body {body_len} B (at most {MAX_BODY_BYTES})")
     body_end = _PREFIX.size + meta_len + body_len
     if len(view) < body_end:
         raise CodecError(f"truncated frame: {len(view)} bytes, header needs {body_end}")
@@ -196,32 +238,35 @@ def decode(data: Any, expected: type[M] | None = None) -> _Message:
     body_b = view[_PREFIX.size + meta_len:body_end]
     if zlib.crc32(body_b, zlib.crc32(meta_b)) != crc:
         raise CodecError("corrupt frame: checksum of the JSON header does not match")
-    try:
-        meta = json.loads(bytes(meta_b))
-        kind, schema, version, descr = (meta["kind"], meta["schema"], meta["version"],
-                                        meta["arrays"])
-    except (ValueError, KeyError, TypeError) as err:
-        raise CodecError(f"corrupt frame: unreadable meta ({err})") from err
-    if schema != SCHEMA_NAME:
-        raise CodecError(f"unknown schema {schema!r} (expected {SCHEMA_NAME!r})")
-    cls = KINDS.get(kind) if isinstance(kind, str) else None
+    meta = _read_meta(meta_b)
+    if meta.schema_name != SCHEMA_NAME:
+        raise CodecError(f"unknown schema {meta.schema_name!r} (expected {SCHEMA_NAME!r})")
+    kind = meta.kind
+    cls = KINDS.get(kind)
     if cls is None:
         raise CodecError(f"unknown message kind {kind!r}; known: {sorted(KINDS)}")
     if expected is not None and cls is not expected:
         want = expected.model_fields["kind"].default if expected in KINDS.values() else expected
         raise CodecError(f"wrong message kind: expected {want!r}, got {kind!r}")
-    if version != SCHEMA_VERSION:
+    if meta.version != SCHEMA_VERSION:
         raise CodecError(
-            f"unknown schema version {version!r} of {kind!r} (this build reads {SCHEMA_VERSION})"
+            f"unknown schema version {meta.version!r} of {kind!r} "
+            f"(this build reads {SCHEMA_VERSION})"
         )
-    buffers = _read_arrays(view, _aligned(body_end), descr)
-    context = {DECODE_CONTEXT: buffers}
+    buffers = _read_arrays(view, _aligned(body_end), meta.arrays, cls)
+    used: set[int] = set()
+    context = {DECODE_CONTEXT: buffers, DECODE_USED: used}
     try:
         if expected is None:
-            return MESSAGE_ADAPTER.validate_json(bytes(body_b), context=context)
-        return cls.model_validate_json(bytes(body_b), context=context)
+            msg = MESSAGE_ADAPTER.validate_json(bytes(body_b), context=context)
+        else:
+            msg = cls.model_validate_json(bytes(body_b), context=context)
     except ValidationError as err:
         raise CodecError(f"invalid {kind!r} message: {_summary(err)}") from err
+    if len(used) != len(buffers):
+        raise CodecError(f"corrupt frame: {len(buffers) - len(used)} of {len(buffers)} array "
+                         "buffers are referenced by no field")
+    return msg
 
 
 def peek_kind(data: Any) -> str:
@@ -229,9 +274,11 @@ def peek_kind(data: Any) -> str:
     view = _as_view(data)
     try:
         _, _, _, _, meta_len, _, _ = _PREFIX.unpack_from(view)
-        return str(json.loads(bytes(view[_PREFIX.size:_PREFIX.size + meta_len]))["kind"])
-    except (struct.error, ValueError, KeyError, TypeError) as err:
+    except struct.error as err:
         raise CodecError(f"not a readable bridgenav frame ({err})") from err
+    if meta_len > MAX_META_BYTES:
+        raise CodecError(f"not a readable bridgenav frame (meta of {meta_len} B)")
+    return _read_meta(view[_PREFIX.size:_PREFIX.size + meta_len]).kind
 
 
 # -- helpers --------------------------------------------------------------------------------
@@ -253,21 +300,34 @@ def _as_view(data: Any) -> memoryview:
     return view
 
 
-def _read_arrays(view: memoryview, start: int, descr: Any) -> list[np.ndarray]:
-    if not isinstance(descr, list) or len(descr) > _MAX_ARRAYS:
-        raise CodecError("corrupt frame: bad array table")
+def _read_meta(meta_b: memoryview) -> _Meta:
+    try:
+        return _Meta.model_validate_json(bytes(meta_b))
+    except ValidationError as err:
+        raise CodecError(f"corrupt frame: unreadable meta ({_summary(err)})") from err
+
+
+def _read_arrays(view: memoryview, start: int, descr: list[tuple[str, list[int], int, int]],
+                 cls: type[_Message]) -> list[np.ndarray]:
+    cap = cls.max_array_elements
     table = []
     end = start
-    for i, d in enumerate(descr):
-        try:
-            dtype_s, shape, offset, nbytes = d
-            dtype = ARRAY_DTYPES[dtype_s]
-            shape = tuple(int(n) for n in shape)
-            offset, nbytes = int(offset), int(nbytes)
-        except (KeyError, TypeError, ValueError) as err:
-            raise CodecError(f"corrupt frame: bad descriptor of array {i}: {d!r}") from err
+    total = 0
+    for i, (dtype_s, dims, offset, nbytes) in enumerate(descr):
+        dtype = ARRAY_DTYPES.get(dtype_s)
+        if dtype is None:
+            raise CodecError(f"corrupt frame: bad descriptor of array {i}: dtype {dtype_s!r} "
+                             f"is not one of {sorted(ARRAY_DTYPES)}")
+        shape = tuple(dims)
+        if max(shape) > cap:  # before the product: a 0 beside 2**62 would hide it
+            raise CodecError(f"oversized array {i}: shape {list(shape)} exceeds the "
+                             f"{cap}-element cap of {cls.__name__}")
         count = math.prod(shape)
-        if not shape or min(shape) < 0 or offset < 0 or count * dtype.itemsize != nbytes:
+        total += count
+        if total > cap:
+            raise CodecError(f"oversized frame: {total} array elements, more than the "
+                             f"{cap}-element cap of {cls.__name__}")
+        if count * dtype.itemsize != nbytes:
             raise CodecError(
                 f"corrupt frame: array {i} is {dtype_s} {list(shape)} but claims {nbytes} bytes"
             )

@@ -27,6 +27,7 @@ from bridgenav.transform import Transform
 
 __all__ = [
     "FRAME_IDS",
+    "INT64_MAX",
     "SCHEMA_NAME",
     "SCHEMA_VERSION",
     "BarCoverageMsg",
@@ -63,8 +64,11 @@ FRAME_IDS: tuple[str, ...] = ("map", "base_link", "camera")
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 Fraction = Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)]
-NonNegInt = Annotated[int, Field(ge=0)]
-Id = Annotated[int, Field(ge=0, description="a non-negative integer id")]
+# Integers stay within int64 (numpy, SQLite and Zenoh timestamps hold no more): pydantic
+# alone would accept a 4000-digit one.
+INT64_MAX = 2**63 - 1
+NonNegInt = Annotated[int, Field(ge=0, le=INT64_MAX)]
+Id = Annotated[int, Field(ge=0, le=INT64_MAX, description="a non-negative integer id")]
 Name = Annotated[str, Field(pattern=r"^[A-Za-z][A-Za-z0-9_.-]{0,63}$")]
 
 # NaN marks an invalid depth pixel, as depth cameras and organized PCD files give them:
@@ -131,9 +135,16 @@ class Header(_Frozen):
 
 
 class _Message(_Frozen):
-    """Base of the message kinds: a header in one of :attr:`allowed_frames`."""
+    """Base of the message kinds: a header in one of :attr:`allowed_frames`.
+
+    ``max_array_elements`` caps the elements of all of one message's arrays together (and
+    each dimension): the codec refuses a bigger frame before it touches the buffers, and a
+    consumer is never handed more than its kind can mean. A kind with large arrays sets its
+    own.
+    """
 
     allowed_frames: ClassVar[frozenset[str]] = frozenset(FRAME_IDS)
+    max_array_elements: ClassVar[int] = 1_000_000
     header: Header
 
     @model_validator(mode="after")
@@ -208,6 +219,8 @@ class PointCloudMsg(_Message):
     """
 
     allowed_frames: ClassVar[frozenset[str]] = frozenset({"camera"})
+    #: 4 M points (10x the simulated camera's 848 x 480) and the extrinsic's 12 numbers.
+    max_array_elements: ClassVar[int] = 4_000_000 * 3 + 12
     kind: Literal["point_cloud"] = "point_cloud"
     points: Points3
     robot_pose: Pose2DMsg
@@ -288,6 +301,8 @@ class StructureMsg(_Message):
     """Perception's output: clusters with polygons and the structure graph, in ``map``."""
 
     allowed_frames: ClassVar[frozenset[str]] = frozenset({"map"})
+    #: polygon vertices of all clusters, 2 numbers each.
+    max_array_elements: ClassVar[int] = 2_000_000
     kind: Literal["structure"] = "structure"
     clusters: tuple[ClusterMsg, ...]
     vertices: tuple[GraphVertexMsg, ...]
@@ -371,6 +386,8 @@ class PathMsg(_Message):
     """Footprint-safe poses along the route: (M, 3) float64 ``[x_m, y_m, yaw_rad]`` in ``map``."""
 
     allowed_frames: ClassVar[frozenset[str]] = frozenset({"map"})
+    #: 200 000 poses: 2 km at the planner's 1 cm spacing.
+    max_array_elements: ClassVar[int] = 200_000 * 3
     kind: Literal["path"] = "path"
     plan_id: Id
     poses: Poses3
@@ -385,6 +402,8 @@ class TrajectoryMsg(_Message):
     """
 
     allowed_frames: ClassVar[frozenset[str]] = frozenset({"map"})
+    #: 500 000 samples: 2.8 h at 50 Hz.
+    max_array_elements: ClassVar[int] = 500_000 * 6
     kind: Literal["trajectory"] = "trajectory"
     plan_id: Id
     start_ns: NonNegInt

@@ -21,10 +21,17 @@ the settings from their sources and calls the registered function. Inside :func:
 - :meth:`Service.ready` declares the liveliness token ``bridgenav/<robot>/health/<name>``
   and tells systemd ``READY=1``; the lifecycle thread pets ``WATCHDOG=1`` every half
   ``WATCHDOG_USEC`` (when a loop calls :meth:`Service.heartbeat`, only while it does);
-- :meth:`Service.guard` and :meth:`Service.messages` catch ``BridgenavError`` (which
-  includes ``CodecError``) per message, log it and publish an :class:`ErrorEvent` on
-  ``bridgenav/<robot>/events/<name>``; anything else propagates, the process exits 1 and
-  systemd restarts it.
+- :meth:`Service.guard` and :meth:`Service.messages` catch any exception raised while one
+  message is decoded or handled (a ``BridgenavError`` such as ``CodecError``, or a bug: a
+  ``KeyError``, a ``RuntimeError`` from a library), log it and publish an
+  :class:`ErrorEventMsg` (the exception's type, the input key, a short reason) on
+  ``bridgenav/<robot>/events/<name>``, and the service goes on with the next message: no
+  input can kill a service. Errors outside a message (the main loop's own code) propagate,
+  the process exits 1 and systemd restarts it;
+- :meth:`Service.thread` starts a worker thread; a worker that raises, or returns while the
+  service is not stopping, stops the service and makes it exit 1 (:class:`WorkerDiedError`),
+  so systemd restarts it, instead of leaving a process that is alive, holds its health
+  token, and no longer listens.
 
 Logs go to stderr; under systemd (``JOURNAL_STREAM`` set) as ``<priority>name: message``
 lines without timestamps, which journald reads as levels.
@@ -51,7 +58,7 @@ import zenoh
 
 from bridgenav.config import ServiceSettings, ZenohSettings, load_settings
 from bridgenav.errors import BridgenavError, InvalidInputError
-from bridgenav.msgs import CodecError, ErrorEventMsg, FrameId, Header, decode, encode, keys
+from bridgenav.msgs import ErrorEventMsg, FrameId, Header, decode, encode, keys
 from bridgenav.msgs.models import _Message
 
 __all__ = [
@@ -62,6 +69,7 @@ __all__ = [
     "Stopped",
     "TransportError",
     "TypedPublisher",
+    "WorkerDiedError",
     "configure_logging",
     "run_function",
     "run_service",
@@ -77,6 +85,10 @@ M = TypeVar("M", bound=_Message)
 
 class TransportError(BridgenavError):
     """The Zenoh session cannot be opened (endpoint unreachable, bad configuration)."""
+
+
+class WorkerDiedError(BridgenavError):
+    """A worker thread of the service raised or returned before the service stopped."""
 
 
 class Stopped(Exception):
@@ -282,6 +294,7 @@ class Service:
         self._closed = False
         self._close_lock = threading.Lock()
         self.errors_reported = 0
+        self.worker_failure: str | None = None
 
     # -- declarations ------------------------------------------------------------------
     def publisher(self, key: str, kind: type[M], *, qos: Qos | None = None) -> TypedPublisher[M]:
@@ -353,7 +366,7 @@ class Service:
                 key = str(sample.key_expr)
                 try:
                     msg = decode(sample.payload.to_bytes(), kind)
-                except CodecError as err:
+                except Exception as err:  # CodecError; anything else is a codec bug, reported
                     self.report(err, input_key=key)
                     continue
                 yield msg
@@ -371,25 +384,70 @@ class Service:
 
     @contextlib.contextmanager
     def guard(self, input_key: Any, msg: _Message | None = None) -> Iterator[None]:
-        """Catch a ``BridgenavError`` raised while handling one input: report it, go on."""
+        """Catch any exception raised while handling one input: report it, go on.
+
+        A ``zenoh.ZError`` while the service is stopping (the session is closing) is not a
+        bad input and propagates.
+        """
         try:
             yield
-        except BridgenavError as err:
+        except Exception as err:
+            if isinstance(err, zenoh.ZError) and self.stopping:
+                raise
             self.report(err, input_key=str(input_key),
                         input_seq=None if msg is None else msg.header.seq)
 
+    def thread(self, target: Callable[[], None], name: str) -> threading.Thread:
+        """Start ``target`` in a daemon thread whose death stops the service with exit 1.
+
+        ``target`` is expected to run until :attr:`stopping`; if it raises, or returns
+        before, :func:`service` raises :class:`WorkerDiedError` once the main loop has
+        stopped.
+        """
+        def body() -> None:
+            try:
+                target()
+            except BaseException as err:
+                if self.stopping and isinstance(err, zenoh.ZError):
+                    return  # the session closed under it: a normal stop
+                self.log.exception("worker thread %r died", name)
+                self._worker_died(f"worker thread {name!r} died: {type(err).__name__}: {err}")
+                return
+            if not self.stopping:
+                self._worker_died(f"worker thread {name!r} returned while the service runs")
+
+        t = threading.Thread(target=body, name=name, daemon=True)
+        t.start()
+        return t
+
+    def _worker_died(self, why: str) -> None:
+        if self.worker_failure is None:
+            self.worker_failure = why[:2000]
+        self.log.error("%s: stopping the service", why)
+        self.request_stop()
+
     def report(self, err: BaseException, *, input_key: str, input_seq: int | None = None) -> None:
-        """Log ``err`` and publish it as an :class:`ErrorEvent` on this service's events key."""
+        """Log ``err`` and publish it as an :class:`ErrorEventMsg` on this service's events key.
+
+        A ``BridgenavError`` is an expected refusal, logged as a warning; any other exception
+        is a bug, logged with its traceback. The event carries the type, the key and the
+        first line of the message (at most 2000 characters).
+        """
         self.errors_reported += 1
         error_type = type(err).__name__
-        self.log.warning("%s on %s: %s", error_type, input_key, err)
+        if isinstance(err, BridgenavError):
+            self.log.warning("%s on %s: %s", error_type, input_key, err)
+        else:
+            self.log.error("unexpected %s on %s: %s", error_type, input_key, err,
+                           exc_info=err)
         if self._closed:
             return
         try:
             self._events.put(ErrorEventMsg(
                 header=self._events.header("map"), service=self.name,
-                input_key=input_key[:500], error_type=error_type,
-                message=str(err)[:2000] or error_type, input_seq=input_seq,
+                input_key=input_key[:500], error_type=_type_name(error_type),
+                message=(str(err).strip().splitlines() or [error_type])[0][:2000],
+                input_seq=input_seq,
             ))
         except zenoh.ZError as zerr:  # the session is closing
             self.log.debug("could not publish the error event: %s", zerr)
@@ -409,6 +467,12 @@ class Service:
                 self._token.undeclare()
         with contextlib.suppress(zenoh.ZError):
             self.session.close()
+
+
+def _type_name(name: str) -> str:
+    """An exception class name as an ``ErrorEventMsg.error_type`` (a ``Name``)."""
+    clean = "".join(c if c.isalnum() or c in "_.-" else "_" for c in name)[:64]
+    return clean if clean[:1].isalpha() else f"E{clean}"[:64]
 
 
 def _qos_kwargs(q: Qos) -> dict[str, Any]:
@@ -496,6 +560,7 @@ def service(settings: ServiceSettings, *, name: str | None = None,
     ------
     Stopped : a stop signal arrived while the session was opening.
     TransportError : the session cannot be opened.
+    WorkerDiedError : a thread started with :meth:`Service.thread` died.
     """
     stop = stop or threading.Event()
     name = name or settings.name
@@ -522,6 +587,8 @@ def service(settings: ServiceSettings, *, name: str | None = None,
                 stop.set()
                 life.join(5.0)
                 svc._close()
+        if svc.worker_failure is not None:
+            raise WorkerDiedError(svc.worker_failure)
         log.info("%s stopped", name)
 
 

@@ -53,12 +53,11 @@ class OffSteelError(BridgenavError):
     """The simulated robot's feet left the steel (ground truth)."""
 
 
-class _Camera(threading.Thread):
+class _Camera:
     """Captures and publishes a frame on request or on a period, off the kinematics loop."""
 
     def __init__(self, svc: Service, settings: SimRobotSettings, structure: SteelStructure,
                  out: TypedPublisher[PointCloudMsg], pose: _SharedPose) -> None:
-        super().__init__(name="sim-camera", daemon=True)
         self.svc = svc
         self.structure = structure
         self.out = out
@@ -137,8 +136,10 @@ def run(settings: SimRobotSettings) -> None:
                 if goal.request_frame:
                     camera.requested.set()
 
-        threading.Thread(target=listen_for_requests, name="sim-goals", daemon=True).start()
-        camera.start()
+        # Worker threads whose death ends the process (exit 1, systemd restarts it): a dead
+        # goal listener would leave a robot that never takes another frame.
+        svc.thread(listen_for_requests, "sim-goals")
+        svc.thread(camera.run, "sim-camera")
         svc.ready()
         svc.log.info("%s (seed %d) from pose (%.3f, %.3f, %.3f)", structure.name,
                      structure.seed, *start)

@@ -77,6 +77,10 @@ class TestUnits:
         s = u["Service"]
         assert s["Type"] == ["notify"] and s["NotifyAccess"] == ["main"]
         assert s["Restart"] == ["on-failure"]
+        # A crash loop at start (~3 s per try) must hit the limit; occasional crashes not.
+        interval, burst = int(u["Unit"]["StartLimitIntervalSec"][0]), int(
+            u["Unit"]["StartLimitBurst"][0])
+        assert burst >= 5 and interval > burst * (int(s["RestartSec"][0]) + 2) * 2
         assert int(s["WatchdogSec"][0]) > 0
         assert s["ExecStart"] == [f"{EXEC} run {service}"]
         assert Path(EXEC).is_absolute()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import doctest
 import importlib
 import json
+import random
 import struct
 import zlib
 
@@ -377,9 +378,10 @@ class TestBadBytes:
         ([["<f4", [50, 3], 0, 599]], "claims 599 bytes"),
         ([[">f4", [50, 3], 0, 600]], "bad descriptor"),
         ([["<c8", [50, 3], 0, 600]], "bad descriptor"),
-        ([["<f4", [50, 3], 0]], "bad descriptor"),
-        ([["<f4", [-50, -3], 0, 600]], "claims 600 bytes"),
-        ("nope", "bad array table"),
+        ([["<f4", [50, 3], 0]], r"unreadable meta \(arrays.0.3: Field required"),
+        ([["<f4", [-50, -3], 0, 600]], r"arrays.0.1.0: Input should be greater than"),
+        ([["<f4", [50.0, 3], 0, 600]], r"unreadable meta \(arrays.0.1.0: Input should be a valid"),
+        ("nope", r"unreadable meta \(arrays: Input should be a valid array"),
     ])
     def test_bad_array_descriptor(self, descr, match: str) -> None:
         meta, body, buffers, _ = _frame(self.data)
@@ -424,6 +426,192 @@ class TestBadBytes:
 
         assert issubclass(CodecError, InvalidInputError)
         assert issubclass(CodecError, BridgenavError) and issubclass(CodecError, ValueError)
+
+
+class TestHostileFrames:
+    """Frames a correct checksum lets through to the parsers: each is refused, before any
+    allocation it would cause, with CodecError naming the problem (issue 11's attacks)."""
+
+    cloud = encode(_cloud(50))
+    path = encode(next(m for m in SAMPLES if isinstance(m, PathMsg)))
+
+    def _meta(self, change: dict, data: bytes | None = None) -> bytes:
+        meta, body, buffers, _ = _frame(data or self.cloud)
+        return _reframe({**meta, **change}, body, buffers)
+
+    @pytest.mark.parametrize("token", [b"Infinity", b"NaN", b"-Infinity", b"1e400", b"1.0"])
+    def test_non_integer_version(self, token: bytes) -> None:
+        meta, body, buffers, _ = _frame(self.cloud)
+        m = json.dumps(meta).encode().replace(b'"version": 1', b'"version": ' + token)
+        with pytest.raises(CodecError, match=r"unreadable meta \(version"):
+            decode(_raw(m, body, buffers), PointCloudMsg)
+
+    @pytest.mark.parametrize("where", ["meta", "body"])
+    def test_deep_nesting(self, where: str) -> None:
+        meta, body, buffers, _ = _frame(self.cloud)
+        deep = b"[" * 100_000 + b"]" * 100_000
+        m = json.dumps(meta).encode()
+        if where == "meta":
+            m = m.replace(b'"arrays": [', b'"x": ' + deep + b', "arrays": [')
+        else:
+            body = body.replace(b'"base_z_m":', b'"x":' + deep + b',"base_z_m":')
+        with pytest.raises(CodecError, match="recursion limit"):
+            decode(_raw(m, body, buffers), PointCloudMsg)
+
+    def test_65_dimensions(self) -> None:
+        meta, _, _, _ = _frame(self.cloud)
+        arrays = [["<f4", [1] * 65, 0, 4], *meta["arrays"][1:]]
+        with pytest.raises(CodecError, match="at most 4 items"):
+            decode(self._meta({"arrays": arrays}), PointCloudMsg)
+
+    @pytest.mark.parametrize("shape", [[2**62, 0], [2**63 - 1, 3], [0, 2**62, 2**62]])
+    def test_huge_dimension(self, shape: list[int]) -> None:
+        meta, _, _, _ = _frame(self.cloud)
+        arrays = [["<f4", shape, 0, 0], *meta["arrays"][1:]]
+        with pytest.raises(CodecError, match="oversized array 0"):
+            decode(self._meta({"arrays": arrays}), PointCloudMsg)
+
+    def test_dimension_beyond_int64(self) -> None:
+        meta, _, _, _ = _frame(self.cloud)
+        arrays = [["<f4", [2**63, 0], 0, 0], *meta["arrays"][1:]]
+        with pytest.raises(CodecError, match="less than or equal to 9223372036854775807"):
+            decode(self._meta({"arrays": arrays}), PointCloudMsg)
+
+    def test_element_cap_of_the_kind(self) -> None:
+        n = PathMsg.max_array_elements // 3 + 1
+        meta, body, _, _ = _frame(self.path)
+        frame = _reframe({**meta, "arrays": [["<f8", [n, 3], 0, n * 24]]}, body,
+                         bytes(n * 24))
+        with pytest.raises(CodecError, match=r"more than the 600000-element cap of PathMsg"):
+            decode(frame, PathMsg)
+
+    def test_no_widening(self) -> None:
+        meta, body, buffers, _ = _frame(self.path)
+        n = len(buffers) // 8
+        frame = _reframe({**meta, "arrays": [["|u1", [n // 3, 3], 0, n // 3 * 3]]}, body,
+                         bytes(n // 3 * 3))
+        with pytest.raises(CodecError, match=r"expected dtype float64 .* got a uint8 buffer"):
+            decode(frame, PathMsg)
+
+    def test_no_json_arrays(self) -> None:
+        meta, body, _, _ = _frame(self.path)
+        body = body.replace(b'{"$array":0}', b"[[0.0,0.0,0.0]]")
+        with pytest.raises(CodecError, match="arrays travel as buffers"):
+            decode(_reframe({**meta, "arrays": []}, body, b""), PathMsg)
+
+    def test_buffers_referenced_once(self) -> None:
+        meta, body, buffers, _ = _frame(self.path)
+        nb = len(buffers)
+        twice = [meta["arrays"][0], [meta["arrays"][0][0], meta["arrays"][0][1], nb, nb]]
+        with pytest.raises(CodecError, match="1 of 2 array buffers are referenced by no field"):
+            decode(_reframe({**meta, "arrays": twice}, body, buffers * 2), PathMsg)
+
+    @pytest.mark.parametrize("field", [b'"stamp_ns":', b'"plan_id":'])
+    def test_integers_within_int64(self, field: bytes) -> None:
+        meta, body, buffers, _ = _frame(self.path)
+        i = body.index(field) + len(field)
+        j = i + len(body[i:].split(b",")[0])
+        body = body[:i] + str(2**63).encode() + body[j:]
+        with pytest.raises(CodecError, match="less than or equal to 9223372036854775807"):
+            decode(_reframe(meta, body, buffers), PathMsg)
+
+    def test_infinity_in_the_body(self) -> None:
+        meta, body, buffers, _ = _frame(self.path)
+        body = body.replace(b'"length_m":5.2', b'"length_m":Infinity')
+        with pytest.raises(CodecError, match="length_m: Input should be a finite number"):
+            decode(_reframe(meta, body, buffers), PathMsg)
+
+    def test_oversized_header(self) -> None:
+        head = struct.pack("<4sBBHIII", b"BNAV", 1, 0, 0, 2**31, 0, 0)
+        with pytest.raises(CodecError, match="oversized frame header"):
+            decode(head + bytes(64))
+
+
+def _raw(meta: bytes, body: bytes, buffers: bytes) -> bytes:
+    """A frame of already-serialised meta and body, lengths and checksum fixed."""
+    head = struct.pack("<4sBBHIII", b"BNAV", 1, 0, 0, len(meta), len(body),
+                       zlib.crc32(body, zlib.crc32(meta)))
+    n = 20 + len(meta) + len(body)
+    return head + meta + body + bytes(-(-n // 8) * 8 - n) + buffers
+
+
+#: JSON fragments an attacker would try, spliced into the meta or the body.
+_HOSTILE_TOKENS = (
+    b"Infinity", b"-Infinity", b"NaN", b"1e400", b"-1", b"9223372036854775808",
+    b"-9223372036854775809", b"1" * 40, b"0.5", b"null", b"true", b"[]", b"{}", b'""',
+    b'"\\ud800"', b'{"$array":0}', b'{"$array":-1}', b'{"$array":99}', b"[" * 300,
+    b"{\"a\":" * 300, b'"' + b"x" * 3000 + b'"', b"[1,2,3,4,5,6,7,8,9,10]",
+    b'["|u1",[1],0,1]', b'["<f8",[1,1,1,1,1],0,8]', b'["<f4",[4611686018427387904,0],0,0]',
+)
+
+
+def _mutate_json(text: bytes, rng: random.Random) -> bytes:
+    """One random edit of a JSON text: a token replaced, spliced, cut or duplicated."""
+    n = len(text)
+    op = rng.randrange(5)
+    i = rng.randrange(n + 1)
+    if op == 0:  # a number, string or literal replaced by a hostile token
+        j = min(n, i + rng.randrange(1, 12))
+        return text[:i] + rng.choice(_HOSTILE_TOKENS) + text[j:]
+    if op == 1:  # a hostile token inserted
+        return text[:i] + rng.choice(_HOSTILE_TOKENS) + text[i:]
+    if op == 2:  # a span deleted
+        return text[:i] + text[min(n, i + rng.randrange(1, 16)):]
+    if op == 3:  # a span duplicated
+        j = min(n, i + rng.randrange(1, 24))
+        return text[:j] + text[i:j] + text[j:]
+    out = bytearray(text)  # bytes flipped
+    for _ in range(rng.randrange(1, 4)):
+        if out:
+            out[rng.randrange(len(out))] ^= rng.randrange(1, 256)
+    return bytes(out)
+
+
+def _mutate_frame(data: bytes, rng: random.Random) -> bytes:
+    """A frame with its meta, body or buffers mutated and the checksum (and lengths) fixed,
+    so the mutation reaches the parsers instead of stopping at the CRC."""
+    meta, body, buffers, _ = _frame(data)
+    m = json.dumps(meta, separators=(",", ":")).encode()
+    target = rng.randrange(10)
+    if target < 4:
+        m = _mutate_json(m, rng)
+    elif target < 8:
+        body = _mutate_json(body, rng)
+    elif target == 8:
+        cut = rng.randrange(len(buffers) + 1)
+        buffers = buffers[:cut] if rng.random() < 0.5 else buffers + bytes(rng.randrange(1, 64))
+    else:
+        m, body = _mutate_json(m, rng), _mutate_json(body, rng)
+    return _raw(m, body, buffers)
+
+
+class TestFuzz:
+    """Seeded mutation fuzzing of every kind: only ever CodecError, or a valid message."""
+
+    N_PER_SAMPLE = 2_000  # 13 samples (every kind) x 2000 = 26 000 mutated frames
+
+    @pytest.mark.parametrize("msg", SAMPLES, ids=lambda m: m.kind)
+    def test_mutated_frames_only_ever_raise_codec_error(self, msg) -> None:
+        rng = random.Random(f"{RNG_SEED}-{msg.kind}-{len(encode(msg))}")
+        data = encode(msg)
+        reached = 0  # refusals past the checksum: the mutation reached a parser
+        decoded = 0
+        for _ in range(self.N_PER_SAMPLE):
+            frame = _mutate_frame(data, rng)
+            try:
+                out = decode(frame, type(msg))
+            except CodecError as err:
+                assert "checksum" not in str(err)
+                reached += 1
+                continue
+            decoded += 1
+            assert type(out) is type(msg)
+        # Most mutations are refused; some (a duplicated digit, a flipped letter in a
+        # message string) still make a valid message - but never one of another kind.
+        assert reached > self.N_PER_SAMPLE * 0.5, (reached, decoded)
+
+    def test_every_kind_is_fuzzed(self) -> None:
+        assert {m.kind for m in SAMPLES} == set(KINDS)
 
 
 class TestProperties:

@@ -50,19 +50,29 @@ from bridgenav.services.hub import live_services
 from bridgenav.transform import Transform
 
 # A service module in miniature, run as a real process: clouds in, a pose out (x = number of
-# points). An empty cloud raises InvalidInputError (a typed error: reported, not fatal); a
-# cloud of 13 points raises RuntimeError (a bug: the process must exit 1).
+# points). An empty cloud raises InvalidInputError (a typed error) and a cloud of 13 points a
+# RuntimeError (a bug): both are reported as events and the service goes on. A cloud of 17
+# points makes its worker thread die: the process must then exit 1.
 ECHO_SERVICE = textwrap.dedent("""
     import sys
+    import threading
     from bridgenav.config import ServiceSettings, load_settings
     from bridgenav.errors import InvalidInputError
-    from bridgenav.msgs import PointCloud, RobotPose, keys
+    from bridgenav.msgs import PointCloudMsg, RobotPoseMsg, keys
     from bridgenav.services import runner
 
     def run(settings):
         with runner.service(settings) as svc:
-            clouds = svc.subscriber(keys.cloud(svc.robot_id), PointCloud, capacity=16)
-            out = svc.publisher(keys.pose(svc.robot_id), RobotPose)
+            clouds = svc.subscriber(keys.cloud(svc.robot_id), PointCloudMsg, capacity=16)
+            out = svc.publisher(keys.pose(svc.robot_id), RobotPoseMsg)
+            poison = threading.Event()
+
+            def worker():
+                while not svc.wait(0.02):
+                    if poison.is_set():
+                        raise RuntimeError("worker bug")
+
+            svc.thread(worker, "echo-worker")
             svc.ready()
 
             def handle(cloud):
@@ -71,9 +81,12 @@ ECHO_SERVICE = textwrap.dedent("""
                     raise InvalidInputError("empty cloud")
                 if n == 13:
                     raise RuntimeError("unexpected bug")
-                out.put(RobotPose(header=out.header("map"), x_m=float(n), y_m=0.0, yaw_rad=0.0))
+                if n == 17:
+                    poison.set()
+                out.put(RobotPoseMsg(header=out.header("map"), x_m=float(n), y_m=0.0,
+                                     yaw_rad=0.0))
 
-            svc.serve(clouds, PointCloud, handle)
+            svc.serve(clouds, PointCloudMsg, handle)
 
     sys.exit(runner.run_function(run, load_settings(ServiceSettings, instance="echo")))
 """)
@@ -432,25 +445,38 @@ class TestServiceProcess:
         assert proc.wait(5) == 0
         assert "stopped before its Zenoh session opened" in proc.stderr()
 
-    def test_unexpected_error_exits_1_typed_error_does_not(self, hub, launch, service_env,
-                                                           open_session, wait_until) -> None:
+    def test_handler_errors_are_events_a_dead_worker_exits_1(
+            self, hub, launch, service_env, open_session, wait_until) -> None:
         proc = launch([sys.executable, "-c", ECHO_SERVICE], env=service_env(hub.endpoint))
         proc.wait_for_log(r"ready: ")
         client = open_session(connect=[hub.endpoint])
         out = client.declare_subscriber(keys.pose("ara1"), zenoh.handlers.FifoChannel(64))
+        events = client.declare_subscriber(keys.events("ara1", "echo"),
+                                           zenoh.handlers.FifoChannel(64))
         pub = client.declare_publisher(keys.cloud("ara1"))
 
         def exchange():
             pub.put(encode(_cloud(0)))  # typed error: reported, the service goes on
+            pub.put(encode(_cloud(13)))  # a bug in the handler: reported too
             pub.put(encode(_cloud(5)))
             return _recv(out, 0.1)
 
         sample = wait_until(exchange, 10)
         assert sample is not None and decode(sample.payload.to_bytes(), RobotPoseMsg).x_m == 5.0
-        assert proc.popen.poll() is None
-        pub.put(encode(_cloud(13)))
+        got: dict[str, ErrorEventMsg] = {}
+        while set(got) != {"InvalidInputError", "RuntimeError"}:
+            ev = _recv(events, 10)
+            assert ev is not None, got
+            e = decode(ev.payload.to_bytes(), ErrorEventMsg)
+            got[e.error_type] = e
+        assert got["RuntimeError"].message == "unexpected bug"
+        assert got["RuntimeError"].input_key == keys.cloud("ara1")
+        assert proc.popen.poll() is None  # alive after a bug in a handler
+        pub.put(encode(_cloud(17)))  # the worker thread dies: the process must not stay deaf
         assert proc.wait(10) == 1
-        assert "echo crashed" in proc.stderr() and "RuntimeError: unexpected bug" in proc.stderr()
+        err = proc.stderr()
+        assert "worker thread 'echo-worker' died: RuntimeError: worker bug" in err
+        assert "WorkerDiedError" in err
 
     def test_frozen_process_disappears_after_its_lease(self, hub, launch, service_env,
                                                        open_session, tokens) -> None:

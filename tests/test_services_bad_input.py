@@ -11,8 +11,10 @@ a mission that starts as soon as it sees a pose.
 
 from __future__ import annotations
 
+import struct
 import threading
 import time
+import zlib
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -338,6 +340,19 @@ class TestMotionController:
         bench.alive("motion_controller")
 
 
+def _deep_goal() -> bytes:
+    """A mission goal whose body nests 100 000 lists deep, its lengths and checksum fixed."""
+    frame = encode(MissionGoalMsg(header=_h("map"), goal_id=0, start=0))
+    meta_len, body_len = struct.unpack_from("<II", frame, 8)
+    meta = frame[20:20 + meta_len]
+    body = frame[20 + meta_len:20 + meta_len + body_len]
+    body = body[:-1] + b',"x":' + b"[" * 100_000 + b"]" * 100_000 + b"}"
+    head = struct.pack("<4sBBHIII", b"BNAV", 1, 0, 0, len(meta), len(body),
+                       zlib.crc32(body, zlib.crc32(meta)))
+    n = 20 + len(meta) + len(body)
+    return head + meta + body + bytes(-(-n // 8) * 8 - n)
+
+
 class TestSimRobot:
     def test_bad_commands_and_goals_then_it_drives_and_stops_at_expiry(self, bench: Bench
                                                                         ) -> None:
@@ -348,6 +363,10 @@ class TestSimRobot:
         bench.wait_event(SIM, "sim_robot", cmd_key, "CodecError")
         bench.put(goal_key, _pose(0, 0, 0))
         bench.wait_event(SIM, "sim_robot", goal_key, "CodecError", "wrong message kind")
+        # a garbage goal with a correct checksum (100 000-deep nesting) once killed the goal
+        # thread and left the robot deaf to the next goal (issue 11)
+        bench.put(goal_key, _deep_goal())
+        bench.wait_event(SIM, "sim_robot", goal_key, "CodecError", "recursion limit")
         n0 = len(bench.got[keys.pose(SIM)])
         start = bench.wait_message(keys.pose(SIM), RobotPoseMsg, since=n0)
         now = time.time_ns()
