@@ -53,12 +53,14 @@ from bridgenav.msgs.models import (
     SCHEMA_VERSION,
     ControlProgressMsg,
     ErrorEventMsg,
+    LocalizationStatusMsg,
     MissionGoalMsg,
     MissionStatusMsg,
     PathMsg,
     PointCloudMsg,
     RobotPoseMsg,
     RouteMsg,
+    SteelMapMsg,
     StructureMsg,
     TrajectoryMsg,
     VelocityCommandMsg,
@@ -113,7 +115,9 @@ Message = Annotated[
     | MissionGoalMsg
     | MissionStatusMsg
     | ControlProgressMsg
-    | ErrorEventMsg,
+    | ErrorEventMsg
+    | SteelMapMsg
+    | LocalizationStatusMsg,
     Field(discriminator="kind"),
 ]
 """Any bridgenav message: a union discriminated by ``kind``."""
@@ -125,6 +129,7 @@ KINDS: dict[str, type[_Message]] = {
         PointCloudMsg, RobotPoseMsg, StructureMsg, RouteMsg, PathMsg, TrajectoryMsg,
         VelocityCommandMsg,
         MissionGoalMsg, MissionStatusMsg, ControlProgressMsg, ErrorEventMsg,
+        SteelMapMsg, LocalizationStatusMsg,
     )
 }
 #: Validates any message (a dict or JSON) through the discriminated union; built once.

@@ -2,8 +2,16 @@
 
 Every key lives under ``bridgenav/<robot_id>/``::
 
-    sensor/cloud          PointCloudMsg      sim_robot (or the driver) -> perception
-    state/pose            RobotPoseMsg       sim_robot -> perception, motion_controller, mission
+    sensor/cloud          PointCloudMsg      sim_robot (or the driver) -> localizer, perception
+                                             (robot_pose in odom, view_xy in base_link)
+    state/odom            RobotPoseMsg       sim_robot (or the driver) -> localizer (in odom)
+    state/pose            RobotPoseMsg       localizer -> perception, motion_controller, mission
+                                             (in map: T_map_odom o odom, at the odom rate)
+    state/localization    LocalizationStatusMsg localizer -> anyone (registered or
+                                             dead-reckoning, T_map_odom)
+    map/steel             SteelMapMsg        localizer -> anyone (on change; also a queryable)
+    sim/truth_pose        RobotPoseMsg       sim_robot -> tests and observers only (in map);
+                                             no service may read it
     perception/structure  StructureMsg       perception -> planners, mission
     plan/route            RouteMsg           route_planner -> path_planner, mission
     plan/path             PathMsg            path_planner -> motion_controller, mission
@@ -42,6 +50,8 @@ __all__ = [
     "goal",
     "health",
     "health_all",
+    "localization",
+    "odom",
     "parse_health",
     "path",
     "pose",
@@ -49,8 +59,10 @@ __all__ = [
     "robot_root",
     "route",
     "status",
+    "steel_map",
     "structure",
     "trajectory",
+    "truth_pose",
     "validate_name",
 ]
 
@@ -62,6 +74,10 @@ _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")
 TOPICS: dict[str, str] = {
     "sensor/cloud": "point_cloud",
     "state/pose": "robot_pose",
+    "state/odom": "robot_pose",
+    "state/localization": "localization_status",
+    "map/steel": "steel_map",
+    "sim/truth_pose": "robot_pose",
     "perception/structure": "structure",
     "plan/route": "route",
     "plan/path": "path",
@@ -104,8 +120,30 @@ def cloud(robot_id: str = DEFAULT_ROBOT_ID) -> str:
 
 
 def pose(robot_id: str = DEFAULT_ROBOT_ID) -> str:
-    """The robot pose in ``map`` (:class:`~bridgenav.msgs.RobotPoseMsg`)."""
+    """The localised robot pose in ``map`` (:class:`~bridgenav.msgs.RobotPoseMsg`)."""
     return _topic(robot_id, "state/pose")
+
+
+def odom(robot_id: str = DEFAULT_ROBOT_ID) -> str:
+    """The odometry pose in ``odom`` (:class:`~bridgenav.msgs.RobotPoseMsg`)."""
+    return _topic(robot_id, "state/odom")
+
+
+def localization(robot_id: str = DEFAULT_ROBOT_ID) -> str:
+    """The localizer's status (:class:`~bridgenav.msgs.LocalizationStatusMsg`)."""
+    return _topic(robot_id, "state/localization")
+
+
+def steel_map(robot_id: str = DEFAULT_ROBOT_ID) -> str:
+    """The fused steel map in ``map`` (:class:`~bridgenav.msgs.SteelMapMsg`); published on
+    change and served by a queryable on the same key."""
+    return _topic(robot_id, "map/steel")
+
+
+def truth_pose(robot_id: str = DEFAULT_ROBOT_ID) -> str:
+    """The simulator's true pose in ``map`` (:class:`~bridgenav.msgs.RobotPoseMsg`), for
+    scoring only: no service reads it."""
+    return _topic(robot_id, "sim/truth_pose")
 
 
 def structure(robot_id: str = DEFAULT_ROBOT_ID) -> str:

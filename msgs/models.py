@@ -5,7 +5,8 @@ a discriminated union: a payload of the wrong kind fails with one clear error. U
 and named in the fields (``_m``, ``_rad``, ``_mps``, ``_radps``, ``_ns``, ``_s``); the frame a
 message lives in is its ``header.frame_id`` and each kind accepts only the frames that make
 sense for it (a point cloud is in ``camera``, a velocity command in ``base_link``, plans and
-poses in ``map``).
+the localised pose in ``map``, the odometry pose in ``odom``). The frames are REP-105's:
+``map`` -> ``odom`` -> ``base_link`` -> ``camera``.
 
 Arrays are numpy arrays (:class:`~bridgenav.msgs.arrays.ArraySpec`): read-only, C-contiguous,
 little-endian; the codec carries them as raw buffers.
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import enum
 import time
+import zlib
 from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
@@ -22,6 +24,7 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from bridgenav.msgs.arrays import ArraySpec
+from bridgenav.steel_map import NOT_STEEL
 from bridgenav.structure_graph import Edge, StructureGraph, Vertex
 from bridgenav.transform import Transform
 
@@ -38,6 +41,7 @@ __all__ = [
     "GraphEdgeMsg",
     "GraphVertexMsg",
     "Header",
+    "LocalizationStatusMsg",
     "MissionGoalMsg",
     "MissionState",
     "MissionStatusMsg",
@@ -47,6 +51,7 @@ __all__ = [
     "RigidTransformMsg",
     "RobotPoseMsg",
     "RouteMsg",
+    "SteelMapMsg",
     "StructureDiagnosticsMsg",
     "StructureMsg",
     "TrajectoryMsg",
@@ -58,8 +63,8 @@ SCHEMA_NAME = "bridgenav"
 #: :class:`Header`) when a message changes incompatibly.
 SCHEMA_VERSION = 1
 
-FrameId = Literal["map", "base_link", "camera"]
-FRAME_IDS: tuple[str, ...] = ("map", "base_link", "camera")
+FrameId = Literal["map", "odom", "base_link", "camera"]
+FRAME_IDS: tuple[str, ...] = ("map", "odom", "base_link", "camera")
 
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
@@ -75,6 +80,7 @@ Name = Annotated[str, Field(pattern=r"^[A-Za-z][A-Za-z0-9_.-]{0,63}$")]
 # clouds carry them as they are, and preprocessing drops and counts them (Inf too).
 Points3 = Annotated[NDArray[np.float32], ArraySpec("float32", (None, 3), finite=False)]
 Polygon2 = Annotated[NDArray[np.float64], ArraySpec("float64", (None, 2), min_rows=3)]
+Bytes1 = Annotated[NDArray[np.uint8], ArraySpec("uint8", (None,))]
 Poses3 = Annotated[NDArray[np.float64], ArraySpec("float64", (None, 3), min_rows=1)]
 Samples6 = Annotated[NDArray[np.float64], ArraySpec("float64", (None, 6), min_rows=1)]
 Rotation3 = Annotated[NDArray[np.float64], ArraySpec("float64", (3, 3))]
@@ -207,15 +213,20 @@ class RigidTransformMsg(_Frozen):
 
 
 class PointCloudMsg(_Message):
-    """A depth-camera cloud with what perception needs to place it in ``map``.
+    """A depth-camera cloud with what a consumer needs to place it in ``odom`` (and ``map``).
 
     Attributes
     ----------
     points : (N, 3) float32, metres in ``camera`` (N may be 0; the consumer decides). NaN
         marks an invalid depth pixel and is carried as it is.
-    robot_pose : the robot pose ``map <- base_link`` at capture time.
-    base_z_m : height in ``map`` of the ``base_link`` origin (the steel top surface).
+    robot_pose : the **odometry** pose ``odom <- base_link`` at capture time (the localizer
+        corrects it into ``map``; ``odom`` and ``map`` coincide until odometry drifts).
+    base_z_m : height in ``odom`` of the ``base_link`` origin (the steel top surface).
     camera_extrinsic : the camera mounting ``base_link <- camera``.
+    view_xy : (K, 2) float64, K >= 3, optional: the camera's view footprint on the steel
+        plane (the frustum within the depth range), a polygon in ``base_link`` x, y metres.
+        Steel never returned inside it is observed empty; outside it, unknown. None when the
+        producer cannot tell (then nothing is marked empty).
     """
 
     allowed_frames: ClassVar[frozenset[str]] = frozenset({"camera"})
@@ -226,18 +237,28 @@ class PointCloudMsg(_Message):
     robot_pose: Pose2DMsg
     base_z_m: FiniteFloat = 0.0
     camera_extrinsic: RigidTransformMsg
+    view_xy: Polygon2 | None = None
 
-    def map_from_camera(self) -> Transform:
-        """The transform ``map <- camera`` at capture time."""
+    def map_from_camera(self, map_from_odom: Pose2DMsg | None = None) -> Transform:
+        """The transform ``map <- camera`` at capture time.
+
+        ``map_from_odom`` is the localizer's ``T_map_odom`` (on ``state/localization``);
+        None takes ``map`` = ``odom`` (no drift corrected yet).
+        """
         p = self.robot_pose
-        map_base = Transform.from_pose2d(p.x_m, p.y_m, p.yaw_rad, z_m=self.base_z_m)
-        return map_base @ self.camera_extrinsic.to_transform()
+        odom_base = Transform.from_pose2d(p.x_m, p.y_m, p.yaw_rad, z_m=self.base_z_m)
+        out = odom_base @ self.camera_extrinsic.to_transform()
+        if map_from_odom is not None:
+            m = map_from_odom
+            out = Transform.from_pose2d(m.x_m, m.y_m, m.yaw_rad) @ out
+        return out
 
 
 class RobotPoseMsg(_Message):
-    """The robot's planar pose in ``map`` and its body velocities."""
+    """The robot's planar pose and its body velocities: in ``map`` on ``state/pose`` and
+    ``sim/truth_pose``, in ``odom`` on ``state/odom``."""
 
-    allowed_frames: ClassVar[frozenset[str]] = frozenset({"map"})
+    allowed_frames: ClassVar[frozenset[str]] = frozenset({"map", "odom"})
     kind: Literal["robot_pose"] = "robot_pose"
     x_m: FiniteFloat
     y_m: FiniteFloat
@@ -248,6 +269,76 @@ class RobotPoseMsg(_Message):
     @property
     def pose(self) -> Pose2DMsg:
         return Pose2DMsg(x_m=self.x_m, y_m=self.y_m, yaw_rad=self.yaw_rad)
+
+
+class SteelMapMsg(_Message):
+    """The fused steel map in ``map`` (see :class:`bridgenav.steel_map.SteelMap`).
+
+    A dense grid of ``rows`` x ``cols`` cells of ``resolution_m``; cell ``(r, c)`` covers
+    ``x in origin_x_m + [c, c + 1) * resolution_m``, ``y in origin_y_m + [r, r + 1) *
+    resolution_m``. ``cells_zlib`` is the zlib stream of the row-major uint8 states: 0
+    unknown, 1 steel, 2 not steel. ``frames_fused`` counts the frames behind it.
+    """
+
+    allowed_frames: ClassVar[frozenset[str]] = frozenset({"map"})
+    kind: Literal["steel_map"] = "steel_map"
+    resolution_m: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)]
+    origin_x_m: FiniteFloat
+    origin_y_m: FiniteFloat
+    rows: NonNegInt
+    cols: NonNegInt
+    cells_zlib: Bytes1
+    frames_fused: NonNegInt = 0
+
+    @model_validator(mode="after")
+    def _check_cells(self) -> SteelMapMsg:
+        states = self.states()
+        if states.size and int(states.max()) > NOT_STEEL:
+            raise ValueError("cells_zlib holds a state other than 0, 1, 2")
+        return self
+
+    def states(self) -> NDArray[np.uint8]:
+        """(rows, cols) uint8 cell states, decompressed.
+
+        Raises ``ValueError`` when the stream is corrupt or of the wrong size.
+        """
+        try:
+            raw = zlib.decompress(self.cells_zlib.tobytes())
+        except zlib.error as err:
+            raise ValueError(f"cells_zlib is not a zlib stream: {err}") from err
+        if len(raw) != self.rows * self.cols:
+            raise ValueError(f"cells_zlib holds {len(raw)} cells; expected rows x cols = "
+                             f"{self.rows * self.cols}")
+        return np.frombuffer(raw, dtype=np.uint8).reshape(self.rows, self.cols)
+
+    @staticmethod
+    def compress(states: NDArray[np.uint8]) -> NDArray[np.uint8]:
+        """The ``cells_zlib`` array of a (rows, cols) uint8 state grid."""
+        data = zlib.compress(np.ascontiguousarray(states, dtype=np.uint8).tobytes(), 6)
+        return np.frombuffer(data, dtype=np.uint8)
+
+
+class LocalizationStatusMsg(_Message):
+    """The localizer's state, in ``map``, published with every registered (or failed) frame
+    and at 1 Hz.
+
+    ``mode`` is ``registered`` while the last frame registered within ``max_age``, and
+    ``dead_reckoning`` when the pose is odometry propagated from the last good registration
+    (no frame yet, no plane, registration failed or rejected, far from the map).
+    ``map_from_odom`` is ``T_map_odom``; ``information`` the eigenvalues of the last
+    registration's information matrix (x, y in metres, yaw scaled by 1 m; small = poorly
+    constrained) and ``constrained`` how many of the three directions were corrected.
+    """
+
+    allowed_frames: ClassVar[frozenset[str]] = frozenset({"map"})
+    kind: Literal["localization_status"] = "localization_status"
+    mode: Literal["registered", "dead_reckoning"]
+    map_from_odom: Pose2DMsg
+    frames_fused: NonNegInt = 0
+    last_registration_ns: NonNegInt | None = None
+    information: tuple[NonNegFloat, NonNegFloat, NonNegFloat] | None = None
+    constrained: Annotated[int, Field(ge=0, le=3)] = 0
+    message: Annotated[str, Field(max_length=2000)] = ""
 
 
 # ---------------------------------------------------------------------------------------

@@ -164,6 +164,8 @@ QOS: Mapping[str, Qos] = {
     "mission_status": Qos(),
     "control_progress": Qos(),
     "error_event": Qos(zenoh.CongestionControl.DROP, zenoh.Priority.DATA, False),
+    "steel_map": Qos(zenoh.CongestionControl.BLOCK, zenoh.Priority.DATA_LOW, False),
+    "localization_status": Qos(),
 }
 
 #: Subscriber ring-channel capacity by kind: 1 where only the latest matters (clouds, poses,

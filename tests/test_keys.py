@@ -14,9 +14,11 @@ TOPIC_FUNCS = {
     "control/trajectory": keys.trajectory, "control/cmd_vel": keys.cmd_vel,
     "control/progress": keys.progress,
     "mission/goal": keys.goal, "mission/status": keys.status,
+    "state/odom": keys.odom, "state/localization": keys.localization,
+    "map/steel": keys.steel_map, "sim/truth_pose": keys.truth_pose,
 }
 PROCESSES = ["hub", "sim_robot", "perception", "route_planner", "path_planner",
-             "motion_controller", "mission"]
+             "motion_controller", "mission", "localizer"]
 
 
 class TestKeys:

@@ -27,6 +27,7 @@ from bridgenav.msgs import (
     GraphEdgeMsg,
     GraphVertexMsg,
     Header,
+    LocalizationStatusMsg,
     MissionGoalMsg,
     MissionState,
     MissionStatusMsg,
@@ -36,6 +37,7 @@ from bridgenav.msgs import (
     RigidTransformMsg,
     RobotPoseMsg,
     RouteMsg,
+    SteelMapMsg,
     StructureDiagnosticsMsg,
     StructureMsg,
     TrajectoryMsg,
@@ -105,7 +107,23 @@ def _samples() -> list:
                    error_type="CodecError", message="truncated", input_seq=9),
         ControlProgressMsg(header=_h("map"), plan_id=4, state="done", elapsed_s=31.5,
                         duration_s=31.2, max_error_m=0.012, final_error_m=0.004),
+        RobotPoseMsg(header=_h("odom"), x_m=1.0, y_m=2.0, yaw_rad=0.1, v_mps=0.2),
+        PointCloudMsg(**{**dict(_cloud()), "view_xy": [[0.0, -1.0], [2.0, -2.0], [2.0, 2.0],
+                                                        [0.0, 1.0]]}),
+        _steel_map(),
+        LocalizationStatusMsg(header=_h("map"), mode="registered",
+                              map_from_odom=Pose2DMsg(x_m=0.01, y_m=-0.02, yaw_rad=0.003),
+                              frames_fused=12, last_registration_ns=5,
+                              information=(1200.0, 3.5, 800.0), constrained=2,
+                              message="along-bar offset kept from odometry"),
     ]
+
+
+def _steel_map() -> SteelMapMsg:
+    states = np.random.default_rng(RNG_SEED).integers(0, 3, (40, 70)).astype(np.uint8)
+    return SteelMapMsg(header=_h("map"), resolution_m=0.02, origin_x_m=-1.0, origin_y_m=0.4,
+                       rows=40, cols=70, cells_zlib=SteelMapMsg.compress(states),
+                       frames_fused=3)
 
 
 SAMPLES = _samples()
@@ -211,7 +229,7 @@ class TestModels:
         with pytest.raises(ValidationError, match="schema_version"):
             Header(stamp_ns=0, frame_id="map", schema_version=2)
         with pytest.raises(ValidationError, match="frame_id"):
-            Header(stamp_ns=0, frame_id="odom")
+            Header(stamp_ns=0, frame_id="world")
         with pytest.raises(ValidationError, match="greater than or equal"):
             Header(stamp_ns=-1, frame_id="map")
 
@@ -319,6 +337,36 @@ class TestModels:
         with pytest.raises(ValidationError, match="less than or equal to 1"):
             MissionStatusMsg(header=_h("map"), state="done", progress=1.5)
         assert MissionStatusMsg(header=_h("map"), state="done").state is MissionState.DONE
+
+
+class TestSteelMapMsg:
+    def test_states_round_trip(self) -> None:
+        msg = _steel_map()
+        states = np.random.default_rng(RNG_SEED).integers(0, 3, (40, 70)).astype(np.uint8)
+        np.testing.assert_array_equal(decode(encode(msg), SteelMapMsg).states(), states)
+
+    @pytest.mark.parametrize(("cells", "rows", "match"), [
+        (np.frombuffer(b"not zlib", np.uint8), 40, "zlib"),
+        (SteelMapMsg.compress(np.zeros((2, 70), np.uint8)), 40, "expected rows x cols"),
+        (SteelMapMsg.compress(np.full((40, 70), 3, np.uint8)), 40, "other than 0, 1, 2"),
+    ])
+    def test_bad_cells(self, cells, rows: int, match: str) -> None:
+        with pytest.raises(ValidationError, match=match):
+            SteelMapMsg(header=_h("map"), resolution_m=0.02, origin_x_m=0, origin_y_m=0,
+                        rows=rows, cols=70, cells_zlib=cells)
+
+    def test_frames(self) -> None:
+        with pytest.raises(ValidationError, match="frame_id"):
+            RobotPoseMsg(header=_h("camera"), x_m=0, y_m=0, yaw_rad=0)
+        with pytest.raises(ValidationError, match="frame_id"):
+            SteelMapMsg(**{**dict(_steel_map()), "header": _h("odom")})
+
+    def test_map_from_camera_applies_map_from_odom(self) -> None:
+        cloud = _cloud()
+        t = Pose2DMsg(x_m=0.5, y_m=-0.2, yaw_rad=0.1)
+        p = np.array([[1.0, 2.0, 3.0]])
+        want = Transform.from_pose2d(0.5, -0.2, 0.1).apply(cloud.map_from_camera().apply(p))
+        np.testing.assert_allclose(cloud.map_from_camera(t).apply(p), want)
 
 
 class TestBadBytes:
