@@ -130,6 +130,52 @@ def status(
         raise typer.Exit(1)
 
 
+def _connect_override(connect: str | None) -> dict[str, Any]:
+    return {} if connect is None else {"zenoh": {"connect": [connect]}}
+
+
+@app.command()
+@_exit_codes
+def record(
+    out: Annotated[Path, typer.Argument(help="the MCAP file to write")],
+    connect: Annotated[
+        str | None, typer.Option(help="the door, a Zenoh endpoint (default: the settings')")
+    ] = None,
+    keys: Annotated[str, typer.Option(help="key expression to record")] = "bridgenav/**",
+    duration: Annotated[
+        float | None, typer.Option(min=0.001, help="stop after this many seconds")
+    ] = None,
+    foxglove: Annotated[
+        bool, typer.Option(help="also write the Foxglove-schema channels for viewing")
+    ] = True,
+    config: Annotated[
+        Path | None, typer.Option("--config", help="TOML settings file (must exist)")
+    ] = None,
+) -> None:
+    """Record every bridgenav message (and liveliness change) seen through the door into an
+    MCAP file, until Ctrl-C/SIGTERM or --duration; the file is then finished (summary and
+    indexes). A file cut short by a hard kill is readable and `bridgenav recover` finishes it."""
+    from bridgenav.config import RecorderSettings, load_settings
+    from bridgenav.services import recorder, runner
+
+    settings = load_settings(RecorderSettings, config, out=out, keys=keys, duration_s=duration,
+                             foxglove=foxglove, **_connect_override(connect))
+    raise typer.Exit(runner.run_function(recorder.run, settings))
+
+
+@app.command()
+@_exit_codes
+def recover(
+    src: Annotated[Path, typer.Argument(help="a recording whose recorder was killed")],
+    dst: Annotated[Path, typer.Argument(help="the finished copy to write")],
+) -> None:
+    """Rewrite the readable part of a recording (every complete chunk) as a finished file."""
+    from bridgenav.services.recorder import recover as recover_file
+
+    n, truncated = recover_file(src, dst)
+    typer.echo(f"{dst}: {n} messages{' (the source was cut short)' if truncated else ''}")
+
+
 @app.command()
 @_exit_codes
 def demo(

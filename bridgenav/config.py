@@ -43,6 +43,7 @@ __all__ = [
     "MotionControllerSettings",
     "PathPlannerSettings",
     "PerceptionSettings",
+    "RecorderSettings",
     "RoutePlannerSettings",
     "ServiceSettings",
     "SimRobotSettings",
@@ -348,6 +349,27 @@ class MissionSettings(ServiceSettings):
         2.0, description="mission/status messages per second"
     )
 
+
+
+class RecorderSettings(ServiceSettings):
+    """The recorder: everything seen through the door into an MCAP file (``bridgenav record``)."""
+
+    service_name: ClassVar[str] = "recorder"
+    out: Path = Field(description="the MCAP file to write (replaced if it exists)")
+    keys: str = Field("bridgenav/**", min_length=1,
+                      description="key expression to record (messages and liveliness tokens)")
+    duration_s: Annotated[float, Field(gt=0, le=7 * 86400)] | None = Field(
+        None, description="stop after this long; None records until SIGINT/SIGTERM"
+    )
+    flush_s: Annotated[float, Field(gt=0, le=60)] = Field(
+        1.0, description="finish a chunk and flush at least this often: what a hard kill "
+        "can lose"
+    )
+    chunk_size_bytes: Annotated[int, Field(ge=4096, le=1 << 28)] = Field(
+        1 << 20, description="uncompressed bytes per MCAP chunk"
+    )
+    compression: Literal["zstd", "lz4", "none"] = Field("zstd", description="chunk compression")
+    foxglove: bool = Field(True, description="also write the Foxglove-schema channels")
 
 S = TypeVar("S", bound=ServiceSettings)
 

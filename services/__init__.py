@@ -32,4 +32,6 @@ SERVICES: dict[str, ServiceEntry] = {
     "motion_controller": ServiceEntry("bridgenav.services.motion_controller:run",
                                       "bridgenav.config:MotionControllerSettings"),
     "mission": ServiceEntry("bridgenav.services.mission:run", "bridgenav.config:MissionSettings"),
+    "recorder": ServiceEntry("bridgenav.services.recorder:run",
+                             "bridgenav.config:RecorderSettings"),
 }
