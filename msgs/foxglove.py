@@ -10,6 +10,8 @@ a ``FileDescriptorSet``). Topics, for robot id ``r``:
 topic               Foxglove schema          from
 ==================  =======================  ==========================================
 ``/r/cloud``        ``foxglove.PointCloud``  ``sensor/cloud``, placed by its capture pose
+                                             (``odom``)
+``/r/view``         ``foxglove.SceneUpdate`` ``sensor/cloud``: the camera's view footprint
 ``/r/pose``         ``foxglove.PoseInFrame`` ``state/pose`` (``map``)
 ``/r/odometry``     ``foxglove.Odometry``    ``state/pose``: executed v (``linear_velocity.x``)
                                              and omega (``angular_velocity.z``)
@@ -20,11 +22,18 @@ topic               Foxglove schema          from
 ``/r/structure``    ``foxglove.SceneUpdate`` ``perception/structure``: outlines, graph,
                                              frontier vertices
 ``/r/route``        ``foxglove.SceneUpdate`` ``plan/route`` drawn on its structure
-``/r/log``          ``foxglove.Log``         ``events/*``, mission status and control
-                                             progress changes, liveliness changes
-``/tf``             ``foxglove.FrameTransform`` ``map`` -> ``odom`` -> ``base_link`` ->
-                                             ``camera``
+``/r/steel_map``    ``foxglove.Grid``        ``map/steel``: uint8 field ``state`` (0 unknown,
+                                             1 steel, 2 not steel)
+``/r/log``          ``foxglove.Log``         ``events/*``, changes of mission status,
+                                             control progress and localisation mode,
+                                             liveliness changes
+``/tf``             ``foxglove.FrameTransform`` ``map`` -> ``odom`` (``state/localization``),
+                                             ``odom`` -> ``base_link`` (``state/odom``),
+                                             ``base_link`` -> ``camera`` (cloud extrinsic)
 ==================  =======================  ==========================================
+
+Until odometry and the localizer are on the wire (an older stack), ``odom`` is ``map``:
+``state/pose`` then gives ``odom -> base_link`` and ``map -> odom`` is the identity.
 
 The conversion functions are pure. :class:`FoxgloveConverter` holds what a conversion needs
 from earlier messages (the structure a route was planned on, the executed poses, the last
@@ -46,11 +55,13 @@ from bridgenav.msgs import keys
 from bridgenav.msgs.models import (
     ControlProgressMsg,
     ErrorEventMsg,
+    LocalizationStatusMsg,
     MissionStatusMsg,
     PathMsg,
     PointCloudMsg,
     RobotPoseMsg,
     RouteMsg,
+    SteelMapMsg,
     StructureMsg,
     TrajectoryMsg,
     VelocityCommandMsg,
@@ -72,13 +83,15 @@ __all__ = [
     "poses_in_frame",
     "quaternion",
     "route_scene",
+    "steel_grid",
     "structure_scene",
     "timestamp",
+    "view_scene",
 ]
 
 TF_TOPIC = "/tf"
-#: The frame of a cloud's ``robot_pose`` (the pose it was captured from).
-CAPTURE_POSE_FRAME = "map"
+#: The frame of a cloud's ``robot_pose`` (the odometry pose it was captured from).
+CAPTURE_POSE_FRAME = "odom"
 
 #: Foxglove topic suffix (``/<robot>/<suffix>``; ``/tf`` is shared) -> Foxglove message type.
 CHANNELS: dict[str, type] = {
@@ -91,6 +104,8 @@ CHANNELS: dict[str, type] = {
     "executed": fg.PosesInFrame,
     "structure": fg.SceneUpdate,
     "route": fg.SceneUpdate,
+    "view": fg.SceneUpdate,
+    "steel_map": fg.Grid,
     "log": fg.Log,
 }
 
@@ -103,6 +118,7 @@ _COLOURS: dict[str, tuple[float, float, float, float]] = {
     "end": (0.10, 0.65, 0.25, 1.0),
     "frontier": (0.95, 0.15, 0.85, 1.0),
     "route": (0.10, 0.75, 0.95, 1.0),
+    "view": (0.95, 0.85, 0.10, 1.0),
     "start": (0.10, 0.80, 0.20, 1.0),
     "goal": (0.90, 0.10, 0.10, 1.0),
 }
@@ -181,11 +197,11 @@ def _colour(name: str) -> fg.Color:
     return fg.Color(r=r, g=g, b=b, a=a)
 
 
-def point_cloud(msg: PointCloudMsg, *, frame_id: str = "map") -> fg.PointCloud:
+def point_cloud(msg: PointCloudMsg, *, frame_id: str = CAPTURE_POSE_FRAME) -> fg.PointCloud:
     """The cloud as a ``foxglove.PointCloud``: float32 x, y, z (stride 12 bytes), the points'
-    own bytes (camera frame, NaN kept), placed in ``frame_id`` by the capture pose (the
-    message's robot pose and camera extrinsic), so it stays where it was seen however the
-    robot moved since. O(N) for one copy of the buffer."""
+    own bytes (camera frame, NaN kept), placed in ``frame_id`` (the frame of the message's
+    robot pose, ``odom``) by the capture pose and the camera extrinsic, so it stays where it
+    was seen however the robot moved since. O(N) for one copy of the buffer."""
     f32 = fg.PackedElementFieldNumericType.Float32
     fields = [fg.PackedElementField(name=n, offset=4 * i, type=f32) for i, n in enumerate("xyz")]
     points = np.ascontiguousarray(msg.points, dtype="<f4")
@@ -280,6 +296,44 @@ def route_scene(route: RouteMsg, structure: StructureMsg | None) -> fg.SceneUpda
     return fg.SceneUpdate(entities=[entity])
 
 
+def view_scene(msg: PointCloudMsg, *, frame_id: str = CAPTURE_POSE_FRAME) -> fg.SceneUpdate:
+    """The camera's view footprint on the steel plane (``view_xy``, ``base_link``) as a line
+    loop placed by the capture pose in ``frame_id`` (entity ``view``); deletes the previous
+    footprint when the cloud has none."""
+    stamp = timestamp(msg.header.stamp_ns)
+    if msg.view_xy is None:
+        return fg.SceneUpdate(deletions=[fg.SceneEntityDeletion(
+            timestamp=stamp, type=fg.SceneEntityDeletionType.MatchingId, id="view")])
+    p = msg.robot_pose
+    outline = fg.LinePrimitive(type=fg.LinePrimitiveLineType.LineLoop, thickness=_LINE_M,
+                               color=_colour("view"), pose=_pose2d(p.x_m, p.y_m, p.yaw_rad,
+                                                                   msg.base_z_m),
+                               points=_points3(msg.view_xy, 0.005))
+    return fg.SceneUpdate(entities=[fg.SceneEntity(timestamp=stamp, frame_id=frame_id,
+                                                   id="view", lines=[outline])])
+
+
+def steel_grid(msg: SteelMapMsg) -> fg.Grid:
+    """The steel map as a ``foxglove.Grid`` in ``map``: one uint8 field ``state`` per cell
+    (0 unknown, 1 steel, 2 not steel), row ``r`` at ``y = origin_y_m + r * resolution_m``,
+    column ``c`` at ``x = origin_x_m + c * resolution_m``. O(rows x cols) to decompress.
+
+    Raises
+    ------
+    ValueError : the message's cell stream is corrupt (see ``SteelMapMsg.states``).
+    """
+    states = msg.states()
+    res = float(msg.resolution_m)
+    return fg.Grid(
+        timestamp=timestamp(msg.header.stamp_ns), frame_id=msg.header.frame_id,
+        pose=_pose2d(msg.origin_x_m, msg.origin_y_m, 0.0), column_count=int(msg.cols),
+        cell_size=fg.Vector2(x=res, y=res), row_stride=int(msg.cols), cell_stride=1,
+        fields=[fg.PackedElementField(name="state", offset=0,
+                                      type=fg.PackedElementFieldNumericType.Uint8)],
+        data=np.ascontiguousarray(states, dtype=np.uint8).tobytes(),
+    )
+
+
 def log(stamp_ns: int, level: str, name: str, message: str) -> fg.Log:
     """A ``foxglove.Log`` line; ``level`` is ``debug``, ``info``, ``warning``, ``error`` or
     ``fatal``."""
@@ -305,8 +359,9 @@ class FoxgloveConverter:
     """Maps the messages of one robot, as they arrive, to Foxglove messages.
 
     It keeps what later conversions need: recent structures (a route is drawn on the one it
-    was planned on), the executed poses (decimated), the latest odometry pose (for
-    ``map -> odom``), the last mission state and control state (logged on change only).
+    was planned on), the executed poses (decimated), whether odometry and the localizer's
+    ``T_map_odom`` are on the wire (else ``map -> odom`` comes from the poses), the last
+    mission, control and localisation states (logged on change only).
 
     Parameters
     ----------
@@ -320,6 +375,8 @@ class FoxgloveConverter:
         self._executed: list[tuple[float, float, float]] = []
         self._executed_sent_ns = -1
         self._odom: RobotPoseMsg | None = None
+        self._localized = False
+        self._localization_mode: str | None = None
         self._status: tuple[str, str] | None = None
         self._control: tuple[int, str] | None = None
 
@@ -345,6 +402,7 @@ class FoxgloveConverter:
 
         if isinstance(msg, PointCloudMsg):
             put(self.topic("cloud"), point_cloud(msg, frame_id=CAPTURE_POSE_FRAME))
+            put(self.topic("view"), view_scene(msg))
             base_cam = msg.camera_extrinsic.to_transform()
             put(TF_TOPIC, frame_transform("base_link", "camera", base_cam, stamp))
         elif isinstance(msg, RobotPoseMsg):
@@ -362,6 +420,19 @@ class FoxgloveConverter:
         elif isinstance(msg, TrajectoryMsg):
             put(self.topic("trajectory"), poses_in_frame(msg.samples[:, 1:4], stamp,
                                                          msg.header.frame_id))
+        elif isinstance(msg, SteelMapMsg):
+            put(self.topic("steel_map"), steel_grid(msg))
+        elif isinstance(msg, LocalizationStatusMsg):
+            self._localized = True
+            m = msg.map_from_odom
+            put(TF_TOPIC, frame_transform("map", "odom", Transform.from_pose2d(
+                m.x_m, m.y_m, m.yaw_rad), stamp))
+            if msg.mode != self._localization_mode:
+                self._localization_mode = msg.mode
+                put(self.topic("log"), log(
+                    stamp, "info" if msg.mode == "registered" else "warning", "localizer",
+                    f"{msg.mode} ({msg.frames_fused} frames fused)"
+                    + (f" - {msg.message}" if msg.message else "")))
         elif isinstance(msg, ErrorEventMsg):
             put(self.topic("log"), log(stamp, "error", msg.service,
                                        f"{msg.error_type} on {msg.input_key}: {msg.message}"))
@@ -423,7 +494,7 @@ class FoxgloveConverter:
                 "map", "odom", Transform.identity(), stamp), stamp))
             out.append(FoxgloveOut(TF_TOPIC, frame_transform("odom", "base_link", body, stamp),
                                    stamp))
-        else:  # map <- odom = (map <- base_link) (base_link <- odom), latest odometry pose
+        elif not self._localized:  # map <- odom = (map <- base_link)(base_link <- odom)
             o = self._odom
             odom_body = Transform.from_pose2d(o.x_m, o.y_m, o.yaw_rad)
             out.append(FoxgloveOut(TF_TOPIC, frame_transform(

@@ -8,14 +8,16 @@ import math
 import numpy as np
 import pytest
 from _foxglove_schema import SchemaViolation, validate
-from test_msgs import SAMPLES, _cloud, _h, _structure
+from test_msgs import SAMPLES, _cloud, _h, _steel_map, _structure
 
 from bridgenav.msgs import (
     ControlProgressMsg,
     ErrorEventMsg,
+    LocalizationStatusMsg,
     MissionState,
     MissionStatusMsg,
     PathMsg,
+    Pose2DMsg,
     RobotPoseMsg,
     RouteMsg,
     keys,
@@ -24,8 +26,16 @@ from bridgenav.msgs import foxglove as fx
 from bridgenav.transform import Transform, rotation_from_rpy
 
 RID = "ara1"
-KEY_OF_KIND = {kind: f"bridgenav/{RID}/{topic}" for topic, kind in keys.TOPICS.items()}
-KEY_OF_KIND["error_event"] = keys.events(RID, "perception")
+_KEY_OF_KIND = {kind: f"bridgenav/{RID}/{topic}" for topic, kind in reversed(keys.TOPICS.items())}
+
+
+def key_of(msg) -> str:
+    """The key a sample message is published on (the first topic of its kind)."""
+    if msg.kind == "robot_pose" and msg.header.frame_id == "odom":
+        return keys.odom(RID)
+    if msg.kind == "error_event":
+        return keys.events(RID, "perception")
+    return _KEY_OF_KIND[msg.kind]
 
 
 def decoded(out: fx.FoxgloveOut):
@@ -36,7 +46,7 @@ def decoded(out: fx.FoxgloveOut):
 
 def convert_all(msgs) -> list[fx.FoxgloveOut]:
     conv = fx.FoxgloveConverter(RID)
-    return [o for m in msgs for o in conv.convert(KEY_OF_KIND[m.kind], m)]
+    return [o for m in msgs for o in conv.convert(key_of(m), m)]
 
 
 class TestEveryOutputValidates:
@@ -48,7 +58,7 @@ class TestEveryOutputValidates:
         # every kind but the goal has a view (the goal is drawn as the route it gives)
         assert {"/ara1/cloud", "/ara1/pose", "/ara1/odometry", "/ara1/cmd_vel", "/ara1/path",
                 "/ara1/trajectory", "/ara1/executed", "/ara1/structure", "/ara1/route",
-                "/ara1/log", "/tf"} == topics
+                "/ara1/view", "/ara1/steel_map", "/ara1/log", "/tf"} == topics
         for o in outs:
             decoded(o)
 
@@ -102,7 +112,7 @@ class TestConversions:
     def test_point_cloud_carries_the_points_and_the_capture_pose(self) -> None:
         msg = _cloud(500)
         m = validate(*_schema(fx.fg.PointCloud), fx.point_cloud(msg).encode())
-        assert m.frame_id == "map" and m.point_stride == 12
+        assert m.frame_id == "odom" and m.point_stride == 12
         assert [(f.name, f.offset) for f in m.fields] == [("x", 0), ("y", 4), ("z", 8)]
         pts = np.frombuffer(m.data, dtype="<f4").reshape(-1, 3)
         np.testing.assert_array_equal(pts, msg.points)
@@ -143,10 +153,8 @@ class TestConversions:
 
     def test_map_to_odom_from_the_latest_odometry_pose(self) -> None:
         conv = fx.FoxgloveConverter(RID)
-        odom = RobotPoseMsg.model_construct(
-            header=_h("map").model_copy(update={"frame_id": "odom"}), kind="robot_pose",
-            x_m=1.0, y_m=0.0, yaw_rad=0.0, v_mps=0.0, omega_radps=0.0)
-        (tf,) = conv.convert(f"bridgenav/{RID}/state/odom", odom)
+        odom = RobotPoseMsg(header=_h("odom"), x_m=1.0, y_m=0.0, yaw_rad=0.0)
+        (tf,) = conv.convert(keys.odom(RID), odom)
         assert (decoded(tf).parent_frame_id, decoded(tf).child_frame_id) == ("odom", "base_link")
         pose = RobotPoseMsg(header=_h("map"), x_m=3.0, y_m=1.0, yaw_rad=0.0)
         (map_odom,) = [decoded(o) for o in conv.convert(keys.pose(RID), pose) if o.topic == "/tf"]
@@ -245,6 +253,41 @@ class TestConversions:
         assert last[0] == 0.0 and 0.35 <= last[-1] < 0.4  # the 8th send, 3.5-4 s in
         steps = np.diff(last)
         assert np.all(steps >= 0.01 - 1e-12) and np.all(steps <= 0.012 + 1e-12)
+
+    def test_steel_map_grid(self) -> None:
+        msg = _steel_map()
+        m = validate(*_schema(fx.fg.Grid), fx.steel_grid(msg).encode())
+        assert m.frame_id == "map" and m.column_count == msg.cols
+        assert (m.cell_size.x, m.pose.position.x, m.pose.position.y) == (0.02, -1.0, 0.4)
+        assert [(f.name, f.offset, f.type) for f in m.fields] == [("state", 0, 1)]
+        cells = np.frombuffer(m.data, dtype=np.uint8).reshape(-1, m.column_count)
+        np.testing.assert_array_equal(cells, msg.states())
+
+    def test_view_footprint(self) -> None:
+        msg = next(s for s in SAMPLES if s.kind == "point_cloud" and s.view_xy is not None)
+        m = validate(*_schema(fx.fg.SceneUpdate), fx.view_scene(msg).encode())
+        (line,) = m.entities[0].lines
+        assert m.entities[0].frame_id == "odom"
+        assert [(p.x, p.y) for p in line.points] == [tuple(xy) for xy in msg.view_xy.tolist()]
+        assert (line.pose.position.x, line.pose.position.y) == (msg.robot_pose.x_m,
+                                                               msg.robot_pose.y_m)
+        no_view = validate(*_schema(fx.fg.SceneUpdate), fx.view_scene(_cloud(3)).encode())
+        assert [d.id for d in no_view.deletions] == ["view"]
+
+    def test_localization_gives_map_to_odom(self) -> None:
+        conv = fx.FoxgloveConverter(RID)
+        loc = LocalizationStatusMsg(header=_h("map"), mode="dead_reckoning",
+                                    map_from_odom=Pose2DMsg(x_m=0.5, y_m=-0.25, yaw_rad=0.1))
+        outs = {o.topic: decoded(o) for o in conv.convert(keys.localization(RID), loc)}
+        tf = outs["/tf"]
+        assert (tf.parent_frame_id, tf.child_frame_id) == ("map", "odom")
+        assert (tf.translation.x, tf.translation.y) == (0.5, -0.25)
+        assert outs["/ara1/log"].level == fx.fg.LogLevel.Warning.value
+        assert conv.convert(keys.localization(RID), loc)[1:] == []  # mode unchanged: no log
+        odom = RobotPoseMsg(header=_h("odom"), x_m=1.0, y_m=0.0, yaw_rad=0.0)
+        conv.convert(keys.odom(RID), odom)
+        pose = RobotPoseMsg(header=_h("map"), x_m=1.5, y_m=-0.25, yaw_rad=0.1)
+        assert not [o for o in conv.convert(keys.pose(RID), pose) if o.topic == "/tf"]
 
     def test_truth_pose_is_not_the_robot_pose(self) -> None:
         pose = RobotPoseMsg(header=_h("map"), x_m=1.0, y_m=2.0, yaw_rad=0.5)

@@ -26,15 +26,23 @@ from bridgenav.services.recorder import (
 )
 
 RID = "ara1"
-KEY_OF_KIND = {kind: f"bridgenav/{RID}/{topic}" for topic, kind in keys.TOPICS.items()}
-KEY_OF_KIND["error_event"] = keys.events(RID, "perception")
+_KEY_OF_KIND = {kind: f"bridgenav/{RID}/{topic}" for topic, kind in reversed(keys.TOPICS.items())}
+
+
+def key_of(msg) -> str:
+    """The key a sample message is published on (the first topic of its kind)."""
+    if msg.kind == "robot_pose" and msg.header.frame_id == "odom":
+        return keys.odom(RID)
+    if msg.kind == "error_event":
+        return keys.events(RID, "perception")
+    return _KEY_OF_KIND[msg.kind]
 
 
 def _write_samples(path: Path, **kw) -> list[tuple[str, bytes, int]]:
     w = RecordingWriter(path, **kw)
     sent = []
     for i, m in enumerate(SAMPLES):
-        item = (KEY_OF_KIND[m.kind], encode(m), 1_800_000_000_000_000_000 + i * 1000)
+        item = (key_of(m), encode(m), 1_800_000_000_000_000_000 + i * 1000)
         w.write_message(*item)
         sent.append(item)
     w.write_message(f"bridgenav/{RID}/not/a/frame", b"\x00junk", 1_800_000_000_000_099_000)
