@@ -178,6 +178,39 @@ def recover(
 
 @app.command()
 @_exit_codes
+def replay(
+    src: Annotated[Path, typer.Argument(metavar="IN", help="an MCAP recording")],
+    rate: Annotated[float, typer.Option(min=0.001, help="speed: 2 is twice as fast")] = 1.0,
+    keys: Annotated[
+        list[str] | None, typer.Option("--keys", help="key expression to replay (repeatable)")
+    ] = None,
+    connect: Annotated[
+        str | None, typer.Option(help="the door, a Zenoh endpoint (default: the settings')")
+    ] = None,
+    wait_for: Annotated[
+        list[str] | None,
+        typer.Option("--wait-for", help="wait for this process's liveliness token first"),
+    ] = None,
+    config: Annotated[
+        Path | None, typer.Option("--config", help="TOML settings file (must exist)")
+    ] = None,
+) -> None:
+    """Republish a recording's bridgenav messages with their original timing (scaled by
+    --rate), e.g. a mission's clouds and goals through a new perception or planner."""
+    from bridgenav.config import ReplaySettings, load_settings
+    from bridgenav.services import replay as replay_mod
+    from bridgenav.services import runner
+
+    extra: dict[str, Any] = {"keys": tuple(keys)} if keys else {}
+    if wait_for:
+        extra["wait_for"] = tuple(wait_for)
+    settings = load_settings(ReplaySettings, config, input=src, rate=rate, **extra,
+                             **_connect_override(connect))
+    raise typer.Exit(runner.run_function(replay_mod.run, settings))
+
+
+@app.command()
+@_exit_codes
 def demo(
     shape: Annotated[str, typer.Option(help="L | T | cross | K | I | truss | grid")] = "T",
     json_out: Annotated[

@@ -44,6 +44,7 @@ __all__ = [
     "PathPlannerSettings",
     "PerceptionSettings",
     "RecorderSettings",
+    "ReplaySettings",
     "RoutePlannerSettings",
     "ServiceSettings",
     "SimRobotSettings",
@@ -370,6 +371,32 @@ class RecorderSettings(ServiceSettings):
     )
     compression: Literal["zstd", "lz4", "none"] = Field("zstd", description="chunk compression")
     foxglove: bool = Field(True, description="also write the Foxglove-schema channels")
+
+
+class ReplaySettings(ServiceSettings):
+    """Replay: a recording's bridgenav messages back on Zenoh (``bridgenav replay``)."""
+
+    service_name: ClassVar[str] = "replay"
+    input: Path = Field(description="the MCAP recording to replay")
+    rate: Annotated[float, Field(gt=0, le=1000)] = Field(
+        1.0, description="speed: 2 replays twice as fast as recorded"
+    )
+    keys: tuple[Annotated[str, Field(min_length=1)], ...] = Field(
+        ("bridgenav/**",), min_length=1, description="key expressions to replay (any of them)"
+    )
+    wait_for: tuple[Annotated[str, Field(pattern=_NAME)], ...] = Field(
+        (), description="processes whose liveliness tokens must be present before replaying"
+    )
+    wait_timeout_s: Annotated[float, Field(gt=0, le=3600)] = Field(
+        60.0, description="how long to wait for them"
+    )
+
+    @field_validator("input")
+    @classmethod
+    def _input_exists(cls, v: Path) -> Path:
+        if not v.is_file():
+            raise ValueError(f"recording {str(v)!r} does not exist")
+        return v
 
 S = TypeVar("S", bound=ServiceSettings)
 

@@ -34,4 +34,5 @@ SERVICES: dict[str, ServiceEntry] = {
     "mission": ServiceEntry("bridgenav.services.mission:run", "bridgenav.config:MissionSettings"),
     "recorder": ServiceEntry("bridgenav.services.recorder:run",
                              "bridgenav.config:RecorderSettings"),
+    "replay": ServiceEntry("bridgenav.services.replay:run", "bridgenav.config:ReplaySettings"),
 }
