@@ -211,6 +211,32 @@ def replay(
 
 @app.command()
 @_exit_codes
+def view(
+    connect: Annotated[
+        str | None, typer.Option(help="the door, a Zenoh endpoint (default: the settings')")
+    ] = None,
+    port: Annotated[int, typer.Option(min=0, max=65535, help="WebSocket port")] = 8765,
+    host: Annotated[str, typer.Option(help="address to bind (loopback by default)")] = (
+        "127.0.0.1"),
+    robot: Annotated[str | None, typer.Option(help="robot id to show")] = None,
+    config: Annotated[
+        Path | None, typer.Option("--config", help="TOML settings file (must exist)")
+    ] = None,
+) -> None:
+    """Watch the robot live in Foxglove: a Zenoh -> Foxglove WebSocket bridge. Open Foxglove,
+    connect to ws://HOST:PORT (Foxglove WebSocket), import deploy/foxglove/bridgenav-layout.json."""
+    from bridgenav.config import ViewSettings, load_settings
+    from bridgenav.services import runner
+    from bridgenav.services import view as view_mod
+
+    extra: dict[str, Any] = {} if robot is None else {"robot_id": robot}
+    settings = load_settings(ViewSettings, config, port=port, host=host, **extra,
+                             **_connect_override(connect))
+    raise typer.Exit(runner.run_function(view_mod.run, settings))
+
+
+@app.command()
+@_exit_codes
 def demo(
     shape: Annotated[str, typer.Option(help="L | T | cross | K | I | truss | grid")] = "T",
     json_out: Annotated[

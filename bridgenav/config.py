@@ -48,6 +48,7 @@ __all__ = [
     "RoutePlannerSettings",
     "ServiceSettings",
     "SimRobotSettings",
+    "ViewSettings",
     "ZenohSettings",
     "load_settings",
 ]
@@ -397,6 +398,18 @@ class ReplaySettings(ServiceSettings):
         if not v.is_file():
             raise ValueError(f"recording {str(v)!r} does not exist")
         return v
+
+
+class ViewSettings(ServiceSettings):
+    """The live view: Zenoh -> a Foxglove WebSocket server (``bridgenav view``)."""
+
+    service_name: ClassVar[str] = "view"
+    host: str = Field("127.0.0.1", min_length=1,
+                      description="address the WebSocket server binds (loopback by default)")
+    port: Annotated[int, Field(ge=0, le=65535)] = Field(
+        8765, description="WebSocket port (Foxglove's default); 0 picks a free one"
+    )
+    keys: str = Field("bridgenav/**", min_length=1, description="key expression to view")
 
 S = TypeVar("S", bound=ServiceSettings)
 

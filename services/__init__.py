@@ -35,4 +35,5 @@ SERVICES: dict[str, ServiceEntry] = {
     "recorder": ServiceEntry("bridgenav.services.recorder:run",
                              "bridgenav.config:RecorderSettings"),
     "replay": ServiceEntry("bridgenav.services.replay:run", "bridgenav.config:ReplaySettings"),
+    "view": ServiceEntry("bridgenav.services.view:run", "bridgenav.config:ViewSettings"),
 }
