@@ -243,6 +243,7 @@ class Frame:
     points: np.ndarray
     transform: Transform
     truth: Truth
+    view: shapely.Polygon  # the camera's footprint on the steel plane, in map
 
 
 COMBINED = ("comb", "double-cross", "cross-T")
@@ -314,7 +315,9 @@ def make_frames(case: str, seeds: Sequence[int], noise: float) -> list[Frame]:
         shot = camera.capture(structure, pose, seed=seed)
         view = _footprint_map(camera, np.asarray(pose))
         truth = frame_truth(structure, view)
-        frames.append(Frame(case, seed, np.asarray(shot.points), shot.map_from_camera, truth))
+        frames.append(
+            Frame(case, seed, np.asarray(shot.points), shot.map_from_camera, truth, view)
+        )
     return frames
 
 
@@ -325,7 +328,7 @@ def run_case(frames: list[Frame], config: PerceptionConfig) -> tuple[list[Score]
     scores, failures = [], 0
     for f in frames:
         try:
-            s = perceive(f.points, config, transform=f.transform)
+            s = perceive(f.points, config, transform=f.transform, view=f.view)
         except BridgenavError:
             failures += 1
             continue

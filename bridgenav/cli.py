@@ -481,7 +481,7 @@ def _perception_figure(structure: Any, raw: Any, transform: Any) -> Any:
     for e in g.edges:
         u, v = g.vertex(e.u), g.vertex(e.v)
         ax_graph.plot([u.x_m, v.x_m], [u.y_m, v.y_m], color="tab:red", lw=1.5)
-    marker = {"centre": "o", "border": "s", "end": "^", "junction": "D"}
+    marker = {"centre": "o", "border": "s", "end": "^", "junction": "D", "frontier": "*"}
     for v in g.vertices:
         ax_graph.plot(v.x_m, v.y_m, marker[v.kind], color="k", ms=4)
         ax_graph.annotate(str(v.id), (v.x_m, v.y_m), xytext=(3, 3), textcoords="offset points",

@@ -12,9 +12,11 @@ from collections.abc import Iterable, Sequence
 from typing import Any
 
 import numpy as np
+import shapely
 from numpy.typing import ArrayLike, NDArray
 
 from bridgenav.errors import InvalidInputError
+from bridgenav.occupancy import check_view
 from bridgenav.segmentation import border_length_m
 from bridgenav.structure_graph import Edge, StructureGraph, Vertex, VertexKind
 
@@ -36,6 +38,8 @@ def build_structure_graph(
     d_min_m: float = D_MIN_M,
     border_pair_m: float = 0.03,
     border_min_length_m: float = 0.25,
+    view: Any | None = None,
+    frontier_m: float = 0.05,
 ) -> StructureGraph:
     """Build the structure graph of a segmented frame (Bui & La, Algorithm 2).
 
@@ -59,21 +63,33 @@ def build_structure_graph(
         (default :data:`D_MIN_M`).
     border_pair_m, border_min_length_m : float
         See ``neighbours``.
+    view : shapely Polygon or MultiPolygon, optional
+        The region seen (the camera's view footprint, the known part of a map), metres in
+        the steel plane. A bar's axis leaving its polygon within ``frontier_m`` of the
+        view's edge leaves the view, not the bar: that vertex is a ``frontier``, kept
+        whenever it is farther than ``d_min_m`` from every vertex but its own bar's centre
+        (a frontier says the steel goes on; dropping it would make the bar look ended).
+        A junction whose outline runs along the view's edge for ``border_min_length_m``
+        gets a frontier at the middle of that contact (steel goes on beyond it). None:
+        everything is seen, and no vertex is a frontier.
+    frontier_m : float
+        How close to the view's edge a bar's exit is a frontier (about two grid cells).
 
     Returns
     -------
     StructureGraph
         Vertex ids: cluster centres first (vertex id = cluster id, kind ``centre``), then
-        border midpoints (``border``), then bar ends (``end``). Edges: centre -- border
-        midpoint for each neighbour pair (one per side, ``cluster`` = the centre's cluster)
-        and centre -- bar end; lengths are Euclidean. A single bar gives its centre and its
-        two ends: one bar, the path end -- centre -- end.
+        border midpoints (``border``), then bar ends (``end`` or ``frontier``). Edges:
+        centre -- border midpoint for each neighbour pair (one per side, ``cluster`` = the
+        centre's cluster) and centre -- bar end; lengths are Euclidean. A single bar gives
+        its centre and its two ends: one bar, the path end -- centre -- end.
 
     Raises
     ------
     InvalidInputError
         Lengths of ``polygons``, ``kinds``, ``axes`` differ; an unknown kind; a neighbour
-        pair that names an unknown cluster; a non-polygon; ``d_min_m`` < 0.
+        pair that names an unknown cluster; a non-polygon; ``d_min_m`` < 0; a view that is
+        not a non-empty polygon; ``frontier_m`` < 0.
 
     Notes
     -----
@@ -97,6 +113,9 @@ def build_structure_graph(
         raise InvalidInputError(f"{n} polygons but {len(axes)} axes")
     if not (np.isfinite(d_min_m) and d_min_m >= 0):
         raise InvalidInputError(f"d_min_m must be >= 0, got {d_min_m!r}")
+    if not (np.isfinite(frontier_m) and frontier_m >= 0):
+        raise InvalidInputError(f"frontier_m must be >= 0, got {frontier_m!r}")
+    edge = None if view is None else check_view(view).boundary
     for k, (p, kind) in enumerate(zip(polygons, kinds, strict=True)):
         if not isinstance(p, Polygon) or p.is_empty:
             raise InvalidInputError(f"cluster {k}: expected a non-empty shapely Polygon")
@@ -140,9 +159,30 @@ def build_structure_graph(
             point, direction = axis
         for end in _axis_exits(p, np.asarray(point, float), np.asarray(direction, float), xy[k]):
             gaps = np.hypot(*(np.asarray(xy) - end).T)
+            cut = edge is not None and edge.distance(shapely.Point(end)) <= frontier_m
+            if cut:
+                gaps[k] = np.inf
             if gaps.min() > d_min_m:
                 xy.append((float(end[0]), float(end[1])))
-                kind_of.append("end")
+                kind_of.append("frontier" if cut else "end")
+                edges.append((k, len(xy) - 1, k))
+    if edge is not None:
+        # A junction on the view's edge: steel goes on beyond it into what is not seen,
+        # though no bar piece of it is in view. Its contact with the edge, if at least a
+        # border long, is a frontier (the unseen is a neighbour like any other).
+        band = edge.buffer(frontier_m)
+        for k, (p, kind) in enumerate(zip(polygons, kinds, strict=True)):
+            if kind != "junction":
+                continue
+            contact = _longest_line(p.boundary.intersection(band))
+            if contact is None or contact.length < border_min_length_m:
+                continue
+            on = contact.interpolate(0.5, normalized=True)
+            gaps = np.hypot(*(np.asarray(xy) - (on.x, on.y)).T)
+            gaps[k] = np.inf
+            if gaps.min() > d_min_m:
+                xy.append((float(on.x), float(on.y)))
+                kind_of.append("frontier")
                 edges.append((k, len(xy) - 1, k))
     vertices = tuple(Vertex(i, x, y, kind_of[i]) for i, (x, y) in enumerate(xy))
     pts = np.asarray(xy)
@@ -156,7 +196,6 @@ def build_structure_graph(
 def _polygon_neighbours(
     polygons: Sequence[Any], pair_m: float, min_length_m: float
 ) -> list[tuple[int, int]]:
-    import shapely
 
     arr = np.array(polygons, dtype=object)
     tree = shapely.STRtree(arr)
@@ -171,9 +210,16 @@ def _polygon_neighbours(
     return sorted(pairs)
 
 
+def _longest_line(geom: Any) -> Any | None:
+    """The longest connected line of a (multi)line geometry, None when it has none."""
+    lines = [g for g in shapely.get_parts(geom) if g.geom_type == "LineString"]
+    merged = shapely.line_merge(shapely.multilinestrings(lines)) if lines else None
+    parts = [g for g in shapely.get_parts(merged) if g.length > 0] if merged is not None else []
+    return max(parts, key=lambda g: g.length) if parts else None
+
+
 def _border_midpoint(a: Any, b: Any, pair_m: float) -> tuple[float, float]:
     """The middle of the border between two polygons, on the border itself."""
-    import shapely
 
     border = a.boundary.intersection(b.buffer(pair_m, join_style="mitre"))
     pts = shapely.get_coordinates(border)
@@ -211,7 +257,6 @@ def _default_axis(
 
 def _polygon_axis(poly: Any) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Centroid and principal direction of a polygon's area (exact second moments)."""
-    import shapely
 
     sxx = syy = sxy = area = cx = cy = 0.0
     oriented = shapely.orient_polygons(poly)
@@ -240,7 +285,6 @@ def _axis_exits(
 
     The line is cut by the polygon; the piece nearest the cluster centre gives the two exits.
     """
-    import shapely
     from shapely.geometry import LineString, Point
 
     d = direction / np.hypot(*direction)

@@ -22,7 +22,7 @@ from shapely.geometry import Polygon
 
 from bridgenav.errors import InvalidInputError
 
-__all__ = ["OccupancyGrid", "check_xy", "rasterize", "trace", "trace_mask"]
+__all__ = ["OccupancyGrid", "check_view", "check_xy", "rasterize", "trace", "trace_mask"]
 
 _PAD = 2  # empty cells around the occupied ones, so every traced outline is closed
 
@@ -74,6 +74,15 @@ class OccupancyGrid:
     def area_m2(self) -> float:
         return float(self.occupied.sum()) * self.cell_m**2
 
+    def cells_in(self, geometry: shapely.Geometry) -> NDArray[np.bool_]:
+        """(ny, nx) bool: cells whose centre lies in ``geometry`` (boundary included), e.g.
+        the camera's view polygon in the grid's frame. One vectorised shapely call, O(cells)."""
+        ny, nx = self.shape
+        xs = self.origin_xy[0] + (np.arange(nx) + 0.5) * self.cell_m
+        ys = self.origin_xy[1] + (np.arange(ny) + 0.5) * self.cell_m
+        gx, gy = np.meshgrid(xs, ys)
+        return shapely.intersects_xy(geometry, gx, gy)
+
     def to_grid(self, flat_index: ArrayLike, values: ArrayLike) -> NDArray[np.int64]:
         """(ny, nx) int64: ``values`` at the cells ``flat_index``, ``-1`` elsewhere."""
         out = np.full(self.counts.size, -1, dtype=np.int64)
@@ -101,6 +110,18 @@ def check_xy(points_xy: ArrayLike) -> NDArray[np.float64]:
     if not np.isfinite(xy).all():
         raise InvalidInputError("points hold NaN or Inf; remove them before segmenting")
     return xy
+
+
+def check_view(view: object) -> shapely.Geometry:
+    """Validate a view (or known-area) polygon: a non-empty shapely Polygon or MultiPolygon,
+    made valid when it is not (a self-touching ring); :class:`InvalidInputError` otherwise."""
+    if not isinstance(view, shapely.Polygon | shapely.MultiPolygon):
+        raise InvalidInputError(
+            f"view must be a shapely Polygon or MultiPolygon, got {type(view).__name__}"
+        )
+    if view.is_empty or view.area <= 0:
+        raise InvalidInputError("view is empty: a frame that sees nothing has no structure")
+    return view if view.is_valid else shapely.make_valid(view)
 
 
 def rasterize(

@@ -200,7 +200,8 @@ class Structure:
     clusters : tuple of Cluster
         Bars and junctions, ids ``0 .. C-1``.
     graph : StructureGraph
-        Vertex kinds ``centre``/``border``/``end``; each edge's ``cluster`` is a cluster id.
+        Vertex kinds ``centre``/``border``/``end``/``frontier``; each edge's ``cluster`` is a
+        cluster id.
     steel : shapely.Polygon or MultiPolygon
         The union of the cluster polygons (what the robot may stand on).
     diagnostics : Diagnostics
@@ -242,6 +243,7 @@ def perceive(
     config: PerceptionConfig | None = None,
     *,
     transform: Transform | None = None,
+    view: Any | None = None,
 ) -> Structure:
     """Perceive the steel structure in one raw depth frame.
 
@@ -255,6 +257,12 @@ def perceive(
     transform : Transform, optional
         ``T_target_input``: maps the points into the target frame first (e.g.
         ``Frame.map_from_camera``, so the result is in ``map``).
+    view : shapely Polygon or MultiPolygon, optional
+        The camera's view footprint on the steel plane (frustum ∩ range), in the output's
+        2-D frame (the target frame's x, y when the plane is level). Bars cut by its edge
+        end in ``frontier`` vertices, not ``end``, and no junction or bar is made of the
+        edge (see :func:`bridgenav.segmentation.segment`). None: the frame shows the whole
+        structure.
 
     Returns
     -------
@@ -263,7 +271,7 @@ def perceive(
     Raises
     ------
     InvalidInputError
-        Not (N, 3), empty, all NaN, a bad config or transform.
+        Not (N, 3), empty, all NaN, a bad config, transform or view.
     NoPlaneError
         No dominant plane (a frame with no steel).
     SegmentationError
@@ -290,14 +298,42 @@ def perceive(
         level=bool(pre.level),
         normal=np.asarray(pre.plane.normal),
         offset=float(pre.plane.offset_m),
+        view=view,
     )
 
 
-def perceive_xy(points_xy: ArrayLike, config: PerceptionConfig | None = None) -> Structure:
+def perceive_xy(
+    points_xy: ArrayLike,
+    config: PerceptionConfig | None = None,
+    *,
+    view: Any | None = None,
+) -> Structure:
     """:func:`perceive` for points already projected to the steel plane, (N, 2) metres.
 
-    Raises :class:`~bridgenav.errors.InvalidInputError` or
-    :class:`~bridgenav.errors.SegmentationError` as :func:`perceive` does.
+    For example the centres of the steel cells of a fused steel map (``map`` x, y), with
+    ``view`` its known area: a bar that runs into unknown space ends in a ``frontier``
+    vertex there. The grid of segmentation should be no finer than the points' spacing
+    (``config.segmentation.cell_m``).
+
+    Parameters
+    ----------
+    points_xy : (N, 2) array_like
+        Steel points, metres.
+    config : PerceptionConfig, optional
+        Its ``preprocess`` part is not used.
+    view : shapely Polygon or MultiPolygon, optional
+        The region seen or known, same frame; see :func:`perceive`.
+
+    Returns
+    -------
+    Structure
+
+    Raises
+    ------
+    InvalidInputError
+        Points not (N, 2) finite numbers; a bad config or view.
+    SegmentationError
+        As :func:`perceive`.
 
     Examples
     --------
@@ -311,7 +347,8 @@ def perceive_xy(points_xy: ArrayLike, config: PerceptionConfig | None = None) ->
         raise InvalidInputError(f"config must be a PerceptionConfig, got {type(cfg).__name__}")
     t0 = time.perf_counter()
     xy = np.asarray(points_xy)
-    return _from_xy(xy, cfg, t_pre=0.0, t_start=t0, n_in=int(xy.shape[0]) if xy.ndim else 0)
+    return _from_xy(xy, cfg, t_pre=0.0, t_start=t0, n_in=int(xy.shape[0]) if xy.ndim else 0,
+                    view=view)
 
 
 def _from_xy(
@@ -324,9 +361,10 @@ def _from_xy(
     level: bool = True,
     normal: NDArray[np.float64] | None = None,
     offset: float = 0.0,
+    view: Any | None = None,
 ) -> Structure:
     t1 = time.perf_counter()
-    seg: Segmentation = segment(xy, cfg.segmentation)
+    seg: Segmentation = segment(xy, cfg.segmentation, view=view)
     t2 = time.perf_counter()
     polygons = cluster_polygons(
         seg.grid, seg.cell_labels, seg.n_clusters, simplify_m=cfg.simplify_m
@@ -334,8 +372,11 @@ def _from_xy(
     polygons = _trim(polygons, seg.edge_bias_m)
     t3 = time.perf_counter()
     axes = [None if a is None else (a.point_xy, a.direction_xy) for a in seg.axes]
+    # A bar's exit lies on its trimmed outline, within a cell or two of where the points
+    # stop: the view's edge when the frame cut it.
     graph = build_structure_graph(
-        polygons, seg.kinds, neighbours=seg.neighbours, axes=axes, d_min_m=cfg.d_min_m
+        polygons, seg.kinds, neighbours=seg.neighbours, axes=axes, d_min_m=cfg.d_min_m,
+        view=view, frontier_m=2.5 * seg.grid.cell_m,
     )
     steel = shapely.coverage_union_all(polygons) if polygons else Polygon()
     t4 = time.perf_counter()

@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
+import shapely
 from numpy.typing import ArrayLike, NDArray
 from scipy import ndimage
 from sklearn.exceptions import ConvergenceWarning as SklearnConvergenceWarning
@@ -43,7 +44,7 @@ from sklearn.mixture import GaussianMixture
 from threadpoolctl import threadpool_limits
 
 from bridgenav.errors import ConvergenceWarning, InvalidInputError, SegmentationError
-from bridgenav.occupancy import OccupancyGrid, check_xy, rasterize
+from bridgenav.occupancy import OccupancyGrid, check_view, check_xy, rasterize
 from bridgenav.strip_rule import BarAxis, ClusterKind, StripParams, principal_axis, segment_strips
 
 __all__ = [
@@ -207,7 +208,12 @@ def neighbour_ratio(
     return float(n_m / (n_m + n_s) + n_m / denom)
 
 
-def segment(points_xy: ArrayLike, config: SegmentationConfig | None = None) -> Segmentation:
+def segment(
+    points_xy: ArrayLike,
+    config: SegmentationConfig | None = None,
+    *,
+    view: shapely.Geometry | None = None,
+) -> Segmentation:
     """Segment 2-D steel points into bars and junctions (Algorithm 1).
 
     Parameters
@@ -216,6 +222,12 @@ def segment(points_xy: ArrayLike, config: SegmentationConfig | None = None) -> S
         Points in the steel plane, metres (e.g. ``Preprocessed.xy``).
     config : SegmentationConfig, optional
         Rule and parameters; defaults to ``SegmentationConfig()`` (geometric rule).
+    view : shapely Polygon or MultiPolygon, optional
+        The region seen (a camera's view footprint, the known part of a map) in the frame of
+        the points. Where the steel meets its edge the frame cut it: the geometric rule runs
+        bars on to the edge and makes no bar of the cut tip of one (see
+        :func:`bridgenav.strip_rule.segment_strips`). None: everything seen. The paper's
+        rule ignores it.
 
     Returns
     -------
@@ -225,7 +237,7 @@ def segment(points_xy: ArrayLike, config: SegmentationConfig | None = None) -> S
     Raises
     ------
     InvalidInputError
-        Points not (N, 2), empty or non-finite.
+        Points not (N, 2), empty or non-finite; a view that is not a non-empty polygon.
     SegmentationError
         Too little steel to segment (less than one flange-width square), points on one line
         (no width), or no strip found.
@@ -248,6 +260,7 @@ def segment(points_xy: ArrayLike, config: SegmentationConfig | None = None) -> S
     """
     cfg = config if config is not None else SegmentationConfig()
     xy = check_xy(points_xy)
+    seen = None if view is None else check_view(view)
     spread = np.linalg.eigvalsh(np.cov(xy.T)) if xy.shape[0] > 2 else np.zeros(2)
     if np.sqrt(max(spread[0], 0.0)) < cfg.min_width_m / 8:
         raise SegmentationError(
@@ -266,7 +279,9 @@ def segment(points_xy: ArrayLike, config: SegmentationConfig | None = None) -> S
     on_steel = grid.occupied.ravel()[grid.point_cell]
     if cfg.selection == "geometric":
         params = StripParams(cfg.cell_m, cfg.min_width_m, cfg.max_width_m, cfg.min_piece_length_m)
-        part = segment_strips(grid, xy[on_steel], flange_width_m=width, params=params)
+        in_view = None if seen is None else grid.cells_in(seen)
+        part = segment_strips(grid, xy[on_steel], flange_width_m=width, params=params,
+                              in_view=in_view)
         kinds, axes, edge_bias = list(part.kinds), list(part.axes), part.edge_bias_m
         cell_grid = grid.to_grid(flat, part.cell_labels)
         neighbours, degrees = _neighbours(grid, cell_grid, len(kinds), cfg.border_min_length_m)

@@ -136,6 +136,7 @@ def segment_strips(
     *,
     flange_width_m: float,
     params: StripParams,
+    in_view: ArrayLike | None = None,
 ) -> StripPartition:
     """Partition a grid's steel into bar pieces and junctions by the strip rule.
 
@@ -149,6 +150,13 @@ def segment_strips(
         The flange width estimate; junction overlaps under a quarter of its square are
         dropped.
     params : StripParams
+    in_view : (ny, nx) array_like of bool, optional
+        The grid cells inside the view (the camera's footprint, or the known part of a map);
+        None: all of them. The view's edge is where the frame cut the steel: cells beyond
+        it count as unknown (full) when a strip's run is measured, so a bar cut by the view
+        runs to the view's edge, and steel on the edge that no strip explains (the tip of a
+        bar cut obliquely) is no bar of its own but joins the strip it touches. An edge
+        that cuts a bar lengthwise still bounds a (narrower) strip: that bar is seen.
 
     Returns
     -------
@@ -170,15 +178,16 @@ def segment_strips(
     origin = centres.mean(axis=0)
     local = centres - origin
     cfg = params
+    view = _View.of(grid, origin, in_view)
     # Step 1. Corners round off a piece's straight sides, hence half a piece as the
     # shortest side.
     sides = _outline_sides(grid, origin, 0.75 * cfg.cell_m + 0.005, 0.5 * cfg.min_piece_length_m)
     lines = _edge_lines(sides, cfg.cell_m)
     # Step 2.
-    strips = _find_strips(lines, local, cfg)
+    strips = _find_strips(lines, local, view.unseen, cfg)
     if not strips:
         raise SegmentationError("no bar-shaped strip found in the steel")
-    strips += _unexplained_strips(grid, flat, local, sides, strips, cfg)
+    strips += _unexplained_strips(grid, flat, local, sides, strips, view, cfg)
     # Step 3.
     pts = np.asarray(points_xy, dtype=np.float64)
     strips, edge_bias = _fit_to_points(strips, pts - origin, cfg.cell_m)
@@ -204,6 +213,41 @@ class _Strip:
         c = xy - self.point
         n = np.array([-self.direction[1], self.direction[0]])
         return c @ self.direction, c @ n
+
+
+@dataclass(frozen=True, slots=True)
+class _View:
+    """What the strip rule needs of the view: which points lie on its edge, and the cells
+    beyond it (unknown steel)."""
+
+    grid: OccupancyGrid
+    origin: NDArray[np.float64]
+    near_edge: NDArray[np.bool_] | None  # (ny, nx): within ~2.5 cells of an unseen cell
+    unseen: NDArray[np.float64]  # (K, 2) local centres of the cells out of view
+
+    @classmethod
+    def of(cls, grid: OccupancyGrid, origin: NDArray[np.float64],
+           in_view: ArrayLike | None) -> _View:
+        if in_view is None:
+            return cls(grid, origin, None, np.empty((0, 2)))
+        seen = np.asarray(in_view, dtype=bool)
+        if seen.all():
+            return cls(grid, origin, None, np.empty((0, 2)))
+        # Cells within two and a half cells of an unseen one; the 3 x 3 minimum widens it by
+        # one cell, so points on a cell's edge test the same from either side.
+        dist = ndimage.minimum_filter(ndimage.distance_transform_edt(seen), size=3)
+        unseen = grid.cell_centres(np.flatnonzero(~seen.ravel())) - origin
+        return cls(grid, origin, dist <= 2.5, unseen)
+
+    def on_edge(self, local_xy: NDArray[np.float64]) -> NDArray[np.bool_]:
+        """Which local points lie on the view's edge (all False without a view)."""
+        if self.near_edge is None:
+            return np.zeros(len(local_xy), dtype=bool)
+        ij = np.floor((local_xy + self.origin - self.grid.origin_xy) / self.grid.cell_m)
+        ny, nx = self.near_edge.shape
+        col = np.clip(ij[:, 0].astype(np.int64), 0, nx - 1)
+        row = np.clip(ij[:, 1].astype(np.int64), 0, ny - 1)
+        return self.near_edge[row, col]
 
 
 @dataclass(frozen=True, slots=True)
@@ -334,7 +378,8 @@ def _overlap(ia: NDArray[np.float64], lo: float, hi: float) -> float:
 
 
 def _find_strips(
-    lines: list[_EdgeLine], centres: NDArray[np.float64], cfg: StripParams
+    lines: list[_EdgeLine], centres: NDArray[np.float64], unseen: NDArray[np.float64],
+    cfg: StripParams,
 ) -> list[_Strip]:
     """Bars as pairs of facing, parallel edge lines of the outline a flange width apart.
 
@@ -359,7 +404,8 @@ def _find_strips(
                 continue
             n = np.array([-d[1], d[0]])
             found.extend(
-                _pair_strips(centres, d, float(a.point @ n), float(b.point @ n), ia, ib, c, cfg)
+                _pair_strips(centres, d, float(a.point @ n), float(b.point @ n), ia, ib, c, cfg,
+                             unseen)
             )
     found.sort(key=lambda f: (-f[0], f[1].t0, f[1].width))  # best supported first
     strips: list[_Strip] = []
@@ -391,9 +437,13 @@ def _pair_strips(
     ib: NDArray[np.float64],
     c: float,
     cfg: StripParams,
+    unseen: NDArray[np.float64],
 ) -> list[tuple[float, _Strip]]:
     """The strips between two facing edge lines: the runs of axis bins at least 60 % full
-    that both lines run along, each with its support (the shorter line's length in it)."""
+    that both lines run along, each with its support (the shorter line's length in it).
+
+    Cells out of view (``unseen``) fill bins too, for they may be steel; a run then ends at
+    its last bin with steel in view."""
     n = np.array([-d[1], d[0]])
     lo, hi = min(off_a, off_b), max(off_a, off_b)
     width = hi - lo
@@ -402,8 +452,9 @@ def _pair_strips(
     t_in = (centres @ d)[inside]
     if t_in.size == 0:
         return []
-    t_lo = float(t_in.min())
-    fill = np.bincount(((t_in - t_lo) / c).astype(np.int64))
+    t_un = (unseen @ d)[np.abs(unseen @ n - mid) <= 0.5 * width]
+    t_lo = float(min(t_in.min(), t_un.min(initial=np.inf)))
+    fill = np.bincount(((np.concatenate([t_in, t_un]) - t_lo) / c).astype(np.int64))
     filled = fill >= 0.6 * width / c
     closed = ndimage.binary_closing(np.pad(filled, 3), structure=np.ones(3, bool))[3:-3]
     runs, n_runs = ndimage.label(closed)
@@ -411,6 +462,11 @@ def _pair_strips(
     for r in range(1, n_runs + 1):
         where = np.flatnonzero(runs == r)
         t0, t1 = t_lo + where[0] * c, t_lo + (where[-1] + 1) * c
+        if t_un.size:
+            bins = np.floor((t_in[(t_in >= t0) & (t_in < t1)] - t_lo) / c)
+            if bins.size == 0:
+                continue
+            t0, t1 = max(t0, t_lo + bins.min() * c), min(t1, t_lo + (bins.max() + 1) * c)
         support = min(_overlap(ia, t0, t1), _overlap(ib, t0, t1))
         if support < cfg.min_piece_length_m:
             continue
@@ -456,6 +512,7 @@ def _unexplained_strips(
     local: NDArray[np.float64],
     sides: list[_Side],
     strips: list[_Strip],
+    view: _View,
     cfg: StripParams,
 ) -> list[_Strip]:
     """Strips for steel no strip explains: a bar piece too short, or with edges too ragged,
@@ -467,7 +524,8 @@ def _unexplained_strips(
     outline sides however little they overlap; without such a pair, across the two strips it
     joins when they are parallel (a web joins its flanges square on), else along its
     principal axis, as wide as the region is across that direction. Its run is the usual one
-    of full axis bins.
+    of full axis bins. A region on the view's edge is left alone: there the frame cut a bar
+    obliquely, and its cells join the strip they are least outside (step 4).
     """
     c = cfg.cell_m
     inside = np.zeros(len(local), dtype=bool)
@@ -488,6 +546,8 @@ def _unexplained_strips(
         if sel.sum() * c * c < cfg.min_width_m * cfg.min_piece_length_m:
             continue
         pts = local[sel]
+        if view.on_edge(pts).any():
+            continue
         pair = _side_pair(sides, pts, c, cfg)
         if pair is not None:
             d, lo, hi = pair
@@ -506,7 +566,8 @@ def _unexplained_strips(
             continue
         ta = np.array([[float((pts @ d).min()), float((pts @ d).max())]])
         cand = _pair_strips(local, d, lo, hi, ta, ta, c,
-                            replace(cfg, min_piece_length_m=0.5 * cfg.min_piece_length_m))
+                            replace(cfg, min_piece_length_m=0.5 * cfg.min_piece_length_m),
+                            view.unseen)
         if cand:
             out.append(max(cand, key=lambda f: f[0])[1])
     return out

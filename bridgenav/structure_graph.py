@@ -25,8 +25,8 @@ from bridgenav.errors import InvalidInputError
 
 __all__ = ["Edge", "StructureGraph", "Vertex", "VertexKind"]
 
-VertexKind = Literal["centre", "border", "end", "junction"]
-_KINDS: frozenset[str] = frozenset(("centre", "border", "end", "junction"))
+VertexKind = Literal["centre", "border", "end", "junction", "frontier"]
+_KINDS: frozenset[str] = frozenset(("centre", "border", "end", "junction", "frontier"))
 
 
 @dataclass(frozen=True, slots=True)
@@ -34,7 +34,9 @@ class Vertex:
     """A graph vertex: ``id``, position ``x_m``, ``y_m`` (metres) and its ``kind``.
 
     Kinds: ``centre`` (a cluster centre), ``border`` (midpoint of the border between two
-    neighbouring clusters), ``end`` (a bar's free end), ``junction`` (a ground-truth junction).
+    neighbouring clusters), ``end`` (a bar's free end), ``junction`` (a ground-truth junction),
+    ``frontier`` (where a bar leaves the view or the known map: the steel goes on beyond it,
+    unseen, so it is not an end).
     """
 
     id: int

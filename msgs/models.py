@@ -364,7 +364,7 @@ class GraphVertexMsg(_Frozen):
     id: Id
     x_m: FiniteFloat
     y_m: FiniteFloat
-    kind: Literal["centre", "border", "end", "junction"]
+    kind: Literal["centre", "border", "end", "junction", "frontier"]
 
 
 class GraphEdgeMsg(_Frozen):

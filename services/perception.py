@@ -2,7 +2,8 @@
 
 Subscribes ``sensor/cloud`` (a ring channel of one: a frame that arrives while the previous is
 being perceived replaces any older one waiting), brings the points into ``map`` with the
-pose and extrinsic carried in the message, calls :func:`bridgenav.pipeline.perceive` and
+pose and extrinsic carried in the message, calls :func:`bridgenav.pipeline.perceive` (with the
+message's view footprint, so bars leaving the view end in ``frontier`` vertices) and
 publishes ``perception/structure``, stamped with the cloud's capture time (so a consumer can
 tell which frame a structure answers). A cloud that cannot be perceived (empty, no plane, no
 bar) is a typed error on ``events/perception``; the process goes on.
@@ -11,6 +12,7 @@ bar) is a typed error on ``events/perception``; the process goes on.
 from __future__ import annotations
 
 import numpy as np
+import shapely
 
 from bridgenav.config import PerceptionSettings
 from bridgenav.msgs import (
@@ -25,7 +27,18 @@ from bridgenav.pipeline import PerceptionConfig, perceive
 from bridgenav.pipeline import Structure as Perceived
 from bridgenav.services import runner
 
-__all__ = ["run", "structure_message"]
+__all__ = ["run", "structure_message", "view_in_map"]
+
+
+def view_in_map(cloud: PointCloudMsg) -> shapely.Polygon | None:
+    """The cloud's view footprint (``view_xy``, ``base_link``) placed with its robot pose, in
+    the frame of :meth:`PointCloudMsg.map_from_camera`; None when the cloud carries none."""
+    if cloud.view_xy is None:
+        return None
+    p = cloud.robot_pose
+    c, s = np.cos(p.yaw_rad), np.sin(p.yaw_rad)
+    xy = np.asarray(cloud.view_xy, dtype=np.float64) @ np.array([[c, s], [-s, c]])
+    return shapely.Polygon(xy + np.array([p.x_m, p.y_m]))
 
 
 def structure_message(perceived: Perceived, *, header: Header) -> StructureMsg:
@@ -63,7 +76,8 @@ def run(settings: PerceptionSettings) -> None:
         svc.ready()
 
         def handle(cloud: PointCloudMsg) -> None:
-            perceived = perceive(cloud.points, config, transform=cloud.map_from_camera())
+            perceived = perceive(cloud.points, config, transform=cloud.map_from_camera(),
+                                 view=view_in_map(cloud))
             msg = structure_message(perceived,
                                     header=out.header("map", stamp_ns=cloud.header.stamp_ns))
             out.put(msg)
