@@ -281,6 +281,8 @@ class SteelMapMsg(_Message):
     """
 
     allowed_frames: ClassVar[frozenset[str]] = frozenset({"map"})
+    #: 64 M cells (a 160 m x 160 m bounding box at 2 cm), inflated at most this far.
+    max_cells: ClassVar[int] = 64_000_000
     kind: Literal["steel_map"] = "steel_map"
     resolution_m: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)]
     origin_x_m: FiniteFloat
@@ -302,13 +304,18 @@ class SteelMapMsg(_Message):
 
         Raises ``ValueError`` when the stream is corrupt or of the wrong size.
         """
+        n = self.rows * self.cols
+        if n > self.max_cells:
+            raise ValueError(f"rows x cols = {n} cells; at most {self.max_cells}")
+        # Never inflate more than rows x cols bytes: 1 MB of zlib can hold 1 GB of zeros.
+        inflate = zlib.decompressobj()
         try:
-            raw = zlib.decompress(self.cells_zlib.tobytes())
+            raw = inflate.decompress(self.cells_zlib.tobytes(), n)
         except zlib.error as err:
             raise ValueError(f"cells_zlib is not a zlib stream: {err}") from err
-        if len(raw) != self.rows * self.cols:
-            raise ValueError(f"cells_zlib holds {len(raw)} cells; expected rows x cols = "
-                             f"{self.rows * self.cols}")
+        if len(raw) != n or inflate.unconsumed_tail or not inflate.eof:
+            more = "more than" if inflate.unconsumed_tail else f"{len(raw)}"
+            raise ValueError(f"cells_zlib holds {more} cells; expected rows x cols = {n}")
         return np.frombuffer(raw, dtype=np.uint8).reshape(self.rows, self.cols)
 
     @staticmethod

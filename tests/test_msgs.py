@@ -569,6 +569,24 @@ class TestHostileFrames:
         with pytest.raises(CodecError, match="length_m: Input should be a finite number"):
             decode(_reframe(meta, body, buffers), PathMsg)
 
+    @pytest.mark.parametrize(("rows", "cols", "match"), [
+        (1000, 1000, "holds more than cells"),  # a zlib bomb: 1 kB inflating to 10 MB
+        (2**31, 2**31, "at most 64000000"),
+    ])
+    def test_steel_map_is_never_inflated_beyond_its_size(self, rows: int, cols: int,
+                                                         match: str) -> None:
+        bomb = zlib.compress(bytes(10_000_000), 9)
+        assert len(bomb) < 20_000
+        frame = encode(SteelMapMsg(header=_h("map"), resolution_m=0.02, origin_x_m=0.0,
+                                   origin_y_m=0.0, rows=1, cols=1,
+                                   cells_zlib=SteelMapMsg.compress(np.zeros((1, 1), np.uint8))))
+        meta, body, _, _ = _frame(frame)
+        body = body.replace(b'"rows":1', f'"rows":{rows}'.encode()).replace(
+            b'"cols":1', f'"cols":{cols}'.encode())
+        frame = _reframe({**meta, "arrays": [["|u1", [len(bomb)], 0, len(bomb)]]}, body, bomb)
+        with pytest.raises(CodecError, match=match):
+            decode(frame, SteelMapMsg)
+
     def test_oversized_header(self) -> None:
         head = struct.pack("<4sBBHIII", b"BNAV", 1, 0, 0, 2**31, 0, 0)
         with pytest.raises(CodecError, match="oversized frame header"):
