@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -31,7 +32,14 @@ from bridgenav.errors import InvalidInputError
 from bridgenav.robot import RobotModel, as_poses
 from bridgenav.trajectory import TrajectoryState
 
-__all__ = ["TrackingController", "TrackingGains", "tracking_error"]
+__all__ = [
+    "Supervision",
+    "SupervisionLimits",
+    "TrackingController",
+    "TrackingGains",
+    "supervise",
+    "tracking_error",
+]
 
 
 @dataclass(frozen=True, slots=True)
@@ -147,3 +155,100 @@ class TrackingController:
         w = min(max(w, self._last[1] - dw), self._last[1] + dw)
         self._last = (float(v), float(w))
         return self._last
+
+
+@dataclass(frozen=True, slots=True)
+class SupervisionLimits:
+    """When tracking ends.
+
+    Attributes
+    ----------
+    pose_timeout_s : abort when the newest pose is older than this.
+    goal_tolerance_m : done once the trajectory's time is over and the robot is this close
+        to its last pose.
+    settle_s : abort when the last pose is not reached this long after the trajectory's end.
+    """
+
+    pose_timeout_s: float = 0.5
+    goal_tolerance_m: float = 0.03
+    settle_s: float = 3.0
+
+    def __post_init__(self) -> None:
+        for name in ("pose_timeout_s", "goal_tolerance_m", "settle_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise InvalidInputError(f"SupervisionLimits.{name} = {value!r}; expected >= 0")
+
+
+@dataclass(frozen=True, slots=True)
+class Supervision:
+    """The verdict of :func:`supervise` for one control tick.
+
+    Attributes
+    ----------
+    state : ``tracking`` (send the next command), ``done`` or ``aborted`` (send a zero
+        command and stop).
+    reason : why it ended (empty while tracking).
+    error_m : the robot's distance from the reference now (0 without a pose).
+    to_end_m : its distance from the trajectory's last pose (0 without a pose).
+    """
+
+    state: Literal["tracking", "done", "aborted"]
+    reason: str
+    error_m: float
+    to_end_m: float
+
+
+def supervise(
+    *,
+    elapsed_s: float,
+    duration_s: float,
+    pose: ArrayLike | None,
+    pose_age_s: float,
+    reference: TrajectoryState,
+    final_xy: ArrayLike,
+    limits: SupervisionLimits,
+) -> Supervision:
+    """Decide whether tracking goes on, is done, or must abort, at one control tick.
+
+    Parameters
+    ----------
+    elapsed_s : time since the trajectory's start.
+    duration_s : the trajectory's duration.
+    pose : (3,) the newest measured pose in ``map``, or None before any.
+    pose_age_s : how old it is (inf before any).
+    reference : the trajectory's state at ``min(elapsed_s, duration_s)``.
+    final_xy : (2,) the trajectory's last position.
+    limits : the timeouts and the tolerance.
+
+    Returns
+    -------
+    Supervision
+
+    Notes
+    -----
+    In order: a stale or missing pose aborts; after the end, within tolerance is done;
+    after the end plus ``settle_s`` aborts; otherwise tracking. O(1).
+
+    Examples
+    --------
+    >>> ref = TrajectoryState(5.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    >>> supervise(elapsed_s=5.2, duration_s=5.0, pose=[0.99, 0.0, 0.0], pose_age_s=0.01,
+    ...           reference=ref, final_xy=[1.0, 0.0], limits=SupervisionLimits()).state
+    'done'
+    """
+    if pose is None or not pose_age_s <= limits.pose_timeout_s:
+        return Supervision("aborted", f"no pose for {pose_age_s:.2f} s "
+                           f"(> {limits.pose_timeout_s:g} s)", 0.0, 0.0)
+    here = as_poses(pose, name="pose")[0]
+    end = np.asarray(final_xy, dtype=np.float64).reshape(2)
+    error = math.hypot(reference.x_m - here[0], reference.y_m - here[1])
+    to_end = math.hypot(end[0] - here[0], end[1] - here[1])
+    if elapsed_s >= duration_s and to_end <= limits.goal_tolerance_m:
+        return Supervision("done", f"end reached {elapsed_s - duration_s:.2f} s after the "
+                           f"trajectory's end, {to_end:.3f} m from the last pose", error, to_end)
+    if elapsed_s >= duration_s + limits.settle_s:
+        return Supervision("aborted", f"the last pose not reached within {limits.settle_s:g} s "
+                           f"of the end: {to_end:.3f} m away (tolerance "
+                           f"{limits.goal_tolerance_m:g} m)", error, to_end)
+    return Supervision("tracking", "", error, to_end)

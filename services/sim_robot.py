@@ -11,6 +11,13 @@ It stands in for the robot's driver, with the same keys:
   ``mission/goal`` asks for a frame (``request_frame``). Frames are ray-cast in a thread of
   their own, so the kinematics never wait for the camera.
 
+Every command passes the driver's safety gate (:mod:`bridgenav.safety`, the contract a
+real driver keeps too): clamped to the robot's limits, applied at most ``lifetime_s`` from
+receipt whatever its expiry says, and each step is taken only if it keeps the feet on the
+steel the robot knows (:class:`~bridgenav.services.known_steel.KnownSteel`, in ``map``;
+the simulator's pose is its map pose). A clamped or refused command and a refused step are
+reported as ``CommandRefusedError`` events (once per change, not every step).
+
 It alone knows the ground truth: every kinematics step checks both feet against the true
 steel (PIBC), and each time the robot goes from on-steel to off-steel it publishes an
 ``OffSteelError`` on ``events/sim_robot`` (pose and count in the message). The demo counts
@@ -36,8 +43,16 @@ from bridgenav.msgs import (
     keys,
 )
 from bridgenav.pibc import poses_safe, prepare_steel
+from bridgenav.robot import RobotModel
+from bridgenav.safety import (
+    AdmittedCommand,
+    CommandRefusedError,
+    admit_command,
+    step_keeps_feet_on,
+)
 from bridgenav.services import runner
 from bridgenav.services.common import Latest, robot_model
+from bridgenav.services.known_steel import KnownSteel
 from bridgenav.services.runner import Service, TypedPublisher
 from bridgenav.sim.camera import CameraConfig, DepthCamera, mount
 from bridgenav.sim.robot import SimRobot
@@ -96,6 +111,22 @@ class _Camera:
                           len(shot.points), *pose)
 
 
+def _admit(svc: Service, key: str, c: VelocityCommandMsg, now_ns: int, robot: RobotModel,
+           previous: AdmittedCommand | None) -> AdmittedCommand | None:
+    """The gate's verdict on a new command (reported when clamped or refused); a refused
+    command replaces the previous one by nothing, so the robot stops."""
+    try:
+        a = admit_command(c.v_mps, c.omega_radps, stamp_ns=c.header.stamp_ns,
+                          expires_ns=c.expires_ns, received_ns=now_ns, robot=robot)
+    except CommandRefusedError as err:
+        svc.report(err, input_key=key, input_seq=c.header.seq)
+        return None
+    if a.clamped and not (previous is not None and previous.clamped):
+        svc.report(CommandRefusedError(f"command clamped: {a.reason}"), input_key=key,
+                   input_seq=c.header.seq)
+    return a
+
+
 class _SharedPose:
     """The current pose, written by the kinematics loop, read by the camera thread."""
 
@@ -147,16 +178,32 @@ def run(settings: SimRobotSettings) -> None:
         was_safe = True
         pose_every = max(1, round(settings.step_rate_hz / settings.pose_rate_hz))
         last = time.monotonic()
+        known = KnownSteel(svc).start()
+        admitted = None
+        step_refused = False
         for tick in svc.every(1.0 / settings.step_rate_hz):
             now = time.monotonic()
             dt, last = min(now - last, _MAX_STEP_S), now
-            cmd.poll()
-            c = cmd.value
+            steel = known.region
+            c = cmd.poll()
+            now_ns = time.time_ns()  # the step's time: receipt, freshness, the pose's stamp
+            if c is not None:
+                admitted = _admit(svc, cmd.key, c, now_ns, robot, admitted)
             v, omega = 0.0, 0.0
-            now_ns = time.time_ns()  # the step's time: freshness and the pose's stamp
-            if c is not None and c.is_fresh(now_ns):
-                v, omega = c.v_mps, c.omega_radps
-                sim.step(v, omega, dt)
+            if admitted is not None and admitted.is_fresh(now_ns):
+                v, omega = admitted.v_mps, admitted.omega_radps
+                here = np.asarray(sim.pose, dtype=np.float64)
+                if step_keeps_feet_on(steel, here, v, omega, dt, robot):
+                    sim.step(v, omega, dt)
+                    step_refused = False
+                else:
+                    if not step_refused:
+                        svc.report(CommandRefusedError(
+                            f"step refused: v={v:.3f} m/s, omega={omega:.3f} rad/s from "
+                            f"({here[0]:.3f}, {here[1]:.3f}, {here[2]:.3f}) would take a foot "
+                            f"off the robot's steel ({known.source})"), input_key=cmd.key)
+                    step_refused = True
+                    v, omega = 0.0, 0.0
             # else: no fresh command, the robot stands still (brakes on, no velocity noise)
             pose = np.asarray(sim.pose, dtype=np.float64)
             shared.set(pose)

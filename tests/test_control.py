@@ -2,10 +2,18 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
-from bridgenav.control import TrackingController, TrackingGains, tracking_error
+from bridgenav.control import (
+    SupervisionLimits,
+    TrackingController,
+    TrackingGains,
+    supervise,
+    tracking_error,
+)
 from bridgenav.errors import InvalidInputError
 from bridgenav.robot import RobotModel
 from bridgenav.sim.robot import SimRobot
@@ -157,3 +165,38 @@ class TestSimRobot:
             bot.step(np.nan, 0.0, 0.02)
         with pytest.raises(InvalidInputError, match="dt_s"):
             bot.step(0.1, 0.0, -0.02)
+
+
+class TestSupervise:
+    """Tracking supervision (done / abort / settle), moved here from the motion controller."""
+
+    REF = TrajectoryState(5.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    LIMITS = SupervisionLimits(pose_timeout_s=0.5, goal_tolerance_m=0.03, settle_s=3.0)
+
+    def _at(self, elapsed_s: float, pose, age_s: float = 0.01):
+        return supervise(elapsed_s=elapsed_s, duration_s=5.0, pose=pose, pose_age_s=age_s,
+                         reference=self.REF, final_xy=[1.0, 0.0], limits=self.LIMITS)
+
+    def test_tracking_until_the_end(self) -> None:
+        v = self._at(2.0, [0.5, 0.0, 0.0])
+        assert v.state == "tracking" and v.reason == ""
+        assert v.error_m == pytest.approx(0.5) and v.to_end_m == pytest.approx(0.5)
+
+    def test_done_within_tolerance_after_the_end(self) -> None:
+        assert self._at(4.99, [1.0, 0.0, 0.0]).state == "tracking"  # not before the end
+        v = self._at(5.5, [0.98, 0.0, 0.0])
+        assert v.state == "done" and "0.020 m from the last pose" in v.reason
+
+    def test_settle_then_abort(self) -> None:
+        assert self._at(7.9, [0.9, 0.0, 0.0]).state == "tracking"
+        v = self._at(8.0, [0.9, 0.0, 0.0])
+        assert v.state == "aborted" and "not reached within 3 s" in v.reason
+
+    @pytest.mark.parametrize(("pose", "age"), [(None, math.inf), ([1.0, 0.0, 0.0], 0.51)])
+    def test_stale_or_missing_pose_aborts(self, pose, age: float) -> None:
+        v = self._at(1.0, pose, age)
+        assert v.state == "aborted" and v.reason.startswith("no pose for")
+
+    def test_bad_limits(self) -> None:
+        with pytest.raises(InvalidInputError, match="settle_s"):
+            SupervisionLimits(settle_s=-1.0)

@@ -299,8 +299,30 @@ class TestPathPlanner:
         bench.alive("path_planner")
 
 
+class _Poses:
+    """Publishes the robot's pose at 50 Hz from a thread while running (the test plays it)."""
+
+    def __init__(self, bench: Bench, key: str, pose: tuple[float, float, float]) -> None:
+        self.bench, self.key, self.pose = bench, key, pose
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        while not self.stop.wait(0.02):
+            self.bench.put(self.key, _pose(*self.pose))
+
+    def __enter__(self) -> _Poses:
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop.set()
+        self.thread.join(2)
+
+
 class TestMotionController:
-    def test_bad_paths_and_poses_then_a_good_path(self, bench: Bench) -> None:
+    def test_bad_and_hostile_paths_then_a_good_one_and_a_failed_mission(self, bench: Bench
+                                                                        ) -> None:
         path_key, pose_key = keys.path(A), keys.pose(A)
         for k in (keys.trajectory(A), keys.cmd_vel(A), keys.progress(A)):
             bench.record(k)
@@ -308,36 +330,76 @@ class TestMotionController:
         bench.wait_event(A, "motion_controller", path_key, "CodecError")
         bench.put(pose_key, _cloud(np.zeros((10, 3))))
         bench.wait_event(A, "motion_controller", pose_key, "CodecError", "wrong message kind")
-        # a sideways step is not a rotate-translate path
-        bench.put(path_key, PathMsg(header=_h("map"), plan_id=4,
-                                    poses=[[0.0, 0.0, 0.0], [0.0, 0.5, 0.0]], length_m=0.5))
-        bench.wait_event(A, "motion_controller", path_key, "InvalidInputError")
-        for _ in range(5):
-            bench.put(pose_key, _pose(0.0, 0.0, 0.0))
-            time.sleep(0.02)
-        bench.put(path_key, PathMsg(header=_h("map"), plan_id=5,
-                                    poses=[[0.0, 0.0, 0.0], [0.3, 0.0, 0.0]], length_m=0.3))
-        traj = bench.wait_message(keys.trajectory(A), TrajectoryMsg, pred=lambda m: m.plan_id == 5)
-        assert traj.samples[-1, 1] == pytest.approx(0.3)
-        cmd = bench.wait_message(keys.cmd_vel(A), VelocityCommandMsg,
-                                 pred=lambda m: m.plan_id == 5 and m.v_mps > 0)
-        assert 0 < cmd.expires_ns - cmd.header.stamp_ns <= int(0.2e9)
-        # the robot (the test) stops reporting poses: tracking aborts with a zero command
-        abort = bench.wait_message(keys.progress(A), ControlProgressMsg,
-                                   pred=lambda m: m.plan_id == 5 and m.state == "aborted")
-        assert "no pose" in abort.message
-        # ... and then the command stream goes quiet, its last command a zero one. (Waiting for
-        # "a zero command" would also match the first command of the ramp from rest.)
-        deadline = time.monotonic() + 10.0
-        while True:
-            n = len(bench.got[keys.cmd_vel(A)])
-            time.sleep(0.3)
-            if len(bench.got[keys.cmd_vel(A)]) == n:
-                break
-            assert time.monotonic() < deadline, "commands never stopped after the abort"
-        last = decode(bench.got[keys.cmd_vel(A)][-1][1], VelocityCommandMsg)
-        assert last.plan_id == 5 and (last.v_mps, last.omega_radps) == (0.0, 0.0)
+
+        def path(plan_id: int, poses: list[list[float]]) -> PathMsg:
+            p = np.asarray(poses, dtype=np.float64)
+            return PathMsg(header=_h("map"), plan_id=plan_id, poses=p,
+                           length_m=float(np.hypot(*np.diff(p[:, :2], axis=0).T).sum()))
+
+        good = path(5, [[1.0, 0.0, 0.0], [1.3, 0.0, 0.0]])
+        # no mission: no path is executed, however good
+        bench.put(path_key, good)
+        bench.wait_event(A, "motion_controller", path_key, "UnsafePathError", "no live mission")
+        # the test plays the mission: its token, its goal 5 executing, the bar as the steel
+        token = bench.session.liveliness().declare_token(keys.health(A, "mission"))
+        try:
+            bench.put(keys.structure(A), _bar_structure())
+            bench.put(keys.status(A), MissionStatusMsg(header=_h("map"), goal_id=5,
+                                                       state=MissionState.EXECUTING))
+            with _Poses(bench, pose_key, (1.0, 0.0, 0.0)):
+                for bad, match in [
+                    (path(4, good.poses.tolist()), "plan 4 is not the mission's current goal 5"),
+                    (path(5, [[1.0, 0.0, 0.0], [40.0, 0.0, 0.0]]), "put a foot off the robot's"),
+                    (path(5, [[1.0, 0.0, 0.0], [1e15, 0.0, 0.0]]), "segment 0 is 1e+15 m long"),
+                    (path(5, [[1.0, 0.0, 0.0], [1.0, 0.0, 1e9]]), "a yaw of 1e+09 rad"),
+                    (path(5, [[2.0, 0.0, 0.0], [2.3, 0.0, 0.0]]), "starts 1.000 m from the robot"),
+                ]:
+                    bench.put(path_key, bad)
+                    bench.wait_event(A, "motion_controller", path_key, "UnsafePathError", match)
+                # a sideways step on the steel passes the checks; ruckig refuses it
+                bench.put(path_key, path(5, [[1.0, 0.0, 0.0], [1.0, 0.05, 0.0]]))
+                bench.wait_event(A, "motion_controller", path_key, "InvalidInputError")
+                assert not bench.got[keys.trajectory(A)]  # nothing hostile was executed
+                bench.put(path_key, good)
+                traj = bench.wait_message(keys.trajectory(A), TrajectoryMsg,
+                                          pred=lambda m: m.plan_id == 5)
+                assert traj.samples[-1, 1] == pytest.approx(1.3)
+                bench.wait_message(keys.cmd_vel(A), VelocityCommandMsg,
+                                   pred=lambda m: m.plan_id == 5 and m.v_mps > 0)
+                # the mission fails: the controller stops the robot and aborts
+                bench.put(keys.status(A), MissionStatusMsg(header=_h("map"), goal_id=5,
+                                                           state=MissionState.FAILED))
+                abort = bench.wait_message(keys.progress(A), ControlProgressMsg,
+                                           pred=lambda m: m.state == "aborted")
+                assert "the mission is failed" in abort.message
+                _wait_quiet(bench, keys.cmd_vel(A))
+                bench.put(keys.status(A), MissionStatusMsg(header=_h("map"), goal_id=6,
+                                                           state=MissionState.EXECUTING))
+                n = len(bench.got[keys.progress(A)])
+                bench.put(path_key, path(6, good.poses.tolist()))
+                bench.wait_message(keys.progress(A), ControlProgressMsg, since=n,
+                                   pred=lambda m: m.plan_id == 6 and m.state == "tracking")
+            # the robot (the test) stops reporting poses: tracking aborts with a zero command
+            abort = bench.wait_message(keys.progress(A), ControlProgressMsg,
+                                       pred=lambda m: m.plan_id == 6 and m.state == "aborted")
+            assert "no pose" in abort.message
+        finally:
+            token.undeclare()
+        last = _wait_quiet(bench, keys.cmd_vel(A))
+        assert last.plan_id == 6 and (last.v_mps, last.omega_radps) == (0.0, 0.0)
         bench.alive("motion_controller")
+
+
+def _wait_quiet(bench: Bench, key: str) -> VelocityCommandMsg:
+    """Wait until the command stream goes quiet; its last command. (Waiting for "a zero
+    command" would also match the first command of the ramp from rest.)"""
+    deadline = time.monotonic() + 10.0
+    while True:
+        n = len(bench.got[key])
+        time.sleep(0.3)
+        if len(bench.got[key]) == n:
+            return decode(bench.got[key][-1][1], VelocityCommandMsg)
+        assert time.monotonic() < deadline, "commands never stopped"
 
 
 def _deep_goal() -> bytes:
@@ -385,6 +447,40 @@ class TestSimRobot:
         assert len({(p.x_m, p.y_m) for p in stopped}) == 1
         travelled = np.hypot(stopped[0].x_m - start.x_m, stopped[0].y_m - start.y_m)
         assert 0.005 < travelled < 0.042  # 0.1 m/s x 0.97 slip for at most 0.4 s
+        # issue 11: v=1.5 m/s "valid until 2**62 ns" once drove the robot 5.8 m in 4 s. The
+        # gate clamps it to 0.2 m/s and applies it 0.25 s from receipt at most.
+        n1 = len(bench.got[keys.pose(SIM)])
+        now = time.time_ns()
+        bench.put(cmd_key, VelocityCommandMsg(header=Header(stamp_ns=now, frame_id="base_link"),
+                                              v_mps=1.5, omega_radps=0.0, expires_ns=2**62))
+        bench.wait_event(SIM, "sim_robot", cmd_key, "CommandRefusedError", "command clamped")
+        time.sleep(1.0)
+        after = [decode(d, RobotPoseMsg) for _, d in bench.got[keys.pose(SIM)][n1:]]
+        assert max(p.v_mps for p in after) == pytest.approx(0.2)
+        assert max(p.header.stamp_ns for p in after if p.v_mps > 0) <= now + int(0.35e9)
+        gone = np.hypot(after[-1].x_m - stopped[-1].x_m, after[-1].y_m - stopped[-1].y_m)
+        assert 0.01 < gone < 0.2 * 0.25 + 0.005
+        # the robot's own map: steel ending 5 mm ahead of its front foot. A forward command
+        # is refused at the step that would take the foot over the edge.
+        x, y, yaw = after[-1].x_m, after[-1].y_m, after[-1].yaw_rad
+        c, s_ = np.cos(yaw), np.sin(yaw)
+        box = [[x + c * u - s_ * w, y + s_ * u + c * w]
+               for u, w in ((-0.35, -0.2), (0.295, -0.2), (0.295, 0.2), (-0.35, 0.2))]
+        bench.put(keys.structure(SIM), StructureMsg(
+            header=_h("map"), clusters=(ClusterMsg(id=0, kind="bar", polygon=box),),
+            vertices=(GraphVertexMsg(id=0, x_m=x, y_m=y, kind="end"),), edges=()))
+        deadline = time.monotonic() + 15.0
+        while not bench.wait(lambda: any("step refused" in e.message for e in bench.events),
+                             0.5):
+            now = time.time_ns()
+            bench.put(cmd_key, VelocityCommandMsg(
+                header=Header(stamp_ns=now, frame_id="base_link"), v_mps=0.1, omega_radps=0.0,
+                expires_ns=now + int(0.2e9)))
+            assert time.monotonic() < deadline, "no step was refused"
+        time.sleep(0.5)
+        last = decode(bench.got[keys.pose(SIM)][-1][1], RobotPoseMsg)
+        ahead = (last.x_m - x) * c + (last.y_m - y) * s_
+        assert -0.001 < ahead <= 0.005 + 1e-6  # up to the edge, never over it
         bench.put(goal_key, MissionGoalMsg(header=_h("map"), goal_id=0, start=0))
         assert bench.wait(lambda: bench.got[keys.cloud(SIM)], 15.0)
         cloud = decode(bench.got[keys.cloud(SIM)][0][1], PointCloudMsg)

@@ -1,0 +1,75 @@
+"""The robot's own steel, for its safety checks: what the stack has perceived or mapped.
+
+The driver's gate and the motion controller check motion against steel the robot knows, not
+against anything a command or a plan claims. Two sources, in ``map``:
+
+- ``map/steel`` (the localizer's fused :class:`~bridgenav.steel_map.SteelMap`): once one has
+  arrived, the newest is the robot's steel;
+- until then, ``perception/structure``: the union of the cluster polygons of every structure
+  perceived so far (a frame's structure covers the view ahead, not always the ground under
+  the robot, so earlier frames are kept).
+
+A message that does not convert (invalid polygons, a malformed map) is reported as an event
+and changes nothing. Preparing a region costs tens to hundreds of milliseconds for a large
+structure (its 1 cm raster), so it is done in a worker thread of its own
+(:meth:`Service.thread`), never in a control loop: loops read :attr:`KnownSteel.region`,
+which is replaced whole.
+"""
+
+from __future__ import annotations
+
+import shapely
+
+from bridgenav.msgs import SteelMapMsg, StructureMsg, keys
+from bridgenav.pibc import SteelRegion, prepare_steel
+from bridgenav.services.common import Latest, steel_of
+from bridgenav.services.runner import Service
+from bridgenav.steel_map import StateGrid, SteelMap
+
+__all__ = ["KnownSteel"]
+
+
+class KnownSteel:
+    """The robot's steel as a prepared :class:`SteelRegion` (None before any is known)."""
+
+    def __init__(self, svc: Service, *, poll_s: float = 0.05) -> None:
+        self._svc = svc
+        self._poll_s = poll_s
+        self._structures = Latest(svc, keys.structure(svc.robot_id), StructureMsg)
+        self._map = Latest(svc, keys.steel_map(svc.robot_id), SteelMapMsg)
+        self._perceived: shapely.Geometry | None = None
+        self._from_map = False
+        self.region: SteelRegion | None = None
+        self.source = "none"
+
+    def start(self) -> KnownSteel:
+        """Keep :attr:`region` up to date in a worker thread until the service stops."""
+        def loop() -> None:
+            while not self._svc.wait(self._poll_s):
+                self.poll()
+
+        self._svc.thread(loop, "known-steel")
+        return self
+
+    def poll(self) -> SteelRegion | None:
+        """Take in what arrived since the last call; the current region."""
+        steel_map = self._map.poll()
+        if steel_map is not None:
+            with self._svc.guard(self._map.key, steel_map):
+                grid = StateGrid(steel_map.states(),
+                                 (steel_map.origin_x_m, steel_map.origin_y_m),
+                                 steel_map.resolution_m)
+                geometry = SteelMap.from_states(grid).steel_geometry()
+                self.region = prepare_steel(geometry)
+                self._from_map = True
+                self.source = f"map/steel of {steel_map.frames_fused} frames"
+        structure = self._structures.poll()
+        if structure is not None:
+            with self._svc.guard(self._structures.key, structure):
+                steel = steel_of(structure)
+                self._perceived = (steel if self._perceived is None
+                                   else shapely.union(self._perceived, steel))
+                if not self._from_map:
+                    self.region = prepare_steel(self._perceived)
+                    self.source = "perceived structures"
+        return self.region
