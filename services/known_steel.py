@@ -43,8 +43,17 @@ class KnownSteel:
         self.source = "none"
 
     def start(self) -> KnownSteel:
-        """Keep :attr:`region` up to date in a worker thread until the service stops."""
+        """Keep :attr:`region` up to date in a worker thread until the service stops.
+
+        It first fetches the current map and structure from their latched publishers, so a
+        restarted process knows the steel at once."""
         def loop() -> None:
+            for key, kind, take in ((self._map.key, SteelMapMsg, self._take_map),
+                                    (self._structures.key, StructureMsg, self._take_structure)):
+                msg = self._svc.fetch(key, kind)
+                if msg is not None:
+                    with self._svc.guard(key, msg):
+                        take(msg)
             while not self._svc.wait(self._poll_s):
                 self.poll()
 
@@ -53,23 +62,24 @@ class KnownSteel:
 
     def poll(self) -> SteelRegion | None:
         """Take in what arrived since the last call; the current region."""
-        steel_map = self._map.poll()
-        if steel_map is not None:
-            with self._svc.guard(self._map.key, steel_map):
-                grid = StateGrid(steel_map.states(),
-                                 (steel_map.origin_x_m, steel_map.origin_y_m),
-                                 steel_map.resolution_m)
-                geometry = SteelMap.from_states(grid).steel_geometry()
-                self.region = prepare_steel(geometry)
-                self._from_map = True
-                self.source = f"map/steel of {steel_map.frames_fused} frames"
-        structure = self._structures.poll()
-        if structure is not None:
-            with self._svc.guard(self._structures.key, structure):
-                steel = steel_of(structure)
-                self._perceived = (steel if self._perceived is None
-                                   else shapely.union(self._perceived, steel))
-                if not self._from_map:
-                    self.region = prepare_steel(self._perceived)
-                    self.source = "perceived structures"
+        for latest, take in ((self._map, self._take_map),
+                             (self._structures, self._take_structure)):
+            msg = latest.poll()
+            if msg is not None:
+                with self._svc.guard(latest.key, msg):
+                    take(msg)
         return self.region
+
+    def _take_map(self, msg: SteelMapMsg) -> None:
+        grid = StateGrid(msg.states(), (msg.origin_x_m, msg.origin_y_m), msg.resolution_m)
+        self.region = prepare_steel(SteelMap.from_states(grid).steel_geometry())
+        self._from_map = True
+        self.source = f"map/steel of {msg.frames_fused} frames"
+
+    def _take_structure(self, msg: StructureMsg) -> None:
+        steel = steel_of(msg)
+        self._perceived = (steel if self._perceived is None
+                           else shapely.union(self._perceived, steel))
+        if not self._from_map:
+            self.region = prepare_steel(self._perceived)
+            self.source = "perceived structures"

@@ -72,7 +72,8 @@ def run(settings: PerceptionSettings) -> None:
     with runner.service(settings) as svc:
         rid = svc.robot_id
         clouds = svc.subscriber(keys.cloud(rid), PointCloudMsg)
-        out = svc.publisher(keys.structure(rid), StructureMsg)
+        # latched: a restarted motion controller or driver fetches the steel it checks against
+        out = svc.publisher(keys.structure(rid), StructureMsg, latch=True)
         svc.ready()
 
         def handle(cloud: PointCloudMsg) -> None:

@@ -248,14 +248,28 @@ def configure_logging(level: str = "INFO", fmt: str = "auto") -> None:
 
 
 class TypedPublisher(Generic[M]):
-    """A publisher of one message kind on one key, declared once with the kind's QoS."""
+    """A publisher of one message kind on one key, declared once with the kind's QoS.
 
-    def __init__(self, publisher: zenoh.Publisher, kind: type[M]) -> None:
+    A *latched* publisher (``session`` given) also answers queries on its key with the last
+    message it published, so a process that starts (or restarts) after it can fetch the
+    current value (:meth:`Service.fetch`) instead of waiting for the next one.
+    """
+
+    def __init__(self, publisher: zenoh.Publisher, kind: type[M], *,
+                 session: zenoh.Session | None = None) -> None:
         self._pub = publisher
         self.kind = kind
         self.key = str(publisher.key_expr)
         self._seq = 0
         self._lock = threading.Lock()
+        self._last: bytes | None = None
+        self._queryable = (None if session is None
+                           else session.declare_queryable(self.key, self._answer))
+
+    def _answer(self, query: zenoh.Query) -> None:
+        last = self._last  # runs on a Zenoh thread: reply with what is there, no waiting
+        if last is not None:
+            query.reply(self.key, last)
 
     def header(self, frame_id: FrameId, *, stamp_ns: int | None = None) -> Header:
         """A header with this publisher's next sequence number, stamped now by default."""
@@ -270,7 +284,10 @@ class TypedPublisher(Generic[M]):
             raise TypeError(
                 f"publisher of {self.kind.__name__} on {self.key!r} got {type(msg).__name__}"
             )
-        self._pub.put(encode(msg))
+        data = encode(msg)
+        if self._queryable is not None:
+            self._last = data
+        self._pub.put(data)
 
 
 class Service:
@@ -299,10 +316,30 @@ class Service:
         self.worker_failure: str | None = None
 
     # -- declarations ------------------------------------------------------------------
-    def publisher(self, key: str, kind: type[M], *, qos: Qos | None = None) -> TypedPublisher[M]:
-        """Declare a publisher of ``kind`` on ``key`` with the kind's QoS (or ``qos``)."""
+    def publisher(self, key: str, kind: type[M], *, qos: Qos | None = None,
+                  latch: bool = False) -> TypedPublisher[M]:
+        """Declare a publisher of ``kind`` on ``key`` with the kind's QoS (or ``qos``);
+        ``latch`` also serves the last message to queries on ``key``."""
         q = qos or QOS[_kind_of(kind)]
-        return TypedPublisher(self.session.declare_publisher(key, **_qos_kwargs(q)), kind)
+        return TypedPublisher(self.session.declare_publisher(key, **_qos_kwargs(q)), kind,
+                              session=self.session if latch else None)
+
+    def fetch(self, key: str, kind: type[M], *, timeout_s: float = 2.0) -> M | None:
+        """The last message a latched publisher published on ``key``, or None (no latched
+        publisher, nothing published yet, or no answer within ``timeout_s``). A reply that
+        does not decode is reported and skipped."""
+        newest: M | None = None
+        for reply in self.session.get(key, timeout=timeout_s):
+            if reply.ok is None:
+                continue
+            try:
+                msg = decode(reply.ok.payload.to_bytes(), kind)
+            except Exception as err:
+                self.report(err, input_key=str(reply.ok.key_expr))
+                continue
+            if newest is None or msg.header.stamp_ns > newest.header.stamp_ns:
+                newest = msg
+        return newest
 
     def subscriber(self, key: str, kind: type[_Message] | None = None, *,
                    capacity: int | None = None) -> zenoh.Subscriber[Any]:

@@ -375,6 +375,41 @@ class TestServiceInProcess:
         assert watch.wait_absent(keys.health("ara1", "probe"), 3)
 
 
+@pytest.mark.integration
+def test_a_latched_publisher_serves_its_last_message(hub, open_session, wait_until) -> None:
+    settings = load_settings(ServiceSettings, instance="latch",
+                             zenoh={"connect": [hub.endpoint]})
+    stop = threading.Event()
+    fetched: list = []
+
+    def body() -> None:
+        with runner.service(settings, stop=stop) as svc:
+            out = svc.publisher(keys.pose("ara1"), RobotPoseMsg, latch=True)
+            assert svc.fetch(keys.pose("ara1"), RobotPoseMsg, timeout_s=0.5) is None
+            for x in (1.0, 2.0):
+                out.put(RobotPoseMsg(header=out.header("map"), x_m=x, y_m=0.0, yaw_rad=0.0))
+            fetched.append(svc.fetch(keys.pose("ara1"), RobotPoseMsg))
+            svc.ready()
+            svc.wait()
+
+    t = threading.Thread(target=body, daemon=True)
+    t.start()
+    try:
+        client = open_session(connect=[hub.endpoint])
+
+        def late_joiner() -> float | None:
+            for reply in client.get(keys.pose("ara1"), timeout=1.0):
+                if reply.ok is not None:
+                    return decode(reply.ok.payload.to_bytes(), RobotPoseMsg).x_m
+            return None
+
+        assert wait_until(late_joiner, 15) == 2.0  # the last one, to a late joiner
+        assert fetched and fetched[0] is not None and fetched[0].x_m == 2.0
+    finally:
+        stop.set()
+        t.join(5)
+
+
 def _recv(sub, timeout_s: float):
     """The next sample of a channel subscriber within ``timeout_s``, else None."""
     deadline = time.monotonic() + timeout_s
