@@ -372,6 +372,10 @@ class RecorderSettings(ServiceSettings):
     )
     compression: Literal["zstd", "lz4", "none"] = Field("zstd", description="chunk compression")
     foxglove: bool = Field(True, description="also write the Foxglove-schema channels")
+    foxglove_cloud_points: Annotated[int, Field(ge=0)] = Field(
+        100_000, description="the Foxglove view of a cloud keeps at most this many points "
+        "(every k-th; 0: all); the bridgenav channel always keeps the whole cloud"
+    )
 
 
 class ReplaySettings(ServiceSettings):
@@ -410,6 +414,10 @@ class ViewSettings(ServiceSettings):
         8765, description="WebSocket port (Foxglove's default); 0 picks a free one"
     )
     keys: str = Field("bridgenav/**", min_length=1, description="key expression to view")
+    foxglove_cloud_points: Annotated[int, Field(ge=0)] = Field(
+        100_000, description="clouds are shown with at most this many points (every k-th; "
+        "0: all)"
+    )
 
 S = TypeVar("S", bound=ServiceSettings)
 

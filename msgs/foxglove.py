@@ -197,14 +197,23 @@ def _colour(name: str) -> fg.Color:
     return fg.Color(r=r, g=g, b=b, a=a)
 
 
-def point_cloud(msg: PointCloudMsg, *, frame_id: str = CAPTURE_POSE_FRAME) -> fg.PointCloud:
+def point_cloud(msg: PointCloudMsg, *, frame_id: str = CAPTURE_POSE_FRAME,
+                max_points: int | None = None) -> fg.PointCloud:
     """The cloud as a ``foxglove.PointCloud``: float32 x, y, z (stride 12 bytes), the points'
-    own bytes (camera frame, NaN kept), placed in ``frame_id`` (the frame of the message's
+    own values (camera frame, NaN kept), placed in ``frame_id`` (the frame of the message's
     robot pose, ``odom``) by the capture pose and the camera extrinsic, so it stays where it
-    was seen however the robot moved since. O(N) for one copy of the buffer."""
+    was seen however the robot moved since.
+
+    ``max_points`` (None: all) keeps every k-th point, the smallest k that leaves at most
+    that many: a view of the cloud, for a viewer that does not need every point (the
+    recording keeps the cloud itself losslessly). O(N) for one copy of the buffer.
+    """
     f32 = fg.PackedElementFieldNumericType.Float32
     fields = [fg.PackedElementField(name=n, offset=4 * i, type=f32) for i, n in enumerate("xyz")]
-    points = np.ascontiguousarray(msg.points, dtype="<f4")
+    points = msg.points
+    if max_points is not None and len(points) > max_points:
+        points = points[::-(-len(points) // max(max_points, 1))]
+    points = np.ascontiguousarray(points, dtype="<f4")
     return fg.PointCloud(timestamp=timestamp(msg.header.stamp_ns), frame_id=frame_id,
                          pose=_pose3d(msg.map_from_camera()), point_stride=12, fields=fields,
                          data=points.tobytes())
@@ -366,10 +375,14 @@ class FoxgloveConverter:
     Parameters
     ----------
     robot_id : the robot whose keys are converted; others give nothing.
+    cloud_max_points : clouds are shown with at most this many points (None: all); see
+        :func:`point_cloud`.
     """
 
-    def __init__(self, robot_id: str = keys.DEFAULT_ROBOT_ID) -> None:
+    def __init__(self, robot_id: str = keys.DEFAULT_ROBOT_ID, *,
+                 cloud_max_points: int | None = None) -> None:
         self.robot_id = keys.validate_name(robot_id)
+        self.cloud_max_points = cloud_max_points
         self.root = keys.robot_root(robot_id)
         self._structures: deque[StructureMsg] = deque(maxlen=8)
         self._executed: list[tuple[float, float, float]] = []
@@ -401,7 +414,8 @@ class FoxgloveConverter:
             out.append(FoxgloveOut(topic, message, stamp))
 
         if isinstance(msg, PointCloudMsg):
-            put(self.topic("cloud"), point_cloud(msg, frame_id=CAPTURE_POSE_FRAME))
+            put(self.topic("cloud"), point_cloud(msg, frame_id=CAPTURE_POSE_FRAME,
+                                                 max_points=self.cloud_max_points))
             put(self.topic("view"), view_scene(msg))
             base_cam = msg.camera_extrinsic.to_transform()
             put(TF_TOPIC, frame_transform("base_link", "camera", base_cam, stamp))

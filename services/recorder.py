@@ -18,15 +18,17 @@ flushes the file every ``flush_s``, so a recorder killed hard leaves a file whos
 chunks :func:`iter_recording` reads (it stops at the cut, ``truncated`` set) and
 :func:`recover` rewrites as a finished file.
 
-The Zenoh callbacks only copy the payload and stamp the receipt into a queue; one writer
-thread decodes, converts and writes, so the subscriber keeps up with bursts (its lag, from
-receipt to written, is measured and reported).
+Zenoh delivers the samples into a FIFO channel without Python (so a busy writer never
+stalls Zenoh's receive thread, which would back-pressure the hub); a receive thread stamps
+each receipt and queues it; one writer thread decodes, converts and writes. Its lag, from
+receipt to written, is measured and reported.
 """
 
 from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import queue
 import struct
 import threading
@@ -65,6 +67,8 @@ __all__ = [
     "schema_name",
 ]
 
+log = logging.getLogger("bridgenav.recorder")
+
 #: Message encoding of the lossless channels: the bridgenav codec's frame.
 RAW_ENCODING = "bridgenav"
 #: Message encoding of the liveliness channels.
@@ -73,6 +77,9 @@ _LIVELINESS_SCHEMA = json.dumps({
     "title": "bridgenav liveliness change", "type": "object",
     "properties": {"alive": {"type": "boolean"}}, "required": ["alive"],
 }).encode()
+#: Samples Zenoh may hold for the receive thread (it drains them at once; the writer's own
+#: queue absorbs a slow write).
+_FIFO_CAPACITY = 4096
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
                 "none": CompressionType.NONE}
 
@@ -132,6 +139,8 @@ class RecordingWriter:
     foxglove : also write the Foxglove-schema channels.
     chunk_size : bytes of uncompressed records per chunk.
     compression : ``zstd``, ``lz4`` or ``none``.
+    cloud_max_points : the Foxglove view of a cloud keeps at most this many points (None:
+        all); the bridgenav channel keeps every cloud whole.
 
     Raises
     ------
@@ -139,7 +148,8 @@ class RecordingWriter:
     """
 
     def __init__(self, output: Path | str | BinaryIO, *, foxglove: bool = True,
-                 chunk_size: int = 1 << 20, compression: str = "zstd") -> None:
+                 chunk_size: int = 1 << 20, compression: str = "zstd",
+                 cloud_max_points: int | None = None) -> None:
         if isinstance(output, Path | str):
             try:
                 self._file: BinaryIO = open(output, "wb")  # noqa: SIM115 - closed by finish()
@@ -156,6 +166,7 @@ class RecordingWriter:
                             compression=_COMPRESSION[compression])
         self._mcap.start(profile="", library=f"bridgenav {__version__}; mcap {mcap.__version__}")
         self.foxglove = foxglove
+        self.cloud_max_points = cloud_max_points
         self._schemas: dict[str, int] = {}
         self._channels: dict[tuple[str, str], int] = {}
         self._converters: dict[str, FoxgloveConverter] = {}
@@ -177,13 +188,19 @@ class RecordingWriter:
         if cid is None:
             cid = self._channels[(topic, tag)] = self._mcap.register_channel(
                 topic, encoding, schema_id, metadata)
+            log.info("recording %s (%s, %s)", topic, tag, encoding)
         return cid
 
     def _raw_channel(self, key: str, kind: str | None) -> int:
+        cid = self._channels.get((key, kind or "unknown"))
+        if cid is not None:
+            return cid
         if kind is None:
             return self._channel(key, "unknown", RAW_ENCODING, 0, {"kind": "unknown"})
-        sid = self._schema(schema_name(kind), "jsonschema",
-                           json.dumps(KINDS[kind].model_json_schema()).encode())
+        sid = self._schemas.get(schema_name(kind))
+        if sid is None:  # the JSON schema is costly to build (ms): once per kind
+            sid = self._schema(schema_name(kind), "jsonschema",
+                               json.dumps(KINDS[kind].model_json_schema()).encode())
         return self._channel(key, kind, RAW_ENCODING, sid,
                              {"kind": kind, "schema_version": str(SCHEMA_VERSION)})
 
@@ -241,7 +258,8 @@ class RecordingWriter:
         conv = self._converters.get(parts[1])
         if conv is None:
             try:
-                conv = self._converters[parts[1]] = FoxgloveConverter(parts[1])
+                conv = self._converters[parts[1]] = FoxgloveConverter(
+                    parts[1], cloud_max_points=self.cloud_max_points)
             except InvalidInputError:
                 return None
         return conv
@@ -280,15 +298,28 @@ class Recorder:
         self._max_lag_ns = self._sum_lag_ns = self._lagged = 0
         self._max_queue = 0
         self._first_ns: int | None = None
+        self._pumps: list[threading.Thread] = []
         self._error: BaseException | None = None
         self._thread.start()
 
-    # -- Zenoh callbacks (light: copy, stamp, queue) ------------------------------------
-    def on_sample(self, sample: zenoh.Sample) -> None:
-        if sample.kind != zenoh.SampleKind.PUT or self._closed.is_set():
-            return
-        self._queue.put((str(sample.key_expr), sample.payload.to_bytes(), time.time_ns(),
-                         time.monotonic_ns()))
+    # -- receiving (light: stamp, queue) ------------------------------------------------
+    def receive(self, subscriber: zenoh.Subscriber[Any]) -> threading.Thread:
+        """Start the thread that moves samples from ``subscriber`` (a FIFO channel, filled by
+        Zenoh without the GIL, so a busy writer never stalls Zenoh's receive thread) to the
+        writer's queue, stamping their receipt; it ends when the subscriber is undeclared."""
+        def pump() -> None:
+            try:
+                for sample in subscriber:
+                    if sample.kind == zenoh.SampleKind.PUT and not self._closed.is_set():
+                        self._queue.put((str(sample.key_expr), sample.payload, time.time_ns(),
+                                         time.monotonic_ns()))
+            except zenoh.ZError:  # the session closed under us: stopping
+                return
+
+        thread = threading.Thread(target=pump, name="bridgenav-recorder-rx", daemon=True)
+        thread.start()
+        self._pumps.append(thread)
+        return thread
 
     def on_token(self, sample: zenoh.Sample) -> None:
         if self._closed.is_set():
@@ -315,7 +346,7 @@ class Recorder:
                     if isinstance(payload, bool):
                         self.writer.write_liveliness(key, payload, receipt_ns)
                     else:
-                        self.writer.write_message(key, payload, receipt_ns)
+                        self.writer.write_message(key, payload.to_bytes(), receipt_ns)
                     lag = time.monotonic_ns() - mono_ns
                     self._max_lag_ns = max(self._max_lag_ns, lag)
                     self._sum_lag_ns += lag
@@ -331,6 +362,8 @@ class Recorder:
 
         Raises whatever the writer thread raised (a full disk, for instance).
         """
+        for pump in self._pumps:  # their subscribers are undeclared: they end
+            pump.join(5.0)
         self._closed.set()
         self._queue.put(None)
         self._thread.join()
@@ -355,14 +388,17 @@ def run(settings: RecorderSettings) -> RecordingStats | None:
     """Record until SIGTERM/SIGINT or ``settings.duration_s``; the statistics (also logged)."""
     writer = RecordingWriter(settings.out, foxglove=settings.foxglove,
                              chunk_size=settings.chunk_size_bytes,
-                             compression=settings.compression)
+                             compression=settings.compression,
+                             cloud_max_points=settings.foxglove_cloud_points or None)
     recorder = Recorder(writer, flush_s=settings.flush_s)
     stats = None
     try:
         with runner.service(settings) as svc:
-            subs = [svc.session.declare_subscriber(settings.keys, recorder.on_sample),
-                    svc.session.liveliness().declare_subscriber(
-                        settings.keys, recorder.on_token, history=True)]
+            samples = svc.session.declare_subscriber(
+                settings.keys, zenoh.handlers.FifoChannel(_FIFO_CAPACITY))
+            recorder.receive(samples)
+            subs = [samples, svc.session.liveliness().declare_subscriber(
+                settings.keys, recorder.on_token, history=True)]
             svc.ready()
             svc.log.info("recording %s into %s", settings.keys, settings.out)
             if svc.wait(settings.duration_s):

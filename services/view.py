@@ -6,10 +6,11 @@ tokens under it) through the door and serves the Foxglove-schema channels of
 server, ``ws://127.0.0.1:8765`` by default: open Foxglove, "Open connection", "Foxglove
 WebSocket", that URL, and load ``deploy/foxglove/bridgenav-layout.json``.
 
-Every channel of the robot is advertised at start, before its first message. The Zenoh
-callbacks only queue; one thread decodes, converts and logs. The server holds the newest
-messages per client (the SDK drops the oldest for a slow client), so a viewer never slows
-the robot.
+Every channel of the robot is advertised at start, before its first message. Zenoh
+delivers into a ring channel (the oldest samples are dropped when the view falls behind); a
+receive thread queues them; one thread decodes, converts and logs. The server holds the
+newest messages per client (the SDK drops the oldest for a slow client), so neither a slow
+view nor a slow viewer ever slows the robot.
 """
 
 from __future__ import annotations
@@ -32,6 +33,9 @@ from bridgenav.services import runner
 
 __all__ = ["FoxgloveBridge", "run"]
 
+#: Samples Zenoh keeps for the view when it falls behind (the oldest are dropped beyond).
+_RING_CAPACITY = 256
+
 
 class FoxgloveBridge:
     """The Foxglove side of the view: one typed channel per Foxglove topic, and the thread
@@ -41,10 +45,12 @@ class FoxgloveBridge:
     ----------
     context : the foxglove-sdk context the channels belong to (the server's).
     robot_id : the robot whose keys are shown.
+    cloud_max_points : clouds are shown with at most this many points (None: all).
     """
 
-    def __init__(self, context: foxglove.Context, robot_id: str) -> None:
-        self.converter = FoxgloveConverter(robot_id)
+    def __init__(self, context: foxglove.Context, robot_id: str, *,
+                 cloud_max_points: int | None = None) -> None:
+        self.converter = FoxgloveConverter(robot_id, cloud_max_points=cloud_max_points)
         self.channels: dict[str, Any] = {
             topic: getattr(foxglove.channels, f"{cls.__name__}Channel")(topic, context=context)
             for topic, cls in self.converter.channels().items()
@@ -53,12 +59,24 @@ class FoxgloveBridge:
         self.undecodable = 0
         self._queue: queue.SimpleQueue[tuple[str, Any, int] | None] = queue.SimpleQueue()
         self._closed = threading.Event()
+        self._pump: threading.Thread | None = None
         self._thread = threading.Thread(target=self._loop, name="bridgenav-view", daemon=True)
         self._thread.start()
 
-    def on_sample(self, sample: zenoh.Sample) -> None:
-        if sample.kind == zenoh.SampleKind.PUT and not self._closed.is_set():
-            self._queue.put((str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
+    def receive(self, subscriber: zenoh.Subscriber[Any]) -> None:
+        """Start the thread that moves samples from ``subscriber`` (a ring channel: when the
+        view falls behind, Zenoh drops the oldest, so a viewer never slows the robot) to the
+        converter's queue; it ends when the subscriber is undeclared."""
+        def pump() -> None:
+            try:
+                for sample in subscriber:
+                    if sample.kind == zenoh.SampleKind.PUT and not self._closed.is_set():
+                        self._queue.put((str(sample.key_expr), sample.payload, time.time_ns()))
+            except zenoh.ZError:  # the session closed under us: stopping
+                return
+
+        self._pump = threading.Thread(target=pump, name="bridgenav-view-rx", daemon=True)
+        self._pump.start()
 
     def on_token(self, sample: zenoh.Sample) -> None:
         if not self._closed.is_set():
@@ -72,7 +90,7 @@ class FoxgloveBridge:
                 outs = self.converter.liveliness(key, payload, receipt_ns)
             else:
                 try:
-                    outs = self.converter.convert(key, decode(payload))
+                    outs = self.converter.convert(key, decode(payload.to_bytes()))
                 except CodecError:
                     self.undecodable += 1
                     continue
@@ -85,6 +103,8 @@ class FoxgloveBridge:
 
     def close(self) -> None:
         """Stop taking samples and let the thread finish what is queued."""
+        if self._pump is not None:
+            self._pump.join(5.0)
         self._closed.set()
         self._queue.put(None)
         self._thread.join(10.0)
@@ -99,12 +119,15 @@ def run(settings: ViewSettings) -> None:
     except RuntimeError as err:  # the SDK's FoxgloveError: the port is taken, a bad host
         raise InvalidInputError(f"cannot serve Foxglove on {settings.host}:{settings.port}: "
                                 f"{err}") from err
-    bridge = FoxgloveBridge(context, settings.robot_id)
+    bridge = FoxgloveBridge(context, settings.robot_id,
+                            cloud_max_points=settings.foxglove_cloud_points or None)
     try:
         with runner.service(settings) as svc:
-            subs = [svc.session.declare_subscriber(settings.keys, bridge.on_sample),
-                    svc.session.liveliness().declare_subscriber(
-                        settings.keys, bridge.on_token, history=True)]
+            samples = svc.session.declare_subscriber(
+                settings.keys, zenoh.handlers.RingChannel(_RING_CAPACITY))
+            bridge.receive(samples)
+            subs = [samples, svc.session.liveliness().declare_subscriber(
+                settings.keys, bridge.on_token, history=True)]
             svc.ready()
             svc.log.info("Foxglove WebSocket server on ws://%s:%d (%d channels)", settings.host,
                          server.port, len(bridge.channels))
