@@ -222,6 +222,10 @@ def view(
     config: Annotated[
         Path | None, typer.Option("--config", help="TOML settings file (must exist)")
     ] = None,
+    write_layout: Annotated[
+        Path | None,
+        typer.Option("--write-layout", help="write the Foxglove layout of --robot here, exit"),
+    ] = None,
 ) -> None:
     """Watch the robot live in Foxglove: a Zenoh -> Foxglove WebSocket bridge. Open Foxglove,
     connect to ws://HOST:PORT (Foxglove WebSocket), import deploy/foxglove/bridgenav-layout.json."""
@@ -229,6 +233,14 @@ def view(
     from bridgenav.services import runner
     from bridgenav.services import view as view_mod
 
+    if write_layout is not None:
+        text = json.dumps(json.loads(view_mod.layout(robot or "ara1").to_json()), indent=2)
+        try:
+            write_layout.write_text(text + "\n")
+        except OSError as err:
+            raise InvalidInputError(f"cannot write {write_layout}: {err}") from err
+        typer.echo(f"wrote {write_layout}")
+        return
     extra: dict[str, Any] = {} if robot is None else {"robot_id": robot}
     settings = load_settings(ViewSettings, config, port=port, host=host, **extra,
                              **_connect_override(connect))

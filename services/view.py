@@ -23,6 +23,7 @@ from typing import Any
 
 import foxglove
 import foxglove.channels
+import foxglove.layouts as fl
 import zenoh
 
 from bridgenav.config import ViewSettings
@@ -31,7 +32,7 @@ from bridgenav.msgs import CodecError, decode
 from bridgenav.msgs.foxglove import FoxgloveConverter, FoxgloveOut
 from bridgenav.services import runner
 
-__all__ = ["FoxgloveBridge", "run"]
+__all__ = ["FoxgloveBridge", "layout", "run"]
 
 #: Samples Zenoh keeps for the view when it falls behind (the oldest are dropped beyond).
 _RING_CAPACITY = 256
@@ -108,6 +109,49 @@ class FoxgloveBridge:
         self._closed.set()
         self._queue.put(None)
         self._thread.join(10.0)
+
+
+def layout(robot_id: str = "ara1") -> fl.Layout:
+    """The Foxglove layout of one robot's channels (``deploy/foxglove/bridgenav-layout.json``
+    is ``layout("ara1")``): a 3-D panel of the steel map, the structure, the route, the path,
+    the executed path, the cloud and the robot (following ``base_link``, fixed ``map``); a
+    plot of executed and commanded v and omega; the event log."""
+    t = FoxgloveConverter(robot_id).topic
+    scene = fl.ThreeDeePanel(title="bridge", config=fl.ThreeDeeConfig(
+        follow_tf="base_link", fixed_frame="map", follow_mode="follow-position",
+        topics={
+            t("steel_map"): fl.BaseRendererGridTopicSettings(
+                visible=True, color_mode="colormap", color_field="state", color_map="turbo",
+                min_value=0, max_value=2, explicit_alpha=0.5, draw_behind=True),
+            t("structure"): fl.BaseRendererSceneUpdateTopicSettings(visible=True),
+            t("route"): fl.BaseRendererSceneUpdateTopicSettings(visible=True),
+            t("view"): fl.BaseRendererSceneUpdateTopicSettings(visible=True),
+            t("path"): fl.BaseRendererPosesTopicSettings(visible=True, type="line",
+                                                         line_width=0.02),
+            t("executed"): fl.BaseRendererPosesTopicSettings(
+                visible=True, type="line", line_width=0.03, gradient=("#2e7d32", "#a5d6a7")),
+            t("trajectory"): fl.BaseRendererPosesTopicSettings(visible=False, type="line"),
+            t("pose"): fl.BaseRendererPoseTopicSettings(visible=True, type="arrow",
+                                                        arrow_scale=(0.4, 0.08, 0.08)),
+            t("cloud"): fl.BaseRendererPointCloudTopicSettings(
+                visible=True, point_size=2, color_mode="colormap", color_field="z",
+                color_map="turbo", decay_time=0),
+        }))
+    plot = fl.PlotPanel(title="v and omega", config=fl.PlotConfig(paths=[
+        fl.PlotSeries(value=f"{t('odometry')}.linear_velocity.x", label="v executed [m/s]"),
+        fl.PlotSeries(value=f"{t('cmd_vel')}.linear_velocity.x", label="v commanded [m/s]",
+                      line_style="dashed"),
+        fl.PlotSeries(value=f"{t('odometry')}.angular_velocity.z",
+                      label="omega executed [rad/s]"),
+        fl.PlotSeries(value=f"{t('cmd_vel')}.angular_velocity.z",
+                      label="omega commanded [rad/s]", line_style="dashed"),
+    ], show_legend=True))
+    events = fl.LogPanel(title="events", config=fl.LogConfig(topic_to_render=t("log")))
+    return fl.Layout(content=fl.SplitContainer(direction="row", items=[
+        fl.SplitItem(proportion=2, content=scene),
+        fl.SplitItem(proportion=1, content=fl.SplitContainer(direction="column", items=[
+            fl.SplitItem(content=plot), fl.SplitItem(content=events)])),
+    ]))
 
 
 def run(settings: ViewSettings) -> None:

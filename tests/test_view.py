@@ -47,6 +47,45 @@ def _connect(url: str, timeout_s: float):
             time.sleep(0.1)
 
 
+REPO = Path(__file__).resolve().parents[1]
+
+
+class TestLayout:
+    def test_the_committed_layout_is_the_generated_one(self, tmp_path: Path) -> None:
+        from typer.testing import CliRunner
+
+        from bridgenav.cli import app
+
+        out = tmp_path / "layout.json"
+        result = CliRunner().invoke(app, ["view", "--write-layout", str(out)])
+        assert result.exit_code == 0, result.output
+        committed = REPO / "deploy" / "foxglove" / "bridgenav-layout.json"
+        assert json.loads(out.read_text()) == json.loads(committed.read_text())
+
+    def test_it_shows_the_structure_path_robot_speeds_and_log(self) -> None:
+        from bridgenav.services.view import layout
+
+        text = layout("ara2").to_json()
+        doc = json.loads(text)
+        panels = _panels(doc["content"])
+        by_type = {p["panelType"]: p for p in panels}
+        assert set(by_type) == {"ThreeDee", "Plot", "Log"}
+        topics = set(by_type["ThreeDee"]["config"]["topics"])
+        channels = set(FoxgloveConverter("ara2").channels())
+        assert {"/ara2/structure", "/ara2/path", "/ara2/pose", "/ara2/route"} <= topics
+        assert topics <= channels
+        series = [p["value"] for p in by_type["Plot"]["config"]["paths"]]
+        assert "/ara2/odometry.linear_velocity.x" in series
+        assert "/ara2/odometry.angular_velocity.z" in series
+        assert by_type["Log"]["config"]["topicToRender"] == "/ara2/log"
+
+
+def _panels(node: dict) -> list[dict]:
+    if node.get("type") == "panel":
+        return [node]
+    return [p for item in node.get("items", []) for p in _panels(item["content"])]
+
+
 @pytest.mark.integration
 def test_channels_are_advertised_and_deliver_valid_messages(tmp_path: Path) -> None:
     pytest.importorskip("websockets")
