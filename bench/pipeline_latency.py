@@ -33,7 +33,7 @@ import zenoh
 
 from bridgenav.config import ZenohSettings
 from bridgenav.control import TrackingController
-from bridgenav.mission import route_endpoints
+from bridgenav.goal import route_endpoints
 from bridgenav.msgs import (
     Header,
     MissionGoalMsg,

@@ -24,7 +24,7 @@ import contextvars
 from pathlib import Path
 from typing import Annotated, Any, ClassVar, Literal, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 from pydantic_settings import (
     BaseSettings,
     PydanticBaseSettingsSource,
@@ -33,6 +33,8 @@ from pydantic_settings import (
 )
 
 from bridgenav.errors import InvalidInputError
+from bridgenav.goal import EndPolicy
+from bridgenav.mission import MAX_REPLANS, Deadlines, Stages
 
 __all__ = [
     "DOOR",
@@ -48,6 +50,7 @@ __all__ = [
     "RoutePlannerSettings",
     "ServiceSettings",
     "SimRobotSettings",
+    "StagesGroup",
     "ViewSettings",
     "ZenohSettings",
     "load_settings",
@@ -60,6 +63,10 @@ DOOR = "tcp/127.0.0.1:7447"
 _ENDPOINT = r"^(tcp|udp|tls|quic|ws|unixsock-stream|unixpipe)/\S+$"
 Endpoint = Annotated[str, Field(pattern=_ENDPOINT, description="a Zenoh locator, e.g. tcp/H:P")]
 _NAME = r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$"
+
+# Library defaults, the one place each number is written: the settings take theirs from here.
+_DEADLINES = Deadlines()
+_STAGES = Stages()
 
 _TOML_FILE: contextvars.ContextVar[Path | None] = contextvars.ContextVar(
     "bridgenav_toml_file", default=None
@@ -313,43 +320,89 @@ class MotionControllerSettings(ServiceSettings):
     feet: Feet = Feet()
 
 
+class StagesGroup(_Group):
+    """The process (health/events name) serving each stage of a frame
+    (:class:`bridgenav.mission.Stages`, whose defaults these are)."""
+
+    robot: str = Field(_STAGES.robot, pattern=_NAME,
+                       description="publishes clouds and poses: the simulator or the driver")
+    perception: str = Field(_STAGES.perception, pattern=_NAME, description="cloud -> structure")
+    route_planner: str = Field(_STAGES.route_planner, pattern=_NAME,
+                               description="structure + goal -> route")
+    path_planner: str = Field(_STAGES.path_planner, pattern=_NAME, description="route -> path")
+    motion_controller: str = Field(_STAGES.motion_controller, pattern=_NAME,
+                                   description="path -> trajectory and tracking")
+
+    @model_validator(mode="after")
+    def _distinct(self) -> StagesGroup:
+        self.model()  # InvalidInputError is a ValueError: pydantic reports it as invalid
+        return self
+
+    def model(self) -> Stages:
+        """The library's :class:`~bridgenav.mission.Stages`."""
+        return Stages(**self.model_dump())
+
+
 class MissionSettings(ServiceSettings):
     """The mission executive."""
 
     service_name: ClassVar[str] = "mission"
-    services: tuple[Annotated[str, Field(pattern=_NAME)], ...] = Field(
-        ("sim_robot", "perception", "route_planner", "path_planner", "motion_controller"),
-        description="services whose liveliness tokens must be present before a mission",
+    stages: StagesGroup = StagesGroup()
+    services: tuple[Annotated[str, Field(pattern=_NAME)], ...] | None = Field(
+        None, description="services whose liveliness tokens must be present before a "
+        "mission; default every stage's service"
     )
     autostart: bool = Field(True, description="start a mission once every service is live")
-    end: Literal["farthest", "start"] = Field("farthest", description="where a route ends")
+    end: EndPolicy = Field("farthest", description="where a route ends")
     services_timeout_s: Annotated[float, Field(gt=0, le=3600)] = Field(
         30.0, description="how long to wait for every service's liveliness token"
     )
     frame_timeout_s: Annotated[float, Field(gt=0, le=3600)] = Field(
-        30.0, description="from the goal to the structure of the requested frame"
+        _DEADLINES.frame_s, description="from the goal to the structure of the requested frame"
     )
     route_timeout_s: Annotated[float, Field(gt=0, le=3600)] = Field(
-        20.0, description="from the structure to the route"
+        _DEADLINES.route_s, description="from the structure to the route"
     )
     path_timeout_s: Annotated[float, Field(gt=0, le=3600)] = Field(
-        90.0, description="from the route to the path (the planner searches leg by leg)"
+        _DEADLINES.path_s,
+        description="from the route to the path (the planner searches leg by leg)"
     )
     trajectory_timeout_s: Annotated[float, Field(gt=0, le=3600)] = Field(
-        20.0, description="from the path to the controller's trajectory"
+        _DEADLINES.trajectory_s, description="from the path to the controller's trajectory"
+    )
+    execution_factor: Annotated[float, Field(gt=0, le=100)] = Field(
+        _DEADLINES.execution_factor,
+        description="execution may take the trajectory's duration times this plus the slack"
     )
     execution_slack_s: Annotated[float, Field(ge=0, le=3600)] = Field(
-        20.0, description="execution may take the trajectory's duration x 1.5 plus this"
+        _DEADLINES.execution_slack_s,
+        description="execution may take the trajectory's duration times the factor plus this"
     )
     services_back_timeout_s: Annotated[float, Field(gt=0, le=3600)] = Field(
-        30.0, description="how long a frame stays paused for a lost service to come back"
+        _DEADLINES.services_back_s,
+        description="how long a frame stays paused for a lost service to come back"
     )
     max_replans: Annotated[int, Field(ge=0, le=100)] = Field(
-        3, description="re-plans of one frame after lost services before it fails"
+        MAX_REPLANS, description="re-plans of one frame after lost services before it fails"
     )
     status_rate_hz: Annotated[float, Field(gt=0, le=50)] = Field(
         2.0, description="mission/status messages per second"
     )
+
+    @property
+    def required_services(self) -> tuple[str, ...]:
+        """The services that must be live before a mission (:attr:`services`, default every
+        stage's service)."""
+        return self.services if self.services is not None else self.stages.model().all
+
+    def deadlines(self) -> Deadlines:
+        """The executive's :class:`~bridgenav.mission.Deadlines` from these timeouts."""
+        return Deadlines(
+            frame_s=self.frame_timeout_s, route_s=self.route_timeout_s,
+            path_s=self.path_timeout_s, trajectory_s=self.trajectory_timeout_s,
+            execution_factor=self.execution_factor, execution_slack_s=self.execution_slack_s,
+            services_back_s=self.services_back_timeout_s,
+        )
 
 
 

@@ -1,10 +1,17 @@
-"""Which bars an executed path has inspected (DESIGN.md, "The robot").
+"""Which parts of a structure an executed path has inspected (DESIGN.md, "The robot").
 
-A bar is *inspected* when the robot's reference point has travelled along it: every point of
-its centreline farther than ``end_margin_m`` (0.3 m) from a free end lies within
-``tolerance_m`` (0.1 m) of the executed path. Only free ends are trimmed: the last 0.3 m before
-a free end cannot be crossed by the robot's body (its front foot would overhang), while an end
-at a junction is reachable.
+Words, as used across bridgenav: a **bar** is a steel member, a cluster of kind ``"bar"``
+named by its cluster id (``MissionGoalMsg.inspected_bars``, ``MissionStatusMsg.coverage``,
+:class:`bridgenav.mission.BarState` all count bars). Its centreline is the chain of structure
+graph edges whose ``edge.cluster`` is that id (a perceived bar runs end -> centre -> border),
+so one bar is one or more **segments**: the straight centreline of one graph edge. This module
+judges segments; a bar is inspected when every one of its segments is.
+
+A segment is *inspected* when the robot's reference point has travelled along it: every
+point of it farther than ``end_margin_m`` (:data:`END_MARGIN_M`, 0.3 m) from a free end lies
+within ``tolerance_m`` (:data:`TOLERANCE_M`, 0.1 m) of the executed path. Only free ends are
+trimmed: the last 0.3 m before a free end cannot be crossed by the robot's body (its front
+foot would overhang), while an end at a junction is reachable.
 """
 
 from __future__ import annotations
@@ -19,18 +26,30 @@ from numpy.typing import ArrayLike, NDArray
 from bridgenav.errors import InvalidInputError
 from bridgenav.structure_graph import StructureGraph
 
-__all__ = ["Bars", "Coverage", "bars_from_graph", "inspected_bars"]
+__all__ = [
+    "END_MARGIN_M",
+    "TOLERANCE_M",
+    "Coverage",
+    "Segments",
+    "inspected_segments",
+    "segments_from_graph",
+]
+
+#: How close the executed path must pass to every inspectable centreline point (m).
+TOLERANCE_M = 0.1
+#: Length of a centreline, at each free end, that need not be travelled (m).
+END_MARGIN_M = 0.3
 
 
 @dataclass(frozen=True, slots=True)
-class Bars:
-    """Bar centrelines in ``map``.
+class Segments:
+    """Centreline segments in ``map``, one per structure graph edge.
 
     Attributes
     ----------
     segments : (K, 2, 2) float64, read-only: ``segments[k] = [[x0, y0], [x1, y1]]`` metres.
     free_ends : (K, 2) bool, read-only: whether each endpoint is a free end.
-    edge_ids : (K,) int64, read-only: the graph edge of each bar (or 0..K-1).
+    edge_ids : (K,) int64, read-only: the graph edge of each segment (or 0..K-1).
     """
 
     segments: NDArray[np.float64]
@@ -44,12 +63,12 @@ class Bars:
 
 @dataclass(frozen=True, slots=True)
 class Coverage:
-    """Result of :func:`inspected_bars`.
+    """Result of :func:`inspected_segments`.
 
     Attributes
     ----------
-    inspected : (K,) bool, read-only: the bar meets the inspection rule.
-    covered_fraction : (K,) float64, read-only: share of the bar's inspectable centreline
+    inspected : (K,) bool, read-only: the segment meets the inspection rule.
+    covered_fraction : (K,) float64, read-only: share of the segment's inspectable centreline
         (samples) within the tolerance of the path; 1.0 when nothing is left to inspect.
     edge_ids : (K,) int64, read-only.
     tolerance_m, end_margin_m : the rule's parameters.
@@ -70,8 +89,9 @@ class Coverage:
         return bool(self.inspected.all())
 
 
-def bars_from_graph(graph: StructureGraph) -> Bars:
-    """The bars of a structure graph: one segment per edge; a vertex of degree 1 is a free end.
+def segments_from_graph(graph: StructureGraph) -> Segments:
+    """The centreline segments of a structure graph, one per edge; a vertex of degree 1 is a
+    free end.
 
     Raises
     ------
@@ -82,7 +102,7 @@ def bars_from_graph(graph: StructureGraph) -> Bars:
     --------
     >>> g = StructureGraph.from_edges({0: (0.0, 0.0), 1: (1.0, 0.0), 2: (0.0, 1.0)},
     ...                               [(0, 1), (0, 2)])
-    >>> bars_from_graph(g).free_ends.tolist()
+    >>> segments_from_graph(g).free_ends.tolist()
     [[False, True], [False, True]]
     """
     if not isinstance(graph, StructureGraph):
@@ -99,24 +119,24 @@ def bars_from_graph(graph: StructureGraph) -> Bars:
     free = np.array([[degree[e.u] == 1, degree[e.v] == 1] for e in graph.edges],
                     dtype=bool).reshape(-1, 2)
     ids = np.array([e.id for e in graph.edges], dtype=np.int64)
-    return Bars(seg, free, ids)
+    return Segments(seg, free, ids)
 
 
-def inspected_bars(
-    bars: Bars | ArrayLike,
+def inspected_segments(
+    segments: Segments | ArrayLike,
     path_xy: ArrayLike,
     *,
     free_ends: ArrayLike | None = None,
-    tolerance_m: float = 0.1,
-    end_margin_m: float = 0.3,
+    tolerance_m: float = TOLERANCE_M,
+    end_margin_m: float = END_MARGIN_M,
     spacing_m: float = 0.005,
 ) -> Coverage:
-    """Which bars the executed path has inspected.
+    """Which centreline segments the executed path has inspected.
 
     Parameters
     ----------
-    bars : Bars or (K, 2, 2) array_like
-        Bar centrelines (``map``, metres); with a plain array give ``free_ends``.
+    segments : Segments or (K, 2, 2) array_like
+        Centreline segments (``map``, metres); with a plain array give ``free_ends``.
     path_xy : (N, 2) array_like
         The executed path of the robot's reference point (``map``), N >= 1.
     free_ends : (K, 2) array_like of bool, optional
@@ -135,7 +155,7 @@ def inspected_bars(
     Raises
     ------
     InvalidInputError
-        Malformed bars, path or parameters (NaN, wrong shapes, non-positive values).
+        Malformed segments, path or parameters (NaN, wrong shapes, non-positive values).
 
     Notes
     -----
@@ -146,28 +166,30 @@ def inspected_bars(
     Examples
     --------
     >>> bar = [[[0.0, 0.0], [2.0, 0.0]]]
-    >>> cov = inspected_bars(bar, [[0.3, 0.05], [1.7, 0.05]], free_ends=[[True, True]])
+    >>> cov = inspected_segments(bar, [[0.3, 0.05], [1.7, 0.05]], free_ends=[[True, True]])
     >>> cov.inspected.tolist(), cov.covered_fraction.round(3).tolist()
     ([True], [1.0])
     """
-    if isinstance(bars, Bars):
+    if isinstance(segments, Segments):
         if free_ends is not None:
-            raise InvalidInputError("free_ends is given by the Bars object; do not pass it too")
-        seg, free, ids = bars.segments, bars.free_ends, bars.edge_ids
+            raise InvalidInputError(
+                "free_ends is given by the Segments object; do not pass it too")
+        seg, free, ids = segments.segments, segments.free_ends, segments.edge_ids
     else:
         try:
-            seg = np.asarray(bars, dtype=np.float64)
+            seg = np.asarray(segments, dtype=np.float64)
         except (TypeError, ValueError) as err:
-            raise InvalidInputError(f"bars must be a numeric (K, 2, 2) array: {err}") from err
+            raise InvalidInputError(
+                f"segments must be a numeric (K, 2, 2) array: {err}") from err
         if seg.ndim != 3 or seg.shape[1:] != (2, 2):
-            raise InvalidInputError(f"bars must have shape (K, 2, 2), got {seg.shape}")
+            raise InvalidInputError(f"segments must have shape (K, 2, 2), got {seg.shape}")
         free = (np.zeros((len(seg), 2), dtype=bool) if free_ends is None
                 else np.asarray(free_ends, dtype=bool))
         if free.shape != (len(seg), 2):
             raise InvalidInputError(f"free_ends must have shape ({len(seg)}, 2), got {free.shape}")
         ids = np.arange(len(seg), dtype=np.int64)
     if not np.isfinite(seg).all():
-        raise InvalidInputError("bars hold NaN or Inf")
+        raise InvalidInputError("segments hold NaN or Inf")
     try:
         path = np.asarray(path_xy, dtype=np.float64)
     except (TypeError, ValueError) as err:

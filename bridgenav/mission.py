@@ -1,12 +1,13 @@
-"""The mission executive's logic: goals, route endpoints, inspection progress, the state machine.
+"""The mission executive's logic: the bars of a frame, inspection progress, the state machine.
 
 Pure: no transport, no clock of its own (every call is given the time), no I/O. The
 ``mission`` service (:mod:`bridgenav.services.mission`) feeds it the messages it receives and
-publishes what it returns; the ``route_planner`` service uses :func:`route_endpoints` and
-:func:`required_edges` to turn a goal into the arguments of
-:func:`bridgenav.postman.inspection_route`.
+publishes what it returns. Turning a goal into route arguments is :mod:`bridgenav.goal`'s job
+(the ``route_planner`` service calls it); "bar" means what :mod:`bridgenav.coverage` says (a
+cluster id; its centreline is the chain of graph edges of that cluster).
 
-One frame of a mission goes through the phases of :class:`Phase`::
+One frame of a mission goes through the phases of :class:`Phase` (the wire's
+``MissionState`` is this enum)::
 
     IDLE --start--> WAITING_FOR_FRAME --structure--> PLANNING_ROUTE --route--> PLANNING_PATH
          --path--> EXECUTING --controller done, every bar inspected--> DONE
@@ -16,14 +17,16 @@ One frame of a mission goes through the phases of :class:`Phase`::
                        --not back in time, or lost again after max_replans--> FAILED
 
 Each wait has a deadline (:class:`Deadlines`), so a missing service or a lost message ends in
-FAILED with a reason, never in a wait for ever. The service feeds the liveliness of the
-other processes (:meth:`MissionExecutive.on_service_lost` / ``on_service_back``): losing one
-that the goal in flight still needs (the stage's service and those of later stages, and the
-robot) pauses the frame, since what that service would have published (a trajectory, the
-controller's "done" or "aborted") can no longer arrive. When every needed service is back,
-:meth:`MissionExecutive.resume` issues a new goal for the same frame from the robot's current
-pose, with the bars already inspected from the executed poses as ``inspected_bars`` (a fresh
-frame instead when a planner, which keeps the structure only in memory, was restarted).
+FAILED with a reason, never in a wait for ever. Which process serves each stage is given to
+the executive (:class:`Stages`, from the mission settings), never written here. The service
+feeds the liveliness of the other processes (:meth:`MissionExecutive.on_service_lost` /
+``on_service_back``): losing one that the goal in flight still needs (the stage's service
+and those of later stages, and the robot) pauses the frame, since what that service would
+have published (a trajectory, the controller's "done" or "aborted") can no longer arrive.
+When every needed service is back, :meth:`MissionExecutive.resume` issues a new goal for the
+same frame from the robot's current pose, with the bars already inspected from the executed
+poses as ``inspected_bars`` (a fresh frame instead when a planner, which keeps the structure
+only in memory, was restarted).
 
 Progress is kept across frames in :class:`InspectionProgress`: the bars inspected so far as
 centrelines in ``map``, so a next frame (a later issue: multi-frame inspection) can find
@@ -37,162 +40,40 @@ import enum
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
-from typing import Literal
 
 import networkx as nx
 import numpy as np
 import shapely
 from numpy.typing import ArrayLike, NDArray
 
-from bridgenav.coverage import Bars, bars_from_graph, inspected_bars
-from bridgenav.errors import InvalidInputError, NoRouteError
+from bridgenav.coverage import (
+    END_MARGIN_M,
+    TOLERANCE_M,
+    Segments,
+    inspected_segments,
+    segments_from_graph,
+)
+from bridgenav.errors import InvalidInputError
+from bridgenav.goal import END_POLICIES, EndPolicy
 from bridgenav.robot import as_poses
 from bridgenav.structure_graph import StructureGraph
 
 __all__ = [
+    "MAX_REPLANS",
     "BarState",
     "Deadlines",
-    "EndPolicy",
     "GoalRequest",
     "InspectionProgress",
     "MissionExecutive",
     "MissionReport",
     "Phase",
+    "Stages",
     "bar_centrelines",
-    "required_edges",
-    "route_endpoints",
 ]
 
-EndPolicy = Literal["farthest", "start"]
-_END_POLICIES: tuple[str, ...] = ("farthest", "start")
-
-
 # ---------------------------------------------------------------------------------------
-# Goals -> route arguments
+# Bars of a frame
 # ---------------------------------------------------------------------------------------
-
-
-def _nearest_vertex(graph: StructureGraph, xy: ArrayLike, ids: list[int]) -> int:
-    p = np.asarray(xy, dtype=np.float64).reshape(-1)
-    if p.shape != (2,) or not np.isfinite(p).all():
-        raise InvalidInputError(f"expected a finite (x, y) position, got {xy!r}")
-    pts = np.array([[graph.vertex(i).x_m, graph.vertex(i).y_m] for i in ids])
-    return ids[int(np.argmin(np.hypot(pts[:, 0] - p[0], pts[:, 1] - p[1])))]
-
-
-def route_endpoints(
-    graph: StructureGraph,
-    start: int | ArrayLike,
-    end: int | ArrayLike | EndPolicy = "farthest",
-) -> tuple[int, int]:
-    """The start and end vertex of an inspection route for a goal.
-
-    Parameters
-    ----------
-    graph : StructureGraph
-        The structure graph in ``map``.
-    start : int or (2,) / (3,) array_like
-        A vertex id, or the robot's position ``(x_m, y_m[, yaw_rad])``: the nearest vertex
-        that has an edge.
-    end : int, (2,) / (3,) array_like, "farthest" or "start"
-        A vertex id; a position (nearest vertex); ``"farthest"``: the vertex farthest from
-        the start along the structure (shortest-path length; ties to the lowest id), where a
-        next frame would begin; ``"start"``: the start itself (a closed tour).
-
-    Returns
-    -------
-    (start_id, end_id) : tuple of int
-
-    Raises
-    ------
-    InvalidInputError
-        A graph with no edges, an unknown vertex id, a malformed position or an unknown
-        policy.
-
-    Notes
-    -----
-    O(V) for a nearest vertex, O(E log V) (Dijkstra) for ``"farthest"``.
-
-    Examples
-    --------
-    >>> g = StructureGraph.from_edges({0: (0, 0), 1: (1, 0), 2: (1, 2)}, [(0, 1), (1, 2)])
-    >>> route_endpoints(g, (0.1, 0.2, 0.0))
-    (0, 2)
-    >>> route_endpoints(g, 1, "start")
-    (1, 1)
-    """
-    ids = sorted({e.u for e in graph.edges} | {e.v for e in graph.edges})
-    if not ids:
-        raise InvalidInputError("the structure graph has no edges: nothing to inspect")
-
-    def resolve(which: str, value: int | ArrayLike) -> int:
-        if isinstance(value, int | np.integer) and not isinstance(value, bool):
-            if int(value) not in graph:
-                raise InvalidInputError(f"{which} vertex {int(value)} is not in the graph")
-            return int(value)
-        p = np.asarray(value, dtype=np.float64).reshape(-1)
-        return _nearest_vertex(graph, p[:2] if p.shape == (3,) else p, ids)
-
-    s = resolve("start", start)
-    if isinstance(end, str):
-        if end not in _END_POLICIES:
-            raise InvalidInputError(f"end policy {end!r}; expected one of {list(_END_POLICIES)}")
-        if end == "start":
-            return s, s
-        g = nx.Graph()
-        g.add_nodes_from(ids)
-        g.add_weighted_edges_from((e.u, e.v, e.length_m) for e in graph.edges)
-        dist = nx.single_source_dijkstra_path_length(g, s)
-        far = max(dist.values())
-        return s, min(v for v, d in dist.items() if d >= far - 1e-9)
-    return s, resolve("end", end)
-
-
-def required_edges(
-    graph: StructureGraph,
-    *,
-    inspected_bars: Iterable[int] = (),
-    required: Iterable[int] | None = None,
-) -> tuple[int, ...]:
-    """Edge ids a route must still travel: ``required`` (default all), less inspected bars.
-
-    Parameters
-    ----------
-    graph : StructureGraph
-    inspected_bars : iterable of int
-        Cluster ids already inspected; their edges (``edge.cluster``) need not be travelled.
-    required : iterable of int, optional
-        Edge ids to travel; default every edge of the graph.
-
-    Returns
-    -------
-    tuple of int, sorted.
-
-    Raises
-    ------
-    InvalidInputError
-        ``required`` names an edge that is not in the graph.
-    NoRouteError
-        Nothing is left to inspect.
-
-    Examples
-    --------
-    >>> g = StructureGraph.from_edges({0: (0, 0), 1: (1, 0), 2: (1, 2)}, [(0, 1), (1, 2)])
-    >>> g = StructureGraph(g.vertices, tuple(e.__class__(e.id, e.u, e.v, e.length_m, e.id)
-    ...                                       for e in g.edges))
-    >>> required_edges(g, inspected_bars=[0])
-    (1,)
-    """
-    by_id = {e.id: e for e in graph.edges}
-    wanted = set(by_id) if required is None else {int(i) for i in required}
-    unknown = sorted(wanted - set(by_id))
-    if unknown:
-        raise InvalidInputError(f"required edges {unknown} are not in the graph")
-    done = {int(b) for b in inspected_bars}
-    left = tuple(sorted(i for i in wanted if by_id[i].cluster not in done))
-    if not left:
-        raise NoRouteError("every required edge lies on a bar already inspected")
-    return left
 
 
 def bar_centrelines(
@@ -280,7 +161,7 @@ class InspectionProgress:
         self,
         bars: Mapping[int, ArrayLike],
         *,
-        tolerance_m: float = 0.1,
+        tolerance_m: float = TOLERANCE_M,
         min_fraction: float = 0.9,
     ) -> tuple[int, ...]:
         """Ids of ``bars`` (id -> (K, 2) centreline in ``map``) already inspected.
@@ -333,7 +214,7 @@ def _sample_polyline(line: ArrayLike, step_m: float) -> NDArray[np.float64]:
 
 
 class Phase(enum.StrEnum):
-    """Where a mission is (the values are the wire's ``MissionState`` values)."""
+    """Where a mission is. The one definition: the wire's ``MissionState`` is this enum."""
 
     IDLE = "idle"
     WAITING_FOR_FRAME = "waiting_for_frame"
@@ -347,26 +228,65 @@ class Phase(enum.StrEnum):
 
 
 _FINAL = frozenset({Phase.DONE, Phase.FAILED, Phase.STOPPED})
-#: The service whose typed errors fail the phase it is responsible for.
-_STAGE_SERVICES: dict[Phase, frozenset[str]] = {
-    Phase.WAITING_FOR_FRAME: frozenset({"sim_robot", "perception"}),
-    Phase.PLANNING_ROUTE: frozenset({"route_planner"}),
-    Phase.PLANNING_PATH: frozenset({"path_planner"}),
-    Phase.EXECUTING: frozenset({"motion_controller"}),
-}
-#: Services the goal in flight still needs in each phase: the stage's and every later
-#: stage's (they must be live to take what the stage will publish), and the robot.
-_NEEDED: dict[Phase, frozenset[str]] = {
-    Phase.WAITING_FOR_FRAME: frozenset({"sim_robot", "perception", "route_planner",
-                                        "path_planner", "motion_controller"}),
-    Phase.PLANNING_ROUTE: frozenset({"sim_robot", "route_planner", "path_planner",
-                                     "motion_controller"}),
-    Phase.PLANNING_PATH: frozenset({"sim_robot", "path_planner", "motion_controller"}),
-    Phase.EXECUTING: frozenset({"sim_robot", "motion_controller"}),
-}
-#: Services that keep the frame's structure in memory only: once restarted, a re-plan
-#: needs a fresh frame.
-_HOLD_STRUCTURE = frozenset({"route_planner", "path_planner"})
+#: Re-plans of one frame after lost services before a further loss fails it.
+MAX_REPLANS = 3
+
+
+@dataclass(frozen=True, slots=True)
+class Stages:
+    """The process (its health/events name) that serves each stage of a frame.
+
+    Attributes
+    ----------
+    robot : publishes the frame's cloud and the poses (the simulator or the driver).
+    perception : cloud -> structure.
+    route_planner : structure + goal -> route.
+    path_planner : route -> path.
+    motion_controller : path -> trajectory, tracking, "done" or "aborted".
+    """
+
+    robot: str = "sim_robot"
+    perception: str = "perception"
+    route_planner: str = "route_planner"
+    path_planner: str = "path_planner"
+    motion_controller: str = "motion_controller"
+
+    def __post_init__(self) -> None:
+        names = self.all
+        if any(not isinstance(n, str) or not n for n in names) or len(set(names)) != len(names):
+            raise InvalidInputError(f"stage services must be distinct names, got {names}")
+
+    @property
+    def all(self) -> tuple[str, ...]:
+        """Every stage's service, in stage order (robot first)."""
+        return (self.robot, self.perception, self.route_planner, self.path_planner,
+                self.motion_controller)
+
+    def of(self, phase: Phase) -> frozenset[str]:
+        """The services whose typed errors fail ``phase`` (empty for a phase with none)."""
+        return {
+            Phase.WAITING_FOR_FRAME: frozenset({self.robot, self.perception}),
+            Phase.PLANNING_ROUTE: frozenset({self.route_planner}),
+            Phase.PLANNING_PATH: frozenset({self.path_planner}),
+            Phase.EXECUTING: frozenset({self.motion_controller}),
+        }.get(phase, frozenset())
+
+    def needed(self, phase: Phase) -> frozenset[str]:
+        """Services the goal in flight still needs in ``phase``: the stage's and every later
+        stage's (they must be live to take what the stage will publish), and the robot."""
+        later = {
+            Phase.WAITING_FOR_FRAME: self.all[1:],
+            Phase.PLANNING_ROUTE: self.all[2:],
+            Phase.PLANNING_PATH: self.all[3:],
+            Phase.EXECUTING: self.all[4:],
+        }.get(phase, ())
+        return frozenset({self.robot, *later}) if later else frozenset()
+
+    @property
+    def hold_structure(self) -> frozenset[str]:
+        """Services that keep the frame's structure in memory only: once restarted, a
+        re-plan needs a fresh frame."""
+        return frozenset({self.route_planner, self.path_planner})
 
 
 @dataclass(frozen=True, slots=True)
@@ -467,7 +387,7 @@ class _Frame:
     goal_stamp_ns: int
     graph: StructureGraph | None = None
     bar_ids: tuple[int, ...] = ()
-    segments: Bars | None = None
+    segments: Segments | None = None
     edge_bar: NDArray[np.int64] = field(default_factory=lambda: np.empty(0, np.int64))
     structure_stamp_ns: int | None = None
     duration_s: float | None = None
@@ -493,9 +413,11 @@ class MissionExecutive:
         Where routes end.
     progress : InspectionProgress, optional
         Bars inspected in earlier frames (persistent progress, a later issue).
+    stages : Stages, optional
+        The process serving each stage (default :class:`Stages`' names).
     tolerance_m, end_margin_m : float
-        The inspection rule (DESIGN.md, :func:`bridgenav.coverage.inspected_bars`): every
-        centreline point farther than ``end_margin_m`` from a free end within
+        The inspection rule (DESIGN.md, :func:`bridgenav.coverage.inspected_segments`):
+        every centreline point farther than ``end_margin_m`` from a free end within
         ``tolerance_m`` of the executed path.
     max_replans : int
         Re-plans of one frame after lost services; a needed service lost once more fails it.
@@ -517,17 +439,19 @@ class MissionExecutive:
         *,
         end: EndPolicy = "farthest",
         progress: InspectionProgress | None = None,
-        tolerance_m: float = 0.1,
-        end_margin_m: float = 0.3,
-        max_replans: int = 3,
+        stages: Stages | None = None,
+        tolerance_m: float = TOLERANCE_M,
+        end_margin_m: float = END_MARGIN_M,
+        max_replans: int = MAX_REPLANS,
     ) -> None:
-        if end not in _END_POLICIES:
-            raise InvalidInputError(f"end policy {end!r}; expected one of {list(_END_POLICIES)}")
+        if end not in END_POLICIES:
+            raise InvalidInputError(f"end policy {end!r}; expected one of {list(END_POLICIES)}")
         if isinstance(max_replans, bool) or not isinstance(max_replans, int) or max_replans < 0:
             raise InvalidInputError(f"max_replans = {max_replans!r}; expected an int >= 0")
         self.max_replans = max_replans
         self._lost: set[str] = set()
         self.deadlines = deadlines if deadlines is not None else Deadlines()
+        self.stages = stages if stages is not None else Stages()
         self.end: EndPolicy = end
         self.progress = progress if progress is not None else InspectionProgress()
         self.tolerance_m = tolerance_m
@@ -634,7 +558,7 @@ class MissionExecutive:
             return self.fail(f"goal {f.goal.goal_id}: bars {sorted(set(bars) - on_edges)} "
                              "have no edge in the structure graph")
         f.graph, f.bar_ids = graph, bars
-        f.segments = bars_from_graph(graph)
+        f.segments = segments_from_graph(graph)
         f.edge_bar = np.array([-1 if e.cluster is None else e.cluster for e in graph.edges],
                               dtype=np.int64)
         f.structure_stamp_ns = int(stamp_ns)
@@ -710,7 +634,7 @@ class MissionExecutive:
         path...), and always when the robot reports its feet off the steel."""
         if self.finished or self.phase is Phase.IDLE:
             return False
-        if error_type == "OffSteelError" or service in _STAGE_SERVICES.get(self.phase, ()):
+        if error_type == "OffSteelError" or service in self.stages.of(self.phase):
             goal = "" if self._frame is None else f"goal {self._frame.goal.goal_id}: "
             return self.fail(f"{goal}{service} reported {error_type}: {message}")
         return False
@@ -723,11 +647,12 @@ class MissionExecutive:
 
     def _resume_fresh(self) -> bool:
         f = self._frame
-        return f is None or f.graph is None or bool(f.lost_since_structure & _HOLD_STRUCTURE)
+        return (f is None or f.graph is None
+                or bool(f.lost_since_structure & self.stages.hold_structure))
 
     def _resume_needs(self) -> list[str]:
         phase = Phase.WAITING_FOR_FRAME if self._resume_fresh() else Phase.PLANNING_ROUTE
-        return sorted(self._lost & _NEEDED[phase])
+        return sorted(self._lost & self.stages.needed(phase))
 
     def on_service_lost(self, now_s: float, name: str) -> bool:
         """The liveliness token of service ``name`` is gone (the process died or its link
@@ -749,7 +674,7 @@ class MissionExecutive:
                 return False
             self.message = self._paused_message()
             return True
-        if name not in _NEEDED[self.phase]:
+        if name not in self.stages.needed(self.phase):
             return False
         if f.replans >= self.max_replans:
             return self.fail(f"goal {gid}: {name} lost (liveliness token gone) while "
@@ -873,7 +798,7 @@ class MissionExecutive:
         if len(poses) == 0:
             f.bars = tuple(BarState(b, False, 0.0) for b in f.bar_ids)
             return
-        cov = inspected_bars(f.segments, poses[:, :2], tolerance_m=self.tolerance_m,
+        cov = inspected_segments(f.segments, poses[:, :2], tolerance_m=self.tolerance_m,
                              end_margin_m=self.end_margin_m)
         seg = f.segments.segments
         length = np.hypot(*(seg[:, 1] - seg[:, 0]).T)

@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from bridgenav.errors import InvalidInputError
-from bridgenav.mission import route_endpoints
+from bridgenav.goal import resolve_goal
 from bridgenav.pipeline import Structure
 from bridgenav.postman import Route, inspection_route
 from bridgenav.robot import RobotModel
@@ -114,12 +114,12 @@ def plan_frame(
     if not np.isfinite(margin_m) or margin_m < 0:
         raise InvalidInputError(f"margin_m must be >= 0, got {margin_m!r}")
     robot = robot or RobotModel()
-    s, t = route_endpoints(
+    goal = resolve_goal(
         structure.graph,
         pose if start is None else int(start),
         "farthest" if end is None else int(end),
     )
-    route = inspection_route(structure.graph, s, t)
+    route = inspection_route(structure.graph, goal.start, goal.end, required=goal.required)
     waypoints = route_waypoints([(structure.graph.vertex(v).x_m, structure.graph.vertex(v).y_m)
                                  for v in route.walk])
     path = plan_path(structure.steel, waypoints, pose, robot=robot, seed=seed,

@@ -14,7 +14,6 @@ little-endian; the codec carries them as raw buffers.
 
 from __future__ import annotations
 
-import enum
 import time
 import zlib
 from typing import Annotated, Any, ClassVar, Literal
@@ -23,6 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from bridgenav.mission import Phase
 from bridgenav.msgs.arrays import ArraySpec
 from bridgenav.steel_map import NOT_STEEL
 from bridgenav.structure_graph import Edge, StructureGraph, Vertex
@@ -568,19 +568,9 @@ class MissionGoalMsg(_Message):
     frame_index: NonNegInt = 0
 
 
-class MissionState(enum.StrEnum):
-    """The mission executive's states."""
-
-    IDLE = "idle"
-    WAITING_FOR_FRAME = "waiting_for_frame"
-    PERCEIVING = "perceiving"
-    PLANNING_ROUTE = "planning_route"
-    PLANNING_PATH = "planning_path"
-    EXECUTING = "executing"
-    PAUSED = "paused"
-    DONE = "done"
-    FAILED = "failed"
-    STOPPED = "stopped"
+#: The mission's phase on the wire: the executive's :class:`bridgenav.mission.Phase` itself
+#: (one definition; the wire only names it).
+MissionState = Phase
 
 
 class BarCoverageMsg(_Frozen):

@@ -27,14 +27,13 @@ import numpy as np
 import zenoh
 
 from bridgenav.config import MissionSettings
-from bridgenav.mission import Deadlines, GoalRequest, MissionExecutive, Phase
+from bridgenav.mission import GoalRequest, MissionExecutive, Phase
 from bridgenav.msgs import (
     BarCoverageMsg,
     ControlProgressMsg,
     ErrorEventMsg,
     Header,
     MissionGoalMsg,
-    MissionState,
     MissionStatusMsg,
     PathMsg,
     Pose2DMsg,
@@ -90,7 +89,7 @@ class _Alive:
 def _status(out: TypedPublisher[MissionStatusMsg], ex: MissionExecutive) -> MissionStatusMsg:
     r = ex.report
     return MissionStatusMsg(
-        header=out.header("map"), goal_id=r.goal_id, state=MissionState(r.phase.value),
+        header=out.header("map"), goal_id=r.goal_id, state=r.phase,
         progress=min(1.0, max(0.0, r.progress)),
         coverage=tuple(BarCoverageMsg(bar_id=b.bar_id, inspected=b.inspected,
                                    fraction=min(1.0, max(0.0, b.fraction))) for b in r.bars),
@@ -103,14 +102,9 @@ class _Mission:
         self.svc = svc
         self.settings = settings
         rid = svc.robot_id
-        self.ex = MissionExecutive(
-            Deadlines(frame_s=settings.frame_timeout_s, route_s=settings.route_timeout_s,
-                      path_s=settings.path_timeout_s,
-                      trajectory_s=settings.trajectory_timeout_s,
-                      execution_slack_s=settings.execution_slack_s,
-                      services_back_s=settings.services_back_timeout_s),
-            end=settings.end, max_replans=settings.max_replans,
-        )
+        self.ex = MissionExecutive(settings.deadlines(), end=settings.end,
+                                   stages=settings.stages.model(),
+                                   max_replans=settings.max_replans)
         self.poses = svc.subscriber(keys.pose(rid), RobotPoseMsg, capacity=256)
         self.inputs = [
             (svc.subscriber(keys.structure(rid), StructureMsg), StructureMsg, self._structure),
@@ -195,7 +189,7 @@ class _Mission:
         self.changed = True
 
     def _maybe_start(self, now: float) -> None:
-        missing = self.alive.missing(self.settings.services)
+        missing = self.alive.missing(self.settings.required_services)
         waiting = (f"waiting for services: {', '.join(missing)}" if missing
                    else "waiting for a robot pose" if self.pose is None else "")
         if waiting and now - self.started_s > self.settings.services_timeout_s:

@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from bridgenav.coverage import bars_from_graph, inspected_bars
+from bridgenav.coverage import inspected_segments, segments_from_graph
 from bridgenav.msgs import MissionState
 from bridgenav.pibc import poses_safe
 from bridgenav.robot import RobotModel
@@ -179,7 +179,7 @@ def _truth_coverage(truth: Any, poses: np.ndarray) -> list[dict[str, Any]]:
     """Per true member (one graph edge each): inspected by the executed poses?"""
     if len(poses) == 0:
         return [{"bar_id": e.id, "inspected": False, "fraction": 0.0} for e in truth.graph.edges]
-    cov = inspected_bars(bars_from_graph(truth.graph), poses[:, :2])
+    cov = inspected_segments(segments_from_graph(truth.graph), poses[:, :2])
     return [{"bar_id": int(i), "inspected": bool(ok), "fraction": round(float(f), 4)}
             for i, ok, f in zip(cov.edge_ids, cov.inspected, cov.covered_fraction,
                                 strict=True)]

@@ -4,10 +4,10 @@ Inputs: ``mission/goal`` (every goal counts) and ``perception/structure`` (the l
 kept). A goal that asks for a fresh frame (``request_frame``) is answered with the first
 structure stamped at or after the goal; otherwise with the newest structure. The route
 starts at the vertex nearest the goal's start and ends per the goal's ``end`` (a vertex,
-a position, ``"farthest"`` or ``"start"``, :func:`bridgenav.mission.route_endpoints`);
-edges of bars already inspected are not required (:func:`bridgenav.mission.required_edges`).
-The route is :func:`bridgenav.postman.inspection_route`, published on ``plan/route`` with the
-goal id as ``plan_id`` and the structure's stamp.
+a position, ``"farthest"`` or ``"start"``); edges of bars already inspected are not required:
+:func:`bridgenav.goal.resolve_goal`, as in ``bridgenav plan``. The route is
+:func:`bridgenav.postman.inspection_route`, published on ``plan/route`` with the goal id as
+``plan_id`` and the structure's stamp.
 
 A goal whose structure does not come within ``structure_wait_s``, or that has no route, is
 a typed error on ``events/route_planner``.
@@ -19,7 +19,7 @@ import time
 from collections import deque
 
 from bridgenav.config import RoutePlannerSettings
-from bridgenav.mission import required_edges, route_endpoints
+from bridgenav.goal import resolve_goal
 from bridgenav.msgs import MissionGoalMsg, Pose2DMsg, RouteMsg, StructureMsg, keys
 from bridgenav.postman import inspection_route
 from bridgenav.services import runner
@@ -40,13 +40,11 @@ def plan_route(goal: MissionGoalMsg, structure: StructureMsg, *, method: str = "
     def where(x: int | Pose2DMsg | str) -> object:
         return x.as_array() if isinstance(x, Pose2DMsg) else x
 
-    start, end = route_endpoints(graph, where(goal.start), where(goal.end))  # type: ignore[arg-type]
-    required = required_edges(graph, inspected_bars=goal.inspected_bars,
-                              required=goal.required_edges)
+    resolved = resolve_goal(graph, where(goal.start), where(goal.end),  # type: ignore[arg-type]
+                            inspected_bars=goal.inspected_bars, required=goal.required_edges)
     t0 = time.perf_counter()
-    every = len(required) == len(graph.edges)
-    route = inspection_route(graph, start, end, method=method,  # type: ignore[arg-type]
-                             required=None if every else required)
+    route = inspection_route(graph, resolved.start, resolved.end, method=method,  # type: ignore[arg-type]
+                             required=resolved.required)
     return route, time.perf_counter() - t0
 
 

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from bridgenav.control import TrackingController
-from bridgenav.coverage import bars_from_graph, inspected_bars
+from bridgenav.coverage import inspected_segments, segments_from_graph
 from bridgenav.pibc import motion_safe, poses_safe, prepare_steel
 from bridgenav.postman import inspection_route
 from bridgenav.robot import RobotModel
@@ -62,5 +62,5 @@ def test_closed_loop_route(shape: str, seed: int) -> None:
     assert poses_safe(truth, poses, ROBOT).all(), "a foot left the steel"
     assert errors.max() < 0.03
     assert np.hypot(*(poses[-1, :2] - path.poses[-1, :2])) < 0.02, "goal not reached"
-    coverage = inspected_bars(bars_from_graph(structure.graph), poses[:, :2])
+    coverage = inspected_segments(segments_from_graph(structure.graph), poses[:, :2])
     assert coverage.all_inspected, coverage.covered_fraction

@@ -1,22 +1,20 @@
-"""The mission executive's pure logic: endpoints, required edges, centrelines, progress,
-and the state machine (deadlines, typed errors, coverage, done)."""
+"""The mission executive's pure logic: centrelines, progress, and the state machine
+(deadlines, typed errors, coverage, done)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from bridgenav.errors import InvalidInputError, NoRouteError
+from bridgenav.errors import InvalidInputError
 from bridgenav.mission import (
     Deadlines,
     InspectionProgress,
     MissionExecutive,
     Phase,
+    Stages,
     bar_centrelines,
-    required_edges,
-    route_endpoints,
 )
-from bridgenav.sim.structures import make_structure
 from bridgenav.structure_graph import Edge, StructureGraph, Vertex
 
 
@@ -27,52 +25,6 @@ def _star() -> StructureGraph:
          Vertex(2, 0.0, 1.0, "end"), Vertex(3, -3.0, 0.0, "end"), Vertex(9, 9.0, 9.0, "end")),
         (Edge(0, 0, 1, 2.0, 10), Edge(1, 0, 2, 1.0, 11), Edge(2, 0, 3, 3.0, 12)),
     )
-
-
-class TestRouteEndpoints:
-    def test_nearest_start_and_farthest_end(self) -> None:
-        # vertex 9 has no edge, so it is never chosen although the pose is next to it
-        assert route_endpoints(_star(), (1.9, 0.1)) == (1, 3)
-        assert route_endpoints(_star(), (8.0, 8.0, 1.0)) == (1, 3)
-
-    def test_farthest_from_a_vertex_is_along_the_structure(self) -> None:
-        # from end 3: end 1 is 5 m away, end 2 only 4 m
-        assert route_endpoints(_star(), 3) == (3, 1)
-
-    def test_explicit_end_and_start_policy(self) -> None:
-        assert route_endpoints(_star(), 2, 1) == (2, 1)
-        assert route_endpoints(_star(), 2, (-2.5, 0.2)) == (2, 3)
-        assert route_endpoints(_star(), (0.1, 0.9), "start") == (2, 2)
-
-    def test_on_a_simulated_structure_the_ends_are_the_two_far_arms(self) -> None:
-        s = make_structure("L")
-        start, end = route_endpoints(s.graph, s.view_pose)
-        kinds = {v.id: v.kind for v in s.graph.vertices}
-        assert kinds[start] in ("end", "junction") and kinds[end] == "end" and start != end
-
-    def test_errors(self) -> None:
-        with pytest.raises(InvalidInputError, match="vertex 42 is not in the graph"):
-            route_endpoints(_star(), 42)
-        with pytest.raises(InvalidInputError, match="end policy 'middle'"):
-            route_endpoints(_star(), 0, "middle")  # type: ignore[arg-type]
-        with pytest.raises(InvalidInputError, match="finite"):
-            route_endpoints(_star(), (np.nan, 0.0))
-        empty = StructureGraph((Vertex(0, 0.0, 0.0, "end"),), ())
-        with pytest.raises(InvalidInputError, match="no edges"):
-            route_endpoints(empty, 0)
-
-
-class TestRequiredEdges:
-    def test_inspected_bars_are_dropped(self) -> None:
-        assert required_edges(_star()) == (0, 1, 2)
-        assert required_edges(_star(), inspected_bars=[11]) == (0, 2)
-        assert required_edges(_star(), inspected_bars=[10], required=[0, 1]) == (1,)
-
-    def test_errors(self) -> None:
-        with pytest.raises(InvalidInputError, match=r"required edges \[7\]"):
-            required_edges(_star(), required=[0, 7])
-        with pytest.raises(NoRouteError, match="already inspected"):
-            required_edges(_star(), inspected_bars=[10, 11, 12])
 
 
 class TestBarCentrelines:
@@ -249,6 +201,20 @@ class TestMissionExecutive:
             Deadlines(frame_s=0.0)
         with pytest.raises(InvalidInputError, match="end policy"):
             MissionExecutive(end="nowhere")  # type: ignore[arg-type]
+
+    def test_the_stage_services_are_given_not_assumed(self) -> None:
+        stages = Stages(robot="driver", motion_controller="tracker")
+        ex = MissionExecutive(stages=stages)
+        _to_executing(ex)
+        assert not ex.on_service_lost(9.0, "motion_controller")  # not a stage's name here
+        assert not ex.on_error(9.5, "motion_controller", "NoPathError", "x")
+        assert ex.on_service_lost(10.0, "tracker") and ex.phase is Phase.PAUSED
+        assert "tracker gone" in ex.report.message
+        ex = MissionExecutive(stages=stages)
+        _to_executing(ex)
+        assert ex.on_error(10.0, "tracker", "TrackingError", "lost") and ex.phase is Phase.FAILED
+        with pytest.raises(InvalidInputError, match="distinct"):
+            Stages(perception="sim_robot")
 
     def test_stop_and_fail_are_final(self) -> None:
         ex = MissionExecutive()

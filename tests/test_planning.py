@@ -12,7 +12,7 @@ import shapely
 from typer.testing import CliRunner
 
 from bridgenav.cli import app
-from bridgenav.coverage import bars_from_graph, inspected_bars
+from bridgenav.coverage import inspected_segments, segments_from_graph
 from bridgenav.errors import InvalidInputError, NoPathError
 from bridgenav.pibc import densify_poses, poses_safe
 from bridgenav.pipeline import perceive
@@ -131,7 +131,7 @@ def test_perceived_frame_plan_inspects_every_true_bar(shape: str, seed: int) -> 
     truth, frame, structure = _frame(shape, seed)
     plan = plan_frame(structure, frame.pose, margin_m=0.01, time_budget_s=3.0)
     assert poses_safe(truth.steel, densify_poses(plan.path.poses), RobotModel()).all()
-    cov = inspected_bars(bars_from_graph(truth.graph), plan.path.poses[:, :2])
+    cov = inspected_segments(segments_from_graph(truth.graph), plan.path.poses[:, :2])
     assert cov.all_inspected, cov.covered_fraction
 
 
