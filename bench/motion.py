@@ -38,11 +38,12 @@ import shapely
 from bridgenav.pibc import SteelRegion, poses_safe, prepare_steel
 from bridgenav.postman import inspection_route
 from bridgenav.robot import RobotModel
-from bridgenav.rrt import plan_path
+from bridgenav.rrt import PlannerOptions, plan_path
 from bridgenav.sim.structures import PAPER_SHAPES, make_structure
 from bridgenav.trajectory import profile_duration_s, time_parameterize
 
 MARGIN_M = 0.01
+OPTIONS = PlannerOptions(margin_m=MARGIN_M, time_budget_s=2.0)
 PIBC_SEED = 7  # the random poses of the PIBC throughput table
 ROBOT = RobotModel()
 
@@ -177,7 +178,7 @@ def bench_planning(cases: list[Case], repeat: int) -> None:
         times: list[list[float]] = []
         path = None
         for r in range(repeat):
-            path = plan_path(c.region, c.waypoints, c.view_pose, seed=r, time_budget_s=2.0)
+            path = plan_path(c.region, c.waypoints, c.view_pose, seed=r, options=OPTIONS)
             times.append([leg.planning_time_s for leg in path.legs])
         assert path is not None
         per_leg = np.median(np.array(times), axis=0) * 1e3
@@ -253,7 +254,7 @@ def bench_trajectory(cases: list[Case]) -> None:
           "one 1-DoF profile over the length | ratio |")
     print("|---|---|---|---|---|---|---|---|")
     for c in cases:
-        path = plan_path(c.region, c.waypoints, c.view_pose, seed=0)
+        path = plan_path(c.region, c.waypoints, c.view_pose, seed=0, options=OPTIONS)
         traj = time_parameterize(path, ROBOT)
         base = profile_duration_s(path.length_m, ROBOT.max_speed_mps, ROBOT.max_accel_mps2,
                                   ROBOT.max_jerk_mps3)

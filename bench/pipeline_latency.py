@@ -47,7 +47,7 @@ from bridgenav.msgs import (
 from bridgenav.pipeline import perceive
 from bridgenav.postman import inspection_route
 from bridgenav.robot import RobotModel
-from bridgenav.rrt import plan_path
+from bridgenav.rrt import PlannerOptions, plan_path
 from bridgenav.services.demo import Observer, Stack, free_door
 from bridgenav.services.runner import zenoh_config
 from bridgenav.sim.camera import DepthCamera
@@ -57,7 +57,6 @@ from bridgenav.trajectory import time_parameterize
 SEED = 0
 STAGES = ("structure", "route", "path", "trajectory", "first cmd_vel")
 _TOPICS = ("perception/structure", "plan/route", "plan/path", "control/trajectory")
-_MARGIN_M = 0.02  # the path planner's default
 
 
 def _in_process(points: np.ndarray, cloud: PointCloudMsg, pose: np.ndarray, seed: int
@@ -72,7 +71,7 @@ def _in_process(points: np.ndarray, cloud: PointCloudMsg, pose: np.ndarray, seed
     t2 = time.perf_counter()
     xy = {v.id: (v.x_m, v.y_m) for v in st.graph.vertices}
     path = plan_path(st.steel, np.array([xy[v] for v in route.walk]), pose, robot=robot,
-                     seed=seed, margin_m=_MARGIN_M)
+                     seed=seed, options=PlannerOptions())  # the path planner's options
     t3 = time.perf_counter()
     traj = time_parameterize(path.poses, robot, limit_fraction=0.9)
     traj.sample(rate_hz=50.0)  # the controller publishes the samples

@@ -542,20 +542,41 @@ def plan(
         typer.Option(help="truth JSON of `bridgenav synth`: pose and extrinsic bring the cloud "
                      "into map and give the robot's pose (else: cloud in base_link, robot at 0)"),
     ] = None,
-    margin_m: Annotated[float, typer.Option(help="foot corner clearance from the edge (m)")] = 0.01,
-    seed: Annotated[int, typer.Option(help="seed of the path search")] = 0,
+    config: Annotated[
+        Path | None,
+        typer.Option("--config", help="the path planner's TOML settings (robot, planner, "
+                     "seed): plan as that stack would; default its defaults"),
+    ] = None,
+    margin_m: Annotated[
+        float | None, typer.Option(help="foot corner clearance from the edge (m); default "
+                                   "the path planner's planner.margin_m")
+    ] = None,
+    seed: Annotated[
+        int | None, typer.Option(help="seed of the path search; default the path planner's")
+    ] = None,
 ) -> None:
-    """Plan one frame: perceive CLOUD, route over every bar, footprint-safe path, trajectory."""
+    """Plan one frame: perceive CLOUD, route over every bar, footprint-safe path, trajectory.
+
+    The robot and the planner options are the ``path_planner`` service's settings (defaults,
+    ``BRIDGENAV_*`` variables, ``--config``), so the CLI plans the path the stack plans."""
+    import dataclasses
+
     import numpy as np
 
     from bridgenav import cloud
+    from bridgenav.config import PathPlannerSettings, load_settings
     from bridgenav.pipeline import perceive as run_perception
     from bridgenav.planning import plan_frame
 
+    settings = load_settings(PathPlannerSettings, config)
+    options = settings.planner.options()
+    if margin_m is not None:
+        options = dataclasses.replace(options, margin_m=margin_m)
     pts = cloud.read(cloud_path)
     transform, pose = (None, np.zeros(3)) if truth is None else _truth_frame(truth)
     structure = run_perception(pts, transform=transform)
-    result = plan_frame(structure, pose, start=start, end=end, margin_m=margin_m, seed=seed)
+    result = plan_frame(structure, pose, start=start, end=end, robot=settings.robot.model(),
+                        options=options, seed=settings.seed if seed is None else seed)
     try:
         if json_out is not None:
             json_out.write_text(json.dumps(result.to_dict(), indent=1) + "\n")

@@ -21,8 +21,10 @@ used as it is) or built from explicit endpoints (tests, the demo): multicast sco
 from __future__ import annotations
 
 import contextvars
+import dataclasses
+import functools
 from pathlib import Path
-from typing import Annotated, Any, ClassVar, Literal, TypeVar
+from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 from pydantic_settings import (
@@ -35,19 +37,29 @@ from pydantic_settings import (
 from bridgenav.errors import InvalidInputError
 from bridgenav.goal import EndPolicy
 from bridgenav.mission import MAX_REPLANS, Deadlines, Stages
+from bridgenav.robot import RobotModel
+from bridgenav.rrt import PlannerOptions
+
+if TYPE_CHECKING:
+    from bridgenav.pipeline import PerceptionConfig
+    from bridgenav.preprocess import PreprocessConfig
+    from bridgenav.segmentation import SegmentationConfig
 
 __all__ = [
     "DOOR",
-    "Feet",
     "HubSettings",
     "HubZenoh",
     "MissionSettings",
     "MotionControllerSettings",
     "PathPlannerSettings",
     "PerceptionSettings",
+    "Planner",
+    "Preprocess",
     "RecorderSettings",
     "ReplaySettings",
+    "Robot",
     "RoutePlannerSettings",
+    "Segmentation",
     "ServiceSettings",
     "SimRobotSettings",
     "StagesGroup",
@@ -67,6 +79,8 @@ _NAME = r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$"
 # Library defaults, the one place each number is written: the settings take theirs from here.
 _DEADLINES = Deadlines()
 _STAGES = Stages()
+_ROBOT = RobotModel()
+_PLANNER = PlannerOptions()
 
 _TOML_FILE: contextvars.ContextVar[Path | None] = contextvars.ContextVar(
     "bridgenav_toml_file", default=None
@@ -201,23 +215,75 @@ class HubSettings(ServiceSettings):
     zenoh: HubZenoh = HubZenoh()
 
 
-class Limits(_Group):
-    """Motion limits (DESIGN.md, "The robot")."""
+class Robot(_Group):
+    """The robot: its two magnetic feet and its six motion limits (DESIGN.md, "The robot").
 
-    max_speed_mps: Annotated[float, Field(gt=0, le=2, description="limit on |v|")] = 0.2
-    max_yaw_rate_radps: Annotated[float, Field(gt=0, le=5, description="limit on |omega|")] = 0.6
-    max_accel_mps2: Annotated[float, Field(gt=0, le=5, description="limit on |a|")] = 0.3
-    max_jerk_mps3: Annotated[float, Field(gt=0, le=50, description="limit on |jerk|")] = 1.5
+    The defaults are the library's :class:`~bridgenav.robot.RobotModel`'s, and
+    :meth:`model` builds one, so the simulator, the planners, the controller, the demo's
+    report and the CLI all use the same robot.
+    """
+
+    foot_spacing_m: Annotated[float, Field(
+        gt=0, le=5, description="distance between the foot centres")] = _ROBOT.foot_spacing_m
+    foot_length_m: Annotated[float, Field(
+        gt=0, le=2, description="foot size along the heading")] = _ROBOT.foot_length_m
+    foot_width_m: Annotated[float, Field(
+        gt=0, le=2, description="foot size across the heading")] = _ROBOT.foot_width_m
+    max_speed_mps: Annotated[float, Field(
+        gt=0, le=2, description="limit on |v|")] = _ROBOT.max_speed_mps
+    max_yaw_rate_radps: Annotated[float, Field(
+        gt=0, le=5, description="limit on |omega|")] = _ROBOT.max_yaw_rate_radps
+    max_accel_mps2: Annotated[float, Field(
+        gt=0, le=5, description="limit on |dv/dt|")] = _ROBOT.max_accel_mps2
+    max_jerk_mps3: Annotated[float, Field(
+        gt=0, le=50, description="limit on |d2v/dt2|")] = _ROBOT.max_jerk_mps3
+    max_yaw_accel_radps2: Annotated[float, Field(
+        gt=0, le=20, description="limit on |d omega/dt|")] = _ROBOT.max_yaw_accel_radps2
+    max_yaw_jerk_radps3: Annotated[float, Field(
+        gt=0, le=200, description="limit on |d2 omega/dt2|")] = _ROBOT.max_yaw_jerk_radps3
+
+    @model_validator(mode="after")
+    def _feet_apart(self) -> Robot:
+        self.model()  # InvalidInputError is a ValueError: pydantic reports it as invalid
+        return self
+
+    def model(self) -> RobotModel:
+        """The library's :class:`~bridgenav.robot.RobotModel`."""
+        return RobotModel(**self.model_dump())
 
 
-class Feet(_Group):
-    """The two magnetic feet (DESIGN.md, "The robot")."""
+class Planner(_Group):
+    """The path planner's margin and search (:class:`~bridgenav.rrt.PlannerOptions`, whose
+    defaults these are); ``bridgenav plan`` and the ``path_planner`` service share it."""
 
-    foot_spacing_m: Annotated[
-        float, Field(gt=0, le=5, description="distance between the foot centres")
-    ] = 0.40
-    foot_length_m: Annotated[float, Field(gt=0, le=2, description="foot size along x")] = 0.18
-    foot_width_m: Annotated[float, Field(gt=0, le=2, description="foot size across")] = 0.22
+    margin_m: Annotated[float, Field(ge=0, le=0.2)] = Field(
+        _PLANNER.margin_m, description="feet stay this far inside the perceived steel "
+        "(perception and tracking errors)"
+    )
+    time_budget_s: Annotated[float, Field(gt=0, le=60)] = Field(
+        _PLANNER.time_budget_s, description="search time per leg"
+    )
+    max_iterations: Annotated[int, Field(ge=1, le=10_000_000)] = Field(
+        _PLANNER.max_iterations, description="RRT-Connect iterations per leg at most"
+    )
+    step_m: Annotated[float, Field(gt=0, le=5)] = Field(
+        _PLANNER.step_m, description="longest RRT-Connect extension"
+    )
+    shortcut_rounds: Annotated[int, Field(ge=0, le=100_000)] = Field(
+        _PLANNER.shortcut_rounds, description="random shortcut attempts per searched leg"
+    )
+    goal_tolerance_m: Annotated[float, Field(gt=0, le=2)] = Field(
+        _PLANNER.goal_tolerance_m,
+        description="a leg stops this close to a waypoint with no safe heading (a free end)"
+    )
+    via_radius_m: Annotated[float, Field(ge=0, le=0.1)] = Field(
+        _PLANNER.via_radius_m, description="a leg may stop this short of its waypoint to "
+        "arrive straight and turn in place (keep under the 0.1 m inspection tolerance)"
+    )
+
+    def options(self) -> PlannerOptions:
+        """The library's :class:`~bridgenav.rrt.PlannerOptions`."""
+        return PlannerOptions(**self.model_dump())
 
 
 Shape = Literal["L", "T", "cross", "K", "I", "truss", "grid"]
@@ -255,13 +321,133 @@ class SimRobotSettings(ServiceSettings):
         0.01, description="standard deviation of the achieved yaw rate per step"
     )
     seed: Annotated[int, Field(ge=0, description="seed of the simulated sensor noise")] = 0
-    feet: Feet = Feet()
+    robot: Robot = Robot()
+
+
+@functools.cache
+def _perception_defaults() -> PerceptionConfig:
+    # Imported here, not at the top: perception pulls in scikit-learn, which only the
+    # perception process (and the CLI's perceive) should pay for at start-up.
+    from bridgenav.pipeline import PerceptionConfig
+
+    return PerceptionConfig()
+
+
+class _LibraryDefaults(_Group):
+    """A group whose missing fields take the values of a library config (read when the
+    group is built), so the library stays the one place the numbers are written."""
+
+    @classmethod
+    def _library(cls) -> Any:
+        raise NotImplementedError
+
+    @model_validator(mode="before")
+    @classmethod
+    def _fill_defaults(cls, data: Any) -> Any:
+        if not isinstance(data, dict):
+            return data
+        lib = cls._library()
+        return {f.name: getattr(lib, f.name) for f in dataclasses.fields(lib)
+                if f.name in cls.model_fields} | data
+
+
+class Preprocess(_LibraryDefaults):
+    """Crop, voxel grid, outlier filter and plane fit
+    (:class:`~bridgenav.preprocess.PreprocessConfig`, whose defaults these are)."""
+
+    @classmethod
+    def _library(cls) -> PreprocessConfig:
+        return _perception_defaults().preprocess
+
+    crop_min_m: tuple[float, float, float] = Field(
+        description="crop box lower corner x, y, z (-inf: no bound)")
+    crop_max_m: tuple[float, float, float] = Field(
+        description="crop box upper corner x, y, z (inf: no bound)")
+    voxel_m: Annotated[float, Field(gt=0, le=1, description="voxel edge")]
+    outlier_neighbours: Annotated[int, Field(
+        ge=1, le=1000, description="k of the statistical outlier filter")]
+    outlier_std_ratio: Annotated[float, Field(
+        gt=0, le=100, description="outlier: mean k-NN distance > mean + ratio x std")]
+    plane_distance_m: Annotated[float, Field(gt=0, le=1, description="RANSAC inlier distance")]
+    plane_hypotheses: Annotated[int, Field(
+        ge=1, le=1_000_000, description="RANSAC hypotheses, scored at once")]
+    plane_score_points: Annotated[int, Field(
+        ge=3, le=1_000_000, description="subsample the best hypotheses are scored again on")]
+    plane_refine_iterations: Annotated[int, Field(
+        ge=0, le=100, description="least-squares refits after RANSAC")]
+    min_plane_fraction: Annotated[float, Field(
+        gt=0, le=1, description="the plane holds at least this share of the points")]
+    min_plane_points: Annotated[int, Field(
+        ge=3, le=10_000_000, description="...and at least this many")]
+    level_tolerance_deg: Annotated[float, Field(
+        ge=0, le=90, description="a plane this close to z = 0 is level (tilt)")]
+    level_offset_m: Annotated[float, Field(
+        ge=0, le=10, description="a plane this close to z = 0 is level (height)")]
+    seed: Annotated[int, Field(ge=0, description="seed of the RANSAC sampling")]
+
+    def config(self) -> PreprocessConfig:
+        """The library's :class:`~bridgenav.preprocess.PreprocessConfig`."""
+        return dataclasses.replace(self._library(), **self.model_dump())
+
+
+class Segmentation(_LibraryDefaults):
+    """Steel -> clusters (:class:`~bridgenav.segmentation.SegmentationConfig`, whose
+    defaults these are)."""
+
+    @classmethod
+    def _library(cls) -> SegmentationConfig:
+        return _perception_defaults().segmentation
+
+    selection: Literal["geometric", "paper", "paper-sqrt"] = Field(
+        description="how clusters and their count are chosen")
+    cell_m: Annotated[float, Field(gt=0, le=1, description="occupancy-grid cell")]
+    close_radius_cells: Annotated[int, Field(
+        ge=0, le=100, description="closing radius of the grid")]
+    seed: Annotated[int, Field(ge=0, description="seed of the EM-GMM")]
+    count_range: tuple[int, int] | None = Field(
+        description="cluster counts the paper's rule tries; None derives them")
+    max_count: Annotated[int, Field(
+        ge=1, le=1000, description="upper bound on the derived count range")]
+    border_min_length_m: Annotated[float, Field(
+        gt=0, le=10, description="neighbours share a border at least this long")]
+    gmm_max_cells: Annotated[int, Field(
+        ge=1, le=10_000_000, description="the GMM is fitted on at most this many cells")]
+    min_piece_length_m: Annotated[float, Field(
+        ge=0, le=10, description="shorter bar pieces belong to the junction they touch")]
+    min_width_m: Annotated[float, Field(gt=0, le=10, description="narrower strips are not bars")]
+    max_width_m: Annotated[float, Field(gt=0, le=10, description="wider strips are not bars")]
+
+    def config(self) -> SegmentationConfig:
+        """The library's :class:`~bridgenav.segmentation.SegmentationConfig`."""
+        return dataclasses.replace(self._library(), **self.model_dump())
 
 
 class PerceptionSettings(ServiceSettings):
-    """Perception: cloud -> structure."""
+    """Perception: cloud -> structure (the fields of
+    :class:`~bridgenav.pipeline.PerceptionConfig`, whose defaults these are)."""
 
     service_name: ClassVar[str] = "perception"
+    preprocess: Preprocess = Field(default_factory=Preprocess)
+    segmentation: Segmentation = Field(default_factory=Segmentation)
+    simplify_m: Annotated[float, Field(
+        ge=0, le=1, description="polygon simplification tolerance (shared borders kept)")]
+    d_min_m: Annotated[float, Field(
+        ge=0, le=10, description="Algorithm 2's threshold for adding a bar end")]
+
+    @model_validator(mode="before")
+    @classmethod
+    def _fill_defaults(cls, data: Any) -> Any:
+        if not isinstance(data, dict):
+            return data
+        lib = _perception_defaults()
+        return {"simplify_m": lib.simplify_m, "d_min_m": lib.d_min_m} | data
+
+    def config(self) -> PerceptionConfig:
+        """The library's :class:`~bridgenav.pipeline.PerceptionConfig`."""
+        return dataclasses.replace(
+            _perception_defaults(), preprocess=self.preprocess.config(),
+            segmentation=self.segmentation.config(), simplify_m=self.simplify_m,
+            d_min_m=self.d_min_m)
 
 
 class RoutePlannerSettings(ServiceSettings):
@@ -278,18 +464,12 @@ class PathPlannerSettings(ServiceSettings):
     """Path planner: route + structure -> path."""
 
     service_name: ClassVar[str] = "path_planner"
-    margin_m: Annotated[float, Field(ge=0, le=0.2)] = Field(
-        0.02, description="feet stay this far inside the perceived steel (perception and "
-        "tracking errors)"
-    )
-    time_budget_s: Annotated[float, Field(gt=0, le=60)] = Field(
-        2.0, description="search time per leg"
-    )
+    planner: Planner = Planner()
     seed: Annotated[int, Field(ge=0, description="seed of RRT-Connect and the smoother")] = 0
     structure_wait_s: Annotated[float, Field(gt=0, le=600)] = Field(
         10.0, description="how long a route waits for the structure it was planned on"
     )
-    feet: Feet = Feet()
+    robot: Robot = Robot()
 
 
 class MotionControllerSettings(ServiceSettings):
@@ -316,8 +496,7 @@ class MotionControllerSettings(ServiceSettings):
         0.9, description="trajectories use this fraction of every limit, so the tracker "
         "keeps authority to catch up (wheel slip)"
     )
-    limits: Limits = Limits()
-    feet: Feet = Feet()
+    robot: Robot = Robot()
 
 
 class StagesGroup(_Group):

@@ -33,6 +33,7 @@ from bridgenav.robot import RobotModel, as_poses
 __all__ = [
     "SteelRegion",
     "all_safe",
+    "as_steel_region",
     "densify_poses",
     "motion_safe",
     "poses_safe",
@@ -222,7 +223,18 @@ def _boundary_cells(
     return mask
 
 
-def _region(steel: SteelRegion | shapely.Geometry, margin_m: float | None) -> SteelRegion:
+def as_steel_region(
+    steel: SteelRegion | shapely.Geometry, margin_m: float | None = None
+) -> SteelRegion:
+    """``steel`` as a :class:`SteelRegion`: a prepared region as it is, raw polygons
+    prepared with :func:`prepare_steel` (shrunk by ``margin_m``, default 0).
+
+    Raises
+    ------
+    InvalidInputError
+        A prepared region whose margin is not ``margin_m`` (when given), or what
+        :func:`prepare_steel` raises.
+    """
     if isinstance(steel, SteelRegion):
         if margin_m is not None and not math.isclose(margin_m, steel.margin_m, abs_tol=1e-12):
             raise InvalidInputError(
@@ -275,7 +287,7 @@ def poses_safe(
     >>> poses_safe(bar, [[1.0, 0.0, 0.0], [1.0, 0.0, np.pi / 2], [0.2, 0.0, 0.0]]).tolist()
     [True, False, False]
     """
-    region = _region(steel, margin_m)
+    region = as_steel_region(steel, margin_m)
     robot = RobotModel() if robot is None else robot
     corners = robot.footprint_corners(poses)
     return region.points_on_steel(corners.reshape(-1, 2)).reshape(len(corners), 8).all(axis=1)

@@ -18,7 +18,7 @@ from bridgenav.goal import resolve_goal
 from bridgenav.pipeline import Structure
 from bridgenav.postman import Route, inspection_route
 from bridgenav.robot import RobotModel
-from bridgenav.rrt import Path, plan_path
+from bridgenav.rrt import Path, PlannerOptions, plan_path
 from bridgenav.trajectory import Trajectory, time_parameterize
 from bridgenav.transform import wrap_angle
 
@@ -69,9 +69,8 @@ def plan_frame(
     start: int | None = None,
     end: int | None = None,
     robot: RobotModel | None = None,
-    margin_m: float = 0.01,
+    options: PlannerOptions | None = None,
     seed: int = 0,
-    time_budget_s: float = 5.0,
 ) -> FramePlan:
     """Plan the inspection of one perceived frame from the robot's pose.
 
@@ -86,10 +85,11 @@ def plan_frame(
         vertex farthest from the start along the structure (where a next frame begins).
     robot : RobotModel, optional
         Feet and limits; DESIGN.md defaults.
-    margin_m : float
-        Distance every foot corner keeps from the steel's edge (m).
-    seed, time_budget_s
-        Seed and per-leg time budget (s) of the path planner's search.
+    options : PlannerOptions, optional
+        The path planner's margin and search (default :class:`~bridgenav.rrt.PlannerOptions`,
+        as the ``path_planner`` service uses).
+    seed : int
+        Seed of the path planner's search.
 
     Returns
     -------
@@ -98,7 +98,7 @@ def plan_frame(
     Raises
     ------
     InvalidInputError
-        A malformed pose, unknown vertex ids, a negative margin.
+        A malformed pose, unknown vertex ids.
     NoRouteError, NoPathError, TurnImpossibleError
         No walk over every bar, or a leg with no footprint-safe motion (named in the error).
 
@@ -111,8 +111,6 @@ def plan_frame(
     pose = np.asarray(start_pose, dtype=np.float64).reshape(-1)
     if pose.shape != (3,) or not np.isfinite(pose).all():
         raise InvalidInputError(f"start_pose must be a finite (x, y, yaw), got {start_pose!r}")
-    if not np.isfinite(margin_m) or margin_m < 0:
-        raise InvalidInputError(f"margin_m must be >= 0, got {margin_m!r}")
     robot = robot or RobotModel()
     goal = resolve_goal(
         structure.graph,
@@ -122,8 +120,7 @@ def plan_frame(
     route = inspection_route(structure.graph, goal.start, goal.end, required=goal.required)
     waypoints = route_waypoints([(structure.graph.vertex(v).x_m, structure.graph.vertex(v).y_m)
                                  for v in route.walk])
-    path = plan_path(structure.steel, waypoints, pose, robot=robot, seed=seed,
-                     time_budget_s=time_budget_s, margin_m=margin_m)
+    path = plan_path(structure.steel, waypoints, pose, robot=robot, seed=seed, options=options)
     trajectory = time_parameterize(path, robot)
     return FramePlan(structure, pose, route, path, trajectory)
 

@@ -51,19 +51,79 @@ from bridgenav.pibc import (
     MAX_STEP_M,
     MAX_STEP_RAD,
     SteelRegion,
-    _region,
     all_safe,
+    as_steel_region,
     poses_safe,
 )
 from bridgenav.robot import RobotModel, as_poses
 
-__all__ = ["Leg", "Path", "path_length_m", "plan_leg", "plan_path"]
+__all__ = ["Leg", "Path", "PlannerOptions", "path_length_m", "plan_leg", "plan_path"]
 
 LegMethod = Literal["none", "straight", "rrt-connect"]
 _TWO_PI = 2.0 * math.pi
 _FREE = math.nan  # heading of a goal-tree root: any heading will do on arrival
 _TURN_COST_M_PER_RAD = 0.3
 _GOAL_SLACK_M = 0.02
+
+
+@dataclass(frozen=True, slots=True)
+class PlannerOptions:
+    """How :func:`plan_path` searches: one frozen set, shared by ``bridgenav plan`` and the
+    ``path_planner`` service (whose settings take their defaults from here), so the CLI and
+    the stack plan the same path for the same input.
+
+    Attributes
+    ----------
+    margin_m : float
+        Every foot corner keeps this distance from the steel's edge, for perception and
+        tracking errors (m, >= 0; raw steel polygons are shrunk by it).
+    time_budget_s : float
+        Wall-time budget per leg for the search (s, > 0; the smoother gets what is left,
+        at least 0.2 s).
+    max_iterations : int
+        Upper bound on RRT-Connect iterations per leg (>= 1), so results repeat for a seed
+        whenever this bound, not the clock, ends a search.
+    step_m : float
+        Longest RRT-Connect extension (m, > 0).
+    shortcut_rounds : int
+        Random-point shortcut attempts per searched leg (>= 0).
+    goal_tolerance_m : float
+        When no heading is safe on a waypoint (a free bar end: the body overhangs), the leg
+        stops at the nearest safe position within this distance (m, > 0).
+    via_radius_m : float
+        A leg may stop up to this far from its waypoint when that lets it arrive straight
+        and turn towards the next waypoint in place (an L corner narrower than the body,
+        where no turn is safe on the vertex itself). Keep it under the inspection tolerance
+        (0.1 m); >= 0.
+
+    Raises
+    ------
+    InvalidInputError
+        A value out of the ranges above.
+    """
+
+    margin_m: float = 0.02
+    time_budget_s: float = 2.0
+    max_iterations: int = 20_000
+    step_m: float = 0.3
+    shortcut_rounds: int = 60
+    goal_tolerance_m: float = 0.35
+    via_radius_m: float = 0.09
+
+    def __post_init__(self) -> None:
+        for label in ("time_budget_s", "step_m", "goal_tolerance_m"):
+            value = getattr(self, label)
+            if not (math.isfinite(value) and value > 0):
+                raise InvalidInputError(f"{label} = {value!r}; expected a finite value > 0")
+        for label in ("margin_m", "via_radius_m"):
+            value = getattr(self, label)
+            if not (math.isfinite(value) and value >= 0):
+                raise InvalidInputError(f"{label} = {value!r}; expected a finite value >= 0")
+        if self.max_iterations < 1 or self.shortcut_rounds < 0:
+            raise InvalidInputError(
+                f"max_iterations = {self.max_iterations}, shortcut_rounds = "
+                f"{self.shortcut_rounds}; expected >= 1 and >= 0"
+            )
 
 
 @dataclass(frozen=True, slots=True)
@@ -615,22 +675,19 @@ def plan_leg(
     index: int = 0,
     previous_xy: ArrayLike | None = None,
     seed: int | np.random.Generator = 0,
-    time_budget_s: float = 2.0,
-    max_iterations: int = 20_000,
-    step_m: float = 0.3,
-    shortcut_rounds: int = 60,
-    goal_tolerance_m: float = 0.35,
-    via_radius_m: float = 0.09,
+    options: PlannerOptions | None = None,
 ) -> Leg:
     """Plan one leg: from ``start_pose`` to ``waypoint_xy`` through safe poses only.
 
-    See :func:`plan_path` for the parameters; ``next_xy`` is the waypoint after this one (the
-    leg then stops where the turn towards it can be made), ``previous_xy`` the route vertex the
-    leg starts from (for the error message; defaults to the start position) and ``index`` the
-    leg number. Returns the :class:`Leg` (``first_pose`` = 0).
+    See :func:`plan_path` for the parameters (``region`` is already prepared, so
+    ``options.margin_m`` is not applied again); ``next_xy`` is the waypoint after this one
+    (the leg then stops where the turn towards it can be made), ``previous_xy`` the route
+    vertex the leg starts from (for the error message; defaults to the start position) and
+    ``index`` the leg number. Returns the :class:`Leg` (``first_pose`` = 0).
     """
     t0 = time.perf_counter()
     robot = RobotModel() if robot is None else robot
+    opt = PlannerOptions() if options is None else options
     rng = np.random.default_rng(seed)
     start = as_poses(start_pose, name="start_pose")[0]
     wp = np.asarray(waypoint_xy, dtype=np.float64).reshape(2)
@@ -642,17 +699,17 @@ def plan_leg(
     if not chk.pose_ok(start[:2], h0):
         raise NoPathError(f"{name}: the start pose ({start[0]:.3f}, {start[1]:.3f}, "
                           f"{start[2]:.3f}) does not have both feet on steel")
-    deadline = t0 + time_budget_s
-    via = _straight_via(chk, start, wp, nxt, via_radius_m)
+    deadline = t0 + opt.time_budget_s
+    via = _straight_via(chk, start, wp, nxt, opt.via_radius_m)
     if via is not None:
         goal, poses = via
         method: LegMethod = "straight" if len(poses) > 1 else "none"
         return _leg(index, wp, goal, poses, method, 0, t0)
     towards = [q for q in (None if previous_xy is None else prev, nxt) if q is not None]
-    goal = _goal_position(chk, wp, [*towards, start[:2]], goal_tolerance_m)
+    goal = _goal_position(chk, wp, [*towards, start[:2]], opt.goal_tolerance_m)
     if goal is None:
         raise NoPathError(
-            f"{name}: no pose within {goal_tolerance_m} m of the waypoint has both feet on "
+            f"{name}: no pose within {opt.goal_tolerance_m} m of the waypoint has both feet on "
             "steel (is the bar narrower than a foot?)"
         )
     if math.hypot(*(goal - start[:2])) < 1e-9:
@@ -665,13 +722,13 @@ def plan_leg(
     lo = np.maximum(np.minimum(start[:2], goal) - margin, (minx, miny))
     hi = np.minimum(np.maximum(start[:2], goal) + margin, (maxx, maxy))
     pts, iterations = _rrt_connect(
-        chk, start[:2], h0, goal, rng, deadline=deadline, max_iterations=max_iterations,
-        step_m=step_m, bounds=(lo[0], lo[1], hi[0], hi[1]),
+        chk, start[:2], h0, goal, rng, deadline=deadline, max_iterations=opt.max_iterations,
+        step_m=opt.step_m, bounds=(lo[0], lo[1], hi[0], hi[1]),
     )
     if pts is None:
         _raise_infeasible(region, robot, start, goal, name, iterations, time.perf_counter() - t0)
     smooth_deadline = time.perf_counter() + max(0.2, deadline - time.perf_counter())
-    pts = _shortcut(chk, pts, h0, rng, rounds=shortcut_rounds, deadline=smooth_deadline)
+    pts = _shortcut(chk, pts, h0, rng, rounds=opt.shortcut_rounds, deadline=smooth_deadline)
     fit = _assign_headings(chk, pts, h0)
     if fit is None:  # pragma: no cover - the smoother only accepts feasible polylines
         raise NoPathError(f"{name}: internal error, smoothed path lost feasibility")
@@ -776,20 +833,15 @@ def plan_path(
     *,
     robot: RobotModel | None = None,
     seed: int | np.random.Generator = 0,
-    time_budget_s: float = 2.0,
-    margin_m: float | None = None,
-    max_iterations: int = 20_000,
-    step_m: float = 0.3,
-    shortcut_rounds: int = 60,
-    goal_tolerance_m: float = 0.35,
-    via_radius_m: float = 0.09,
+    options: PlannerOptions | None = None,
 ) -> Path:
     """Plan a footprint-safe path through the route waypoints, leg by leg.
 
     Parameters
     ----------
     steel : SteelRegion or shapely geometry
-        The steel (``map``); raw polygons are shrunk by ``margin_m`` and prepared once.
+        The steel (``map``); raw polygons are shrunk by ``options.margin_m`` and prepared
+        once; a prepared region must have been shrunk by that margin.
     waypoints_xy : (K, 2) array_like, K >= 1
         The route's vertex positions in order. Leg k goes from the pose where leg k-1 ended
         (for k = 0: ``start_pose``) to ``waypoints_xy[k + 1]``; ``waypoints_xy[0]`` is where
@@ -801,25 +853,8 @@ def plan_path(
         Feet geometry (DESIGN.md defaults).
     seed : int or numpy Generator
         Randomness of RRT-Connect and of the smoother (each leg gets its own stream).
-    time_budget_s : float
-        Wall-time budget per leg for the search (the smoother gets what is left, at least
-        0.2 s).
-    margin_m : float, optional
-        Safety margin when ``steel`` is raw polygons (default 0).
-    max_iterations : int
-        Upper bound on RRT-Connect iterations per leg (so results repeat for a seed whenever
-        this bound, not the clock, ends a search).
-    step_m : float
-        Longest RRT-Connect extension.
-    shortcut_rounds : int
-        Random-point shortcut attempts per searched leg.
-    goal_tolerance_m : float
-        When no heading is safe on a waypoint (a free bar end: the body overhangs), the leg
-        stops at the nearest safe position within this distance.
-    via_radius_m : float
-        A leg may stop up to this far from its waypoint when that lets it arrive straight and
-        turn towards the next waypoint in place (an L corner narrower than the body, where no
-        turn is safe on the vertex itself). Keep it under the inspection tolerance (0.1 m).
+    options : PlannerOptions, optional
+        The margin and the search's budget and parameters (default :class:`PlannerOptions`).
 
     Returns
     -------
@@ -828,7 +863,8 @@ def plan_path(
     Raises
     ------
     InvalidInputError
-        Malformed waypoints, start pose, steel or parameters.
+        Malformed waypoints, start pose or steel; a prepared region whose margin is not
+        ``options.margin_m``.
     NoPathError
         A leg has no footprint-safe path: the start pose is unsafe, no safe pose exists near a
         waypoint (a bar narrower than a foot), or the steel between is too narrow. The message
@@ -853,17 +889,9 @@ def plan_path(
     >>> np.round(path.poses[-1], 3).tolist()
     [0.0, 1.0, 1.571]
     """
-    region = _region(steel, margin_m)
+    opt = PlannerOptions() if options is None else options
+    region = as_steel_region(steel, opt.margin_m)
     robot = RobotModel() if robot is None else robot
-    for label, value in (("time_budget_s", time_budget_s), ("step_m", step_m),
-                         ("goal_tolerance_m", goal_tolerance_m), ("via_radius_m", via_radius_m)):
-        if not (math.isfinite(value) and value >= 0) or (value == 0 and label != "via_radius_m"):
-            raise InvalidInputError(f"{label} = {value!r}; expected a finite value > 0")
-    if max_iterations < 1 or shortcut_rounds < 0:
-        raise InvalidInputError(
-            f"max_iterations = {max_iterations}, shortcut_rounds = {shortcut_rounds}; expected "
-            ">= 1 and >= 0"
-        )
     try:
         wps = np.asarray(waypoints_xy, dtype=np.float64)
     except (TypeError, ValueError) as err:
@@ -899,9 +927,7 @@ def plan_path(
         nxt = targets[k + 1][1] if k + 1 < len(targets) else None
         leg = plan_leg(
             region, current, wp, next_xy=nxt, robot=robot, index=k, previous_xy=prev,
-            seed=rng, time_budget_s=time_budget_s, max_iterations=max_iterations,
-            step_m=step_m, shortcut_rounds=shortcut_rounds, goal_tolerance_m=goal_tolerance_m,
-            via_radius_m=via_radius_m,
+            seed=rng, options=opt,
         )
         legs.append(dataclasses.replace(leg, first_pose=first))
         chunks.append(leg.poses[1:])

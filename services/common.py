@@ -6,7 +6,7 @@ Conversions only: the algorithms stay in ``bridgenav/``.
 from __future__ import annotations
 
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterable, Iterator
 from typing import Any, Generic, TypeVar
 
 import numpy as np
@@ -14,18 +14,16 @@ import shapely
 import zenoh
 from numpy.typing import NDArray
 
-from bridgenav.config import Feet, Limits
 from bridgenav.errors import BridgenavError, InvalidInputError
 from bridgenav.msgs import CodecError, StructureMsg, decode
 from bridgenav.msgs.models import _Message
-from bridgenav.robot import RobotModel
 from bridgenav.services.runner import Service
 
 __all__ = [
     "Latest",
     "MissingInputError",
+    "Waiting",
     "drain",
-    "robot_model",
     "steel_of",
     "walk_xy",
 ]
@@ -35,17 +33,6 @@ M = TypeVar("M", bound=_Message)
 
 class MissingInputError(BridgenavError):
     """An input a message needs did not arrive in time (its structure, a fresh pose)."""
-
-
-def robot_model(feet: Feet, limits: Limits | None = None) -> RobotModel:
-    """The library's :class:`RobotModel` from the settings groups."""
-    lim = limits if limits is not None else Limits()
-    return RobotModel(
-        foot_spacing_m=feet.foot_spacing_m, foot_length_m=feet.foot_length_m,
-        foot_width_m=feet.foot_width_m, max_speed_mps=lim.max_speed_mps,
-        max_yaw_rate_radps=lim.max_yaw_rate_radps, max_accel_mps2=lim.max_accel_mps2,
-        max_jerk_mps3=lim.max_jerk_mps3,
-    )
 
 
 def drain(svc: Service, subscriber: zenoh.Subscriber[Any], kind: type[M]) -> Iterator[M]:
@@ -94,6 +81,47 @@ class Latest(Generic[M]):
     def age_s(self) -> float:
         """Seconds since the newest message arrived (inf before the first)."""
         return np.inf if self.received_s is None else time.monotonic() - self.received_s
+
+
+class Waiting(Generic[M]):
+    """Messages held until what each one needs has arrived, for at most ``wait_s`` each.
+
+    The route planner holds goals until their structure arrives, the path planner routes
+    until their structure and a fresh pose have: :meth:`add` what was received, then
+    :meth:`serve` every poll. ``handle(msg)`` either answers the message (returns None; it
+    is dropped) or says what it still lacks (a string); a message that has waited longer
+    than ``wait_s`` is then a :class:`MissingInputError` saying so. Every call runs under
+    :meth:`Service.guard`, so a typed error (that one, or one ``handle`` raises) is an
+    error event on ``key`` and drops the message.
+    """
+
+    def __init__(self, svc: Service, key: str, wait_s: float) -> None:
+        self._svc = svc
+        self.key = key
+        self.wait_s = wait_s
+        self._held: list[tuple[M, float]] = []
+
+    def __len__(self) -> int:
+        return len(self._held)
+
+    def add(self, msgs: Iterable[M]) -> None:
+        """Hold ``msgs``, received now."""
+        now = time.monotonic()
+        self._held.extend((m, now) for m in msgs)
+
+    def serve(self, handle: Callable[[M], str | None]) -> None:
+        """Offer every held message to ``handle``, oldest first (see the class docstring)."""
+        now = time.monotonic()
+        still: list[tuple[M, float]] = []
+        for msg, since in self._held:
+            with self._svc.guard(self.key, msg):
+                lacking = handle(msg)
+                if lacking is None:
+                    continue
+                if now - since > self.wait_s:
+                    raise MissingInputError(f"{lacking} within {self.wait_s:g} s")
+                still.append((msg, since))
+        self._held = still
 
 
 def steel_of(structure: StructureMsg) -> shapely.Geometry:

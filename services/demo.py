@@ -39,7 +39,7 @@ from typing import Any, TextIO
 
 import zenoh
 
-from bridgenav.config import DOOR, ZenohSettings
+from bridgenav.config import DOOR, Robot, ZenohSettings
 from bridgenav.errors import InvalidInputError
 from bridgenav.msgs import (
     CodecError,
@@ -609,6 +609,7 @@ def run_demo(
         result = reporting.build_report(
             obs, shape=shape, seed=seed, door=door, t0_s=t0, timed_out=time.monotonic()
             >= deadline, dead=[p.name for p in stack.dead()],
+            robot=Robot(**settings["sim_robot"].get("robot", {})).model(),
         )
         codes = stack.stop()
         pids = {n: p.pid for n, p in stack.procs.items()}

@@ -57,7 +57,7 @@ from bridgenav.msgs import (
 from bridgenav.robot import RobotModel
 from bridgenav.safety import PathBounds, UnsafePathError, check_path
 from bridgenav.services import runner
-from bridgenav.services.common import Latest, drain, robot_model
+from bridgenav.services.common import Latest, drain
 from bridgenav.services.known_steel import KnownSteel
 from bridgenav.services.runner import Service, TypedPublisher
 from bridgenav.trajectory import Trajectory, time_parameterize
@@ -138,7 +138,7 @@ class _Controller:
     def __init__(self, svc: Service, settings: MotionControllerSettings) -> None:
         self.svc = svc
         self.settings = settings
-        self.robot: RobotModel = robot_model(settings.feet, settings.limits)
+        self.robot: RobotModel = settings.robot.model()
         self.limits = SupervisionLimits(pose_timeout_s=settings.pose_timeout_s,
                                         goal_tolerance_m=settings.goal_tolerance_m,
                                         settle_s=settings.settle_s)

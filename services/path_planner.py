@@ -5,7 +5,8 @@ a route finds the structure it names by ``structure_stamp_ns`` whatever order th
 arrive in) and ``state/pose`` (the newest). The waypoints are the route walk's vertex
 positions without the ones it passes straight through
 (:func:`bridgenav.planning.route_waypoints`); :func:`bridgenav.rrt.plan_path` plans from the
-robot's current pose over the perceived steel shrunk by ``margin_m``; the result goes out on
+robot's current pose over the perceived steel shrunk by ``planner.margin_m`` (the options
+``bridgenav plan`` uses too, :class:`bridgenav.rrt.PlannerOptions`); the result goes out on
 ``plan/path`` with the route's ``plan_id``.
 
 An infeasible leg is a typed error (``NoPathError`` or ``TurnImpossibleError``, naming the
@@ -26,7 +27,7 @@ from bridgenav.msgs import PathMsg, RobotPoseMsg, RouteMsg, StructureMsg, keys
 from bridgenav.planning import route_waypoints
 from bridgenav.rrt import plan_path
 from bridgenav.services import runner
-from bridgenav.services.common import Latest, MissingInputError, drain, robot_model, steel_of
+from bridgenav.services.common import Latest, Waiting, drain, steel_of
 from bridgenav.services.common import walk_xy as route_xy
 
 __all__ = ["run"]
@@ -38,55 +39,43 @@ _POSE_FRESH_S = 1.0
 
 def run(settings: PathPlannerSettings) -> None:
     """Serve until SIGTERM/SIGINT."""
-    robot = robot_model(settings.feet)
+    robot = settings.robot.model()
     with runner.service(settings) as svc:
         rid = svc.robot_id
         routes = svc.subscriber(keys.route(rid), RouteMsg)
         structures = svc.subscriber(keys.structure(rid), StructureMsg)
         pose = Latest(svc, keys.pose(rid), RobotPoseMsg)
         out = svc.publisher(keys.path(rid), PathMsg)
-        route_key = str(routes.key_expr)
         recent: deque[StructureMsg] = deque(maxlen=_KEEP_STRUCTURES)
-        pending: list[tuple[RouteMsg, float]] = []
+        waiting = Waiting[RouteMsg](svc, str(routes.key_expr), settings.structure_wait_s)
+        options = settings.planner.options()
+
+        def answer(route: RouteMsg) -> str | None:
+            structure = _structure_for(route, recent)
+            if structure is None:
+                return f"route {route.plan_id}: no structure stamped {route.structure_stamp_ns}"
+            if pose.value is None or pose.age_s() >= _POSE_FRESH_S:
+                return f"route {route.plan_id}: no pose on {pose.key} for {pose.age_s():.1f} s"
+            t0 = time.perf_counter()
+            path = plan_path(
+                steel_of(structure), route_waypoints(route_xy(structure, route.walk)),
+                pose.value.pose.as_array(), robot=robot, seed=settings.seed, options=options,
+            )
+            took = time.perf_counter() - t0
+            out.put(PathMsg(header=out.header("map"), plan_id=route.plan_id,
+                            poses=np.ascontiguousarray(path.poses), length_m=path.length_m))
+            methods = [leg.method for leg in path.legs]
+            svc.log.info("route %d: path of %d poses, %.2f m, %d legs (%d searched), %.2f s",
+                         route.plan_id, len(path.poses), path.length_m, len(path.legs),
+                         methods.count("rrt-connect"), took)
+            return None
+
         svc.ready()
         for _ in svc.every(_POLL_S):
             recent.extend(drain(svc, structures, StructureMsg))
             pose.poll()
-            now = time.monotonic()
-            pending.extend((r, now) for r in drain(svc, routes, RouteMsg))
-            still: list[tuple[RouteMsg, float]] = []
-            for route, since in pending:
-                with svc.guard(route_key, route):
-                    structure = _structure_for(route, recent)
-                    fresh = pose.value is not None and pose.age_s() < _POSE_FRESH_S
-                    if structure is None or not fresh:
-                        if now - since > settings.structure_wait_s:
-                            what = ("no structure stamped "
-                                    f"{route.structure_stamp_ns}" if structure is None
-                                    else f"no pose on {pose.key} for {pose.age_s():.1f} s")
-                            raise MissingInputError(
-                                f"route {route.plan_id}: {what} within "
-                                f"{settings.structure_wait_s:g} s"
-                            )
-                        still.append((route, since))
-                        continue
-                    assert pose.value is not None
-                    start = pose.value.pose.as_array()
-                    t0 = time.perf_counter()
-                    path = plan_path(
-                        steel_of(structure), route_waypoints(route_xy(structure, route.walk)),
-                        start,
-                        robot=robot, seed=settings.seed, time_budget_s=settings.time_budget_s,
-                        margin_m=settings.margin_m,
-                    )
-                    took = time.perf_counter() - t0
-                    out.put(PathMsg(header=out.header("map"), plan_id=route.plan_id,
-                                 poses=np.ascontiguousarray(path.poses), length_m=path.length_m))
-                    methods = [leg.method for leg in path.legs]
-                    svc.log.info("route %d: path of %d poses, %.2f m, %d legs (%d searched), "
-                                 "%.2f s", route.plan_id, len(path.poses), path.length_m,
-                                 len(path.legs), methods.count("rrt-connect"), took)
-            pending = still
+            waiting.add(drain(svc, routes, RouteMsg))
+            waiting.serve(answer)
 
 
 def _structure_for(route: RouteMsg, recent: deque[StructureMsg]) -> StructureMsg | None:

@@ -23,8 +23,8 @@ from bridgenav.msgs import (
     StructureMsg,
     keys,
 )
-from bridgenav.pipeline import PerceptionConfig, perceive
 from bridgenav.pipeline import Structure as Perceived
+from bridgenav.pipeline import perceive
 from bridgenav.services import runner
 
 __all__ = ["run", "structure_message", "view_in_map"]
@@ -68,7 +68,7 @@ def structure_message(perceived: Perceived, *, header: Header) -> StructureMsg:
 
 def run(settings: PerceptionSettings) -> None:
     """Serve until SIGTERM/SIGINT."""
-    config = PerceptionConfig()
+    config = settings.config()
     with runner.service(settings) as svc:
         rid = svc.robot_id
         clouds = svc.subscriber(keys.cloud(rid), PointCloudMsg)

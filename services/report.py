@@ -11,7 +11,9 @@ a stage's latency is the time between its input and its output reaching the obse
 - ``cloud_to_first_cmd_vel_s``: the whole chain from the cloud to the first command.
 
 Off-steel poses are counted here, independently of the simulator: every received
-``state/pose`` (50 Hz) is checked against the true steel with PIBC (margin 0). Coverage is
+``state/pose`` (50 Hz) is checked against the true steel with PIBC (margin 0), with the feet
+the simulated robot was configured with (its settings' ``robot`` group; the report lists
+them under ``robot``). Coverage is
 reported twice: the mission's (over the perceived bars, from ``mission/status``) and the
 ground truth's (over the true members, from the received poses).
 """
@@ -39,6 +41,7 @@ if TYPE_CHECKING:
 __all__ = ["build_report", "summary", "write_figure"]
 
 _KEEP_EVERY_M = 0.02
+_FEET = ("foot_spacing_m", "foot_length_m", "foot_width_m")
 
 
 def _first_after(items: list[Any], t: float, pred: Any = None) -> Any:
@@ -58,8 +61,9 @@ def _decimate(poses: np.ndarray, step_m: float, step_rad: float = 0.2) -> np.nda
 
 
 def build_report(obs: Observer, *, shape: str, seed: int, door: str, t0_s: float,
-                 timed_out: bool, dead: list[str]) -> dict[str, Any]:
-    """The demo report (a JSON-ready dict) from what ``obs`` recorded."""
+                 timed_out: bool, dead: list[str], robot: RobotModel) -> dict[str, Any]:
+    """The demo report (a JSON-ready dict) from what ``obs`` recorded; ``robot`` is the
+    simulated robot's model (its feet judge the off-steel poses)."""
     statuses = obs.received("mission/status")
     final = next((r for r in statuses if r.msg.state in (MissionState.DONE,
                                                           MissionState.FAILED)), None)
@@ -91,7 +95,6 @@ def build_report(obs: Observer, *, shape: str, seed: int, door: str, t0_s: float
     executed = np.array([[r.msg.x_m, r.msg.y_m, r.msg.yaw_rad] for r in poses_rx
                          if t_goal <= r.t_s <= t_end]).reshape(-1, 3)
     truth = make_structure(shape, seed=seed)
-    robot = RobotModel()
     off = int((~poses_safe(truth.steel, executed, robot)).sum()) if len(executed) else 0
     truth_bars = _truth_coverage(truth, executed)
     mission_bars = ([{"bar_id": b.bar_id, "inspected": b.inspected,
@@ -126,6 +129,7 @@ def build_report(obs: Observer, *, shape: str, seed: int, door: str, t0_s: float
         },
         "off_steel_poses": off,
         "poses_checked": len(executed),
+        "robot": {f: getattr(robot, f) for f in _FEET},
         "route": None if route is None else {
             "length_m": round(route.msg.length_m, 4), "deadhead_m": round(route.msg.deadhead_m, 4),
             "edges": len(route.msg.edge_walk), "method": route.msg.method,
@@ -243,7 +247,7 @@ def write_figure(report: dict[str, Any], path: Path) -> None:
     if g["executed"]:
         ex = np.asarray(g["executed"])
         ax.plot(ex[:, 0], ex[:, 1], "-", color="k", lw=1.2, label="executed")
-        robot = RobotModel()
+        robot = RobotModel(**report["robot"])
         for pose, colour in ((ex[0], "tab:green"), (ex[-1], "tab:red")):  # start, end feet
             for foot in robot.footprint(pose).geoms:
                 ax.add_patch(Patch(np.asarray(foot.exterior.coords), closed=True,

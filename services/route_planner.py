@@ -23,7 +23,7 @@ from bridgenav.goal import resolve_goal
 from bridgenav.msgs import MissionGoalMsg, Pose2DMsg, RouteMsg, StructureMsg, keys
 from bridgenav.postman import inspection_route
 from bridgenav.services import runner
-from bridgenav.services.common import MissingInputError, drain
+from bridgenav.services.common import Waiting, drain
 
 __all__ = ["plan_route", "run"]
 
@@ -55,40 +55,33 @@ def run(settings: RoutePlannerSettings) -> None:
         goals = svc.subscriber(keys.goal(rid), MissionGoalMsg)
         structures = svc.subscriber(keys.structure(rid), StructureMsg)
         out = svc.publisher(keys.route(rid), RouteMsg)
-        goal_key, structure_key = str(goals.key_expr), str(structures.key_expr)
+        structure_key = str(structures.key_expr)
         recent: deque[StructureMsg] = deque(maxlen=_KEEP_STRUCTURES)
-        pending: list[tuple[MissionGoalMsg, float]] = []
+        waiting = Waiting[MissionGoalMsg](svc, str(goals.key_expr), settings.structure_wait_s)
+
+        def answer(goal: MissionGoalMsg) -> str | None:
+            structure = _structure_for(goal, recent)
+            if structure is None:
+                return (f"goal {goal.goal_id}: no structure on {structure_key}"
+                        + (" stamped at or after the goal (frame requested)"
+                           if goal.request_frame else ""))
+            route, took_s = plan_route(goal, structure, method=settings.method)
+            out.put(RouteMsg(
+                header=out.header("map"), plan_id=goal.goal_id, walk=route.walk,
+                edge_walk=route.edge_walk, length_m=route.length_m,
+                deadhead_m=route.deadhead_m, method=route.method,
+                structure_stamp_ns=structure.header.stamp_ns,
+            ))
+            svc.log.info("goal %d: route %d -> %d over %d edges, %.2f m (%.2f m deadhead), "
+                         "%.1f ms", goal.goal_id, route.start, route.end, len(route.edge_walk),
+                         route.length_m, route.deadhead_m, 1e3 * took_s)
+            return None
+
         svc.ready()
         for _ in svc.every(_POLL_S):
             recent.extend(drain(svc, structures, StructureMsg))
-            now = time.monotonic()
-            pending.extend((g, now) for g in drain(svc, goals, MissionGoalMsg))
-            still: list[tuple[MissionGoalMsg, float]] = []
-            for goal, since in pending:
-                with svc.guard(goal_key, goal):
-                    structure = _structure_for(goal, recent)
-                    if structure is None:
-                        if now - since > settings.structure_wait_s:
-                            raise MissingInputError(
-                                f"goal {goal.goal_id}: no structure on {structure_key} within "
-                                f"{settings.structure_wait_s:g} s"
-                                + (" of the goal (frame requested)" if goal.request_frame
-                                   else "")
-                            )
-                        still.append((goal, since))
-                        continue
-                    route, took_s = plan_route(goal, structure, method=settings.method)
-                    out.put(RouteMsg(
-                        header=out.header("map"), plan_id=goal.goal_id, walk=route.walk,
-                        edge_walk=route.edge_walk, length_m=route.length_m,
-                        deadhead_m=route.deadhead_m, method=route.method,
-                        structure_stamp_ns=structure.header.stamp_ns,
-                    ))
-                    svc.log.info("goal %d: route %d -> %d over %d edges, %.2f m (%.2f m "
-                                 "deadhead), %.1f ms", goal.goal_id, route.start, route.end,
-                                 len(route.edge_walk), route.length_m, route.deadhead_m,
-                                 1e3 * took_s)
-            pending = still
+            waiting.add(drain(svc, goals, MissionGoalMsg))
+            waiting.serve(answer)
 
 
 def _structure_for(goal: MissionGoalMsg, recent: deque[StructureMsg]) -> StructureMsg | None:

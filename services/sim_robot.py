@@ -51,7 +51,7 @@ from bridgenav.safety import (
     step_keeps_feet_on,
 )
 from bridgenav.services import runner
-from bridgenav.services.common import Latest, robot_model
+from bridgenav.services.common import Latest
 from bridgenav.services.known_steel import KnownSteel
 from bridgenav.services.runner import Service, TypedPublisher
 from bridgenav.sim.camera import CameraConfig, DepthCamera, mount
@@ -146,7 +146,7 @@ class _SharedPose:
 def run(settings: SimRobotSettings) -> None:
     """Serve until SIGTERM/SIGINT."""
     structure = make_structure(settings.shape, seed=settings.structure_seed)
-    robot = robot_model(settings.feet)
+    robot = settings.robot.model()
     truth = prepare_steel(structure.steel)
     start = (np.asarray(settings.start_pose, dtype=np.float64) if settings.start_pose
              else np.array(structure.view_pose))

@@ -18,6 +18,7 @@ from bridgenav.pibc import densify_poses, poses_safe
 from bridgenav.pipeline import perceive
 from bridgenav.planning import plan_frame, route_waypoints
 from bridgenav.robot import RobotModel
+from bridgenav.rrt import PlannerOptions
 from bridgenav.sim.camera import DepthCamera
 from bridgenav.sim.structures import make_structure
 from bridgenav.transform import Transform
@@ -129,7 +130,8 @@ class TestRouteWaypoints:
 def test_perceived_frame_plan_inspects_every_true_bar(shape: str, seed: int) -> None:
     # K seed 2 used to stop and turn on a border midpoint of the acute junction (NoPathError)
     truth, frame, structure = _frame(shape, seed)
-    plan = plan_frame(structure, frame.pose, margin_m=0.01, time_budget_s=3.0)
+    plan = plan_frame(structure, frame.pose,
+                      options=PlannerOptions(margin_m=0.01, time_budget_s=3.0))
     assert poses_safe(truth.steel, densify_poses(plan.path.poses), RobotModel()).all()
     cov = inspected_segments(segments_from_graph(truth.graph), plan.path.poses[:, :2])
     assert cov.all_inspected, cov.covered_fraction
@@ -142,8 +144,12 @@ class TestPlanCommand:
         res = runner.invoke(app, ["synth", "L", "--seed", "2", "--out", str(cloud),
                                   "--truth", str(truth)])
         assert res.exit_code == 0, res.output
+        # The path planner's own settings file: at its default 0.02 m margin this frame's
+        # first turn in place is impossible (a TurnImpossibleError, exit 3); 0.01 m is not.
+        config = tmp_path / "path_planner.toml"
+        config.write_text("seed = 0\n\n[planner]\nmargin_m = 0.01\ntime_budget_s = 5.0\n")
         res = runner.invoke(app, ["plan", str(cloud), "--truth", str(truth), "--json", str(out),
-                                  "--figure", str(tmp_path / "plan.png")])
+                                  "--figure", str(tmp_path / "plan.png"), "--config", str(config)])
         assert res.exit_code == 0, res.output
         data = json.loads(out.read_text())
         assert {"graph", "clusters", "route", "path", "trajectory"} <= set(data)
@@ -164,5 +170,5 @@ def test_connect_step_is_bounded_on_perceived_t_seed_0() -> None:
     """RRT-Connect's greedy connect used to loop forever here (nearest-by-turn-cost can hop
     between nodes without closing in); the plan must now finish within its time budget."""
     truth, frame, structure = _frame("T", 0)
-    plan = plan_frame(structure, frame.pose, margin_m=0.02, time_budget_s=2.0)
+    plan = plan_frame(structure, frame.pose, options=PlannerOptions())  # as the stack plans
     assert poses_safe(truth.steel, densify_poses(plan.path.poses), RobotModel()).all()

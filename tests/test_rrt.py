@@ -13,7 +13,12 @@ import shapely
 from bridgenav.errors import InvalidInputError, NoPathError, TurnImpossibleError
 from bridgenav.pibc import motion_safe, poses_safe, prepare_steel
 from bridgenav.robot import RobotModel
-from bridgenav.rrt import Path, path_length_m, plan_path
+from bridgenav.rrt import Path, PlannerOptions, path_length_m, plan_path
+
+
+def no_margin(**options: float) -> PlannerOptions:
+    """The planner's options with no margin: these tests give the exact steel."""
+    return PlannerOptions(margin_m=0.0, **options)  # type: ignore[arg-type]
 
 
 def bar(width: float = 0.6, length: float = 2.0) -> shapely.Geometry:
@@ -54,7 +59,7 @@ def assert_safe(steel: shapely.Geometry, path: Path, margin_m: float = 0.0) -> N
 
 class TestStraightLegs:
     def test_straight_bar(self) -> None:
-        path = plan_path(bar(), [[0.5, 0.0], [1.5, 0.0]], [0.5, 0.0, 0.0])
+        path = plan_path(bar(), [[0.5, 0.0], [1.5, 0.0]], [0.5, 0.0, 0.0], options=no_margin())
         assert [leg.method for leg in path.legs] == ["straight"]
         assert path.length_m == pytest.approx(1.0)
         assert path.turning_rad == pytest.approx(0.0)
@@ -63,7 +68,8 @@ class TestStraightLegs:
 
     def test_dead_end_is_left_in_reverse(self) -> None:
         # to the free end (the body overhangs there, so the leg stops short) and back
-        path = plan_path(bar(), [[0.5, 0.0], [2.0, 0.0], [0.5, 0.0]], [0.5, 0.0, 0.0])
+        path = plan_path(bar(), [[0.5, 0.0], [2.0, 0.0], [0.5, 0.0]], [0.5, 0.0, 0.0],
+                         options=no_margin())
         end = path.legs[0].goal_xy
         assert end[0] == pytest.approx(2.0 - 0.29 - 0.02, abs=0.006) and end[1] == 0.0
         assert path.legs[0].goal_offset_m == pytest.approx(2.0 - end[0])
@@ -72,7 +78,8 @@ class TestStraightLegs:
         assert_safe(bar(), path)
 
     def test_start_pose_turns_in_place_first(self) -> None:
-        path = plan_path(cross(), [[0.0, 0.0], [1.0, 0.0]], [0.0, 0.0, np.pi / 2 - 0.3])
+        path = plan_path(cross(), [[0.0, 0.0], [1.0, 0.0]], [0.0, 0.0, np.pi / 2 - 0.3],
+                         options=no_margin())
         assert path.poses[0] == pytest.approx([0.0, 0.0, np.pi / 2 - 0.3])
         assert path.poses[1, :2] == pytest.approx([0.0, 0.0])  # the turn comes first
         assert np.cos(path.poses[1, 2] - 0.0) ** 2 == pytest.approx(1.0)  # along the bar
@@ -80,13 +87,13 @@ class TestStraightLegs:
 
     def test_turns_at_a_cross_centre(self) -> None:
         wps = [[-1.0, 0.0], [0.0, 0.0], [0.0, 1.0], [0.0, 0.0], [1.0, 0.0]]
-        path = plan_path(cross(), wps, [-1.0, 0.0, 0.0])
+        path = plan_path(cross(), wps, [-1.0, 0.0, 0.0], options=no_margin())
         assert {leg.method for leg in path.legs} == {"straight"}
         assert path.length_m == pytest.approx(4.0)
         assert_safe(cross(), path)
 
     def test_first_leg_from_off_route_start(self) -> None:
-        path = plan_path(bar(), [[1.0, 0.0], [1.5, 0.0]], [0.6, 0.0, 0.0])
+        path = plan_path(bar(), [[1.0, 0.0], [1.5, 0.0]], [0.6, 0.0, 0.0], options=no_margin())
         assert len(path.legs) == 2
         assert path.legs[0].poses[-1, :2] == pytest.approx([1.0, 0.0])
         assert path.legs[1].first_pose == len(path.legs[0].poses) - 1
@@ -98,7 +105,7 @@ class TestTurns:
     def test_l_corner(self, width: float) -> None:
         steel = ell(width)
         path = plan_path(steel, [[1.2, 0.0], [0.0, 0.0], [0.0, 1.2]], [1.2, 0.0, np.pi],
-                         time_budget_s=20.0)
+                         options=no_margin(time_budget_s=20.0))
         assert_safe(steel, path)
         # the path passes within the inspection tolerance of the corner vertex
         assert np.hypot(*path.poses[:, :2].T).min() < 0.1
@@ -106,14 +113,15 @@ class TestTurns:
 
     def test_tee_junction_both_ways(self) -> None:
         wps = [[-1.2, 0.0], [0.0, 0.0], [0.0, 1.2], [0.0, 0.0], [1.2, 0.0]]
-        path = plan_path(tee(0.55), wps, [-1.2, 0.0, 0.0])
+        path = plan_path(tee(0.55), wps, [-1.2, 0.0, 0.0], options=no_margin())
         assert_safe(tee(0.55), path)
         assert len(path.legs) == 4
 
     def test_straight_segment_unsafe_needs_search(self) -> None:
         # the waypoints see each other across the inside of the L: off steel
         steel = ell(0.6)
-        path = plan_path(steel, [[1.2, 0.0], [0.0, 1.2]], [1.2, 0.0, np.pi], seed=3)
+        path = plan_path(steel, [[1.2, 0.0], [0.0, 1.2]], [1.2, 0.0, np.pi], seed=3,
+                         options=no_margin())
         assert path.legs[0].method == "rrt-connect"
         assert path.legs[0].iterations > 0
         assert_safe(steel, path)
@@ -122,15 +130,15 @@ class TestTurns:
     def test_same_seed_same_path(self) -> None:
         steel = ell(0.5)
         args = (steel, [[1.2, 0.0], [0.0, 0.0], [0.0, 1.2]], [1.2, 0.0, np.pi])
-        a = plan_path(*args, seed=5, time_budget_s=20.0)
-        b = plan_path(*args, seed=5, time_budget_s=20.0)
+        a = plan_path(*args, seed=5, options=no_margin(time_budget_s=20.0))
+        b = plan_path(*args, seed=5, options=no_margin(time_budget_s=20.0))
         assert np.array_equal(a.poses, b.poses)
 
     def test_margin_is_respected(self) -> None:
         steel = cross(0.6)
         region = prepare_steel(steel, margin_m=0.02)
         wps = [[-1.2, 0.0], [0.0, 0.0], [0.0, 1.2]]
-        path = plan_path(region, wps, [-1.0, 0.0, 0.0])
+        path = plan_path(region, wps, [-1.0, 0.0, 0.0])  # the default margin is 0.02 m
         assert path.margin_m == 0.02
         assert_safe(steel, path, margin_m=0.02)
 
@@ -139,7 +147,8 @@ class TestInfeasible:
     def test_bar_narrower_than_a_foot(self) -> None:
         steel = shapely.union_all([bar(0.6, 1.0), shapely.box(1.0, -0.075, 2.5, 0.075)])
         with pytest.raises(NoPathError, match=r"leg 0 \(waypoint 0 -> 1.*narrower than a foot"):
-            plan_path(steel, [[0.5, 0.0], [2.2, 0.0]], [0.5, 0.0, 0.0], time_budget_s=0.3)
+            plan_path(steel, [[0.5, 0.0], [2.2, 0.0]], [0.5, 0.0, 0.0],
+                      options=no_margin(time_budget_s=0.3))
 
     def test_narrow_bar_is_not_called_a_turn_problem(self) -> None:
         # wide plates joined by a 0.15 m bar: both ends have safe poses, the bar cannot be
@@ -147,7 +156,8 @@ class TestInfeasible:
         steel = shapely.union_all([bar(0.6, 1.0), shapely.box(1.0, -0.075, 2.0, 0.075),
                                    shapely.box(2.0, -0.3, 3.0, 0.3)])
         with pytest.raises(NoPathError) as info:
-            plan_path(steel, [[0.5, 0.0], [2.5, 0.0]], [0.5, 0.0, 0.0], time_budget_s=0.3)
+            plan_path(steel, [[0.5, 0.0], [2.5, 0.0]], [0.5, 0.0, 0.0],
+                      options=no_margin(time_budget_s=0.3))
         assert not isinstance(info.value, TurnImpossibleError)
         assert "leg 0" in str(info.value) and "(0.500, 0.000) -> (2.500, 0.000)" in str(
             info.value)
@@ -156,27 +166,26 @@ class TestInfeasible:
         # 0.30 m flanges: wide enough to drive along (a foot is 0.22 m), too narrow to turn
         with pytest.raises(TurnImpossibleError, match=r"leg 1 \(waypoint 1 -> 2: \(0\.000"):
             plan_path(ell(0.30), [[1.2, 0.0], [0.0, 0.0], [0.0, 1.2]], [1.2, 0.0, np.pi],
-                      time_budget_s=0.3)
+                      options=no_margin(time_budget_s=0.3))
 
     def test_multi_point_turn_at_a_0_4_m_l(self) -> None:
         # Narrower than the 0.50 m a search with single turns in place needs (DESIGN.md):
         # the planner turns in several small steps, moving between them.
         steel = ell(0.40)
         path = plan_path(steel, [[1.2, 0.0], [0.0, 0.0], [0.0, 1.2]], [1.2, 0.0, np.pi],
-                         time_budget_s=20.0)
+                         options=no_margin(time_budget_s=20.0))
         assert motion_safe(steel, path.poses, max_step_m=0.002, max_step_rad=np.radians(0.25))
 
     def test_unsafe_start_pose(self) -> None:
         with pytest.raises(NoPathError, match="start pose"):
-            plan_path(bar(), [[1.0, 0.0]], [1.0, 0.0, np.pi / 2 - 0.5], margin_m=0.0)
+            plan_path(bar(), [[1.0, 0.0]], [1.0, 0.0, np.pi / 2 - 0.5],
+                      options=no_margin())
 
     @pytest.mark.parametrize(("kw", "match"), [
         ({"waypoints_xy": [[0.0, 0.0, 0.0]]}, "waypoints_xy"),
         ({"waypoints_xy": np.zeros((0, 2))}, "waypoints_xy"),
         ({"waypoints_xy": [[np.nan, 0.0]]}, "waypoints_xy"),
         ({"start_pose": [1.0, 0.0]}, "start_pose"),
-        ({"time_budget_s": 0.0}, "time_budget_s"),
-        ({"max_iterations": 0}, "max_iterations"),
     ])
     def test_bad_input(self, kw: dict, match: str) -> None:
         args = {"waypoints_xy": [[0.5, 0.0], [1.5, 0.0]], "start_pose": [0.5, 0.0, 0.0]}
@@ -184,6 +193,23 @@ class TestInfeasible:
         wps, start = args.pop("waypoints_xy"), args.pop("start_pose")
         with pytest.raises(InvalidInputError, match=match):
             plan_path(bar(), wps, start, **args)
+
+    @pytest.mark.parametrize(("kw", "match"), [
+        ({"time_budget_s": 0.0}, "time_budget_s"),
+        ({"step_m": np.nan}, "step_m"),
+        ({"margin_m": -0.01}, "margin_m"),
+        ({"via_radius_m": -1.0}, "via_radius_m"),
+        ({"max_iterations": 0}, "max_iterations"),
+        ({"shortcut_rounds": -1}, "shortcut_rounds"),
+    ])
+    def test_bad_options(self, kw: dict, match: str) -> None:
+        with pytest.raises(InvalidInputError, match=match):
+            PlannerOptions(**kw)
+
+    def test_a_prepared_region_must_have_the_options_margin(self) -> None:
+        region = prepare_steel(bar(), margin_m=0.01)
+        with pytest.raises(InvalidInputError, match="margin"):
+            plan_path(region, [[0.5, 0.0], [1.5, 0.0]], [0.5, 0.0, 0.0])
 
 
 class TestPathProperties:
@@ -196,7 +222,8 @@ class TestPathProperties:
             walk += [np.zeros(2), ends[k]]
         steel = cross(float(rng.uniform(0.5, 0.7)))
         region = prepare_steel(steel, margin_m=0.01)
-        path = plan_path(region, np.array(walk), [1.1, 0.0, np.pi], seed=seed)
+        path = plan_path(region, np.array(walk), [1.1, 0.0, np.pi], seed=seed,
+                         options=PlannerOptions(margin_m=0.01))
         assert_safe(steel, path, margin_m=0.01)
         assert poses_safe(region, path.poses).all()
         assert path.length_m == pytest.approx(path_length_m(path.poses))
@@ -206,7 +233,8 @@ class TestPathProperties:
         # a shorter robot fits a turn in place on a bar a default robot cannot turn on
         small = RobotModel(foot_spacing_m=0.2, foot_length_m=0.1, foot_width_m=0.1)
         steel = bar(0.45)
-        path = plan_path(steel, [[1.0, 0.0]], [1.0, 0.0, np.pi / 2], robot=small)
+        path = plan_path(steel, [[1.0, 0.0]], [1.0, 0.0, np.pi / 2], robot=small,
+                         options=no_margin())
         assert path.poses[0, 2] == pytest.approx(np.pi / 2)
         with pytest.raises(NoPathError):
-            plan_path(steel, [[1.0, 0.0]], [1.0, 0.0, np.pi / 2])
+            plan_path(steel, [[1.0, 0.0]], [1.0, 0.0, np.pi / 2], options=no_margin())

@@ -127,19 +127,19 @@ class TestSettings:
         toml.write_text(
             'robot_id = "from-toml"\nlog_level = "DEBUG"\ncontrol_rate_hz = 20.0\n'
             "[zenoh]\nlease_ms = 3000\nconnect = [\"tcp/127.0.0.1:9\"]\n"
-            "[limits]\nmax_speed_mps = 0.1\n"
+            "[robot]\nmax_speed_mps = 0.1\n"
         )
         monkeypatch.setenv("BRIDGENAV_ROBOT_ID", "from-env")
         monkeypatch.setenv("BRIDGENAV_ZENOH__LEASE_MS", "1500")
-        monkeypatch.setenv("BRIDGENAV_LIMITS__MAX_SPEED_MPS", "0.15")
+        monkeypatch.setenv("BRIDGENAV_ROBOT__MAX_SPEED_MPS", "0.15")
         s = load_settings(MotionControllerSettings, toml, control_rate_hz=25.0)
         assert s.control_rate_hz == 25.0  # kwargs beat TOML
         assert s.robot_id == "from-env"  # env beats TOML
         assert s.zenoh.lease_ms == 1500  # nested env (``__``) beats nested TOML
-        assert s.limits.max_speed_mps == 0.15
+        assert s.robot.max_speed_mps == 0.15
         assert s.zenoh.connect == ("tcp/127.0.0.1:9",)  # TOML beats defaults
         assert s.log_level == "DEBUG"
-        assert s.limits.max_yaw_rate_radps == 0.6  # defaults fill the rest
+        assert s.robot.max_yaw_rate_radps == 0.6  # defaults fill the rest
 
     def test_missing_toml_is_an_error(self, tmp_path: Path) -> None:
         with pytest.raises(InvalidInputError, match="does not exist"):
