@@ -23,7 +23,7 @@ import numpy as np
 import shapely
 from numpy.typing import ArrayLike, NDArray
 
-from bridgenav.coverage import Bars
+from bridgenav.coverage import Segments
 from bridgenav.errors import InvalidInputError
 
 __all__ = ["Spans", "executed_runs", "inspected_spans"]
@@ -98,7 +98,7 @@ def executed_runs(poses: ArrayLike, *, max_step_m: float = 0.25) -> list[NDArray
 
 
 def inspected_spans(
-    bars: Bars,
+    bars: Segments,
     poses: ArrayLike,
     *,
     tolerance_m: float = 0.1,
@@ -110,12 +110,12 @@ def inspected_spans(
 
     Parameters
     ----------
-    bars : Bars
-        Centreline segments in ``map`` (:func:`bridgenav.coverage.bars_from_graph`).
+    bars : Segments
+        Centreline segments in ``map`` (:func:`bridgenav.coverage.segments_from_graph`).
     poses : (M, 2) or (M, 3) array_like
         Executed poses in ``map``, in order (M may be 0).
     tolerance_m, end_margin_m, spacing_m : float
-        The inspection rule and its sampling, as :func:`bridgenav.coverage.inspected_bars`.
+        The inspection rule and its sampling, as :func:`bridgenav.coverage.inspected_segments`.
     max_step_m : float
         Gaps in the record: see :func:`executed_runs`.
 
@@ -123,7 +123,7 @@ def inspected_spans(
     -------
     Spans
         With one run and no gap, ``inspected`` and ``fraction`` equal those of
-        :func:`~bridgenav.coverage.inspected_bars` on the same poses.
+        :func:`~bridgenav.coverage.inspected_segments` on the same poses.
 
     Raises
     ------
@@ -140,10 +140,10 @@ def inspected_spans(
     Examples
     --------
     >>> from bridgenav.structure_graph import StructureGraph
-    >>> from bridgenav.coverage import bars_from_graph
+    >>> from bridgenav.coverage import segments_from_graph
     >>> g = StructureGraph.from_edges({0: (0, 0), 1: (4, 0), 2: (4, 2)}, [(0, 1), (1, 2)])
     >>> x = np.r_[np.arange(0.5, 1.55, 0.05), np.arange(3.0, 4.05, 0.05)]  # a gap 1.5-3.0
-    >>> sp = inspected_spans(bars_from_graph(g), np.column_stack([x, 0.05 + 0 * x]))
+    >>> sp = inspected_spans(segments_from_graph(g), np.column_stack([x, 0.05 + 0 * x]))
     >>> sp.spans[0].round(2).tolist(), sp.spans[1].round(2).tolist(), sp.inspected.tolist()
     ([[0.42, 1.59], [2.92, 4.0]], [[0.0, 0.15]], [False, False])
     """
@@ -155,7 +155,7 @@ def inspected_spans(
     runs = executed_runs(poses, max_step_m=max_step_m)
     seg, free = bars.segments, bars.free_ends
     length = np.hypot(*(seg[:, 1] - seg[:, 0]).T)
-    eps = 1e-9  # strictly farther than the margin, as coverage.inspected_bars
+    eps = 1e-9  # strictly farther than the margin, as coverage.inspected_segments
     lo = np.where(free[:, 0], end_margin_m + eps, 0.0)
     hi = length - np.where(free[:, 1], end_margin_m + eps, 0.0)
     span = hi - lo

@@ -18,7 +18,7 @@ from bridgenav.coverage import inspected_segments, segments_from_graph
 from bridgenav.pibc import motion_safe, poses_safe, prepare_steel
 from bridgenav.postman import inspection_route
 from bridgenav.robot import RobotModel
-from bridgenav.rrt import plan_path
+from bridgenav.rrt import PlannerOptions, plan_path
 from bridgenav.sim.robot import SimRobot
 from bridgenav.sim.structures import PAPER_SHAPES, make_structure
 from bridgenav.trajectory import time_parameterize
@@ -42,7 +42,7 @@ def route_waypoints(structure) -> np.ndarray:
 def test_closed_loop_route(shape: str, seed: int) -> None:
     structure = make_structure(shape, seed=seed)
     path = plan_path(structure.steel, route_waypoints(structure), structure.view_pose,
-                     margin_m=0.01, seed=seed, time_budget_s=20.0)
+                     seed=seed, options=PlannerOptions(margin_m=0.01, time_budget_s=20.0))
     truth = prepare_steel(structure.steel)
     assert motion_safe(truth, path.poses)
     traj = time_parameterize(path, ROBOT, limit_fraction=0.9)

@@ -7,7 +7,7 @@ import itertools
 import numpy as np
 import pytest
 
-from bridgenav.coverage import bars_from_graph, inspected_bars
+from bridgenav.coverage import inspected_segments, segments_from_graph
 from bridgenav.errors import InvalidInputError
 from bridgenav.progress import executed_runs, inspected_spans
 from bridgenav.sim.structures import make_structure
@@ -41,7 +41,7 @@ class TestInspectedSpans:
     def test_one_run_agrees_with_the_coverage_rule(self, seed: int) -> None:
         rng = np.random.default_rng(seed)
         s = make_structure("grid", seed=seed)
-        bars = bars_from_graph(s.graph)
+        bars = segments_from_graph(s.graph)
         # A random walk over the grid's vertices, driven with some sideways offset.
         v = [s.graph.vertices[int(rng.integers(len(s.graph.vertices)))]]
         nx_g = s.graph.to_networkx()
@@ -51,7 +51,7 @@ class TestInspectedSpans:
         poses += rng.normal(0.0, 0.03, poses.shape)
         poses = poses[np.r_[True, np.hypot(*np.diff(poses, axis=0).T) > 0]]
         sp = inspected_spans(bars, poses)
-        cov = inspected_bars(bars, poses)
+        cov = inspected_segments(bars, poses)
         np.testing.assert_array_equal(sp.inspected, cov.inspected)
         np.testing.assert_allclose(sp.fraction, cov.covered_fraction)
         assert sp.inspected.any() and not sp.inspected.all()
@@ -67,7 +67,7 @@ class TestInspectedSpans:
 
     def test_an_unrecorded_stretch_is_not_inspected(self) -> None:
         g = StructureGraph.from_edges({0: (0, 0), 1: (4, 0)}, [(0, 1)])
-        bars = bars_from_graph(g)
+        bars = segments_from_graph(g)
         poses = np.vstack([drive([[0, 0], [1.5, 0]]), drive([[2.5, 0], [4, 0]])])
         sp = inspected_spans(bars, poses)
         # Within one 5 mm sample of the truth: 0.1 m either side of each run, the end margin.
@@ -79,7 +79,7 @@ class TestInspectedSpans:
     def test_progress_of_two_lives_adds_up(self) -> None:
         # Half a bar before a restart, the other half after: inspected, as one drive is.
         g = StructureGraph.from_edges({0: (0, 0), 1: (4, 0), 2: (4, 3)}, [(0, 1), (1, 2)])
-        bars = bars_from_graph(g)
+        bars = segments_from_graph(g)
         first, second = drive([[0, 0], [2.05, 0]]), drive([[2.0, 0.02], [4, 0], [4, 3]])
         sp = inspected_spans(bars, np.vstack([first, second]))
         assert sp.inspected.tolist() == [True, True]
@@ -87,13 +87,13 @@ class TestInspectedSpans:
 
     def test_no_poses(self) -> None:
         g = StructureGraph.from_edges({0: (0, 0), 1: (2, 0)}, [(0, 1)])
-        sp = inspected_spans(bars_from_graph(g), np.empty((0, 3)))
+        sp = inspected_spans(segments_from_graph(g), np.empty((0, 3)))
         assert sp.spans[0].shape == (0, 2) and sp.fraction.tolist() == [0.0]
         assert not sp.inspected[0]
 
     def test_results_are_read_only(self) -> None:
         g = StructureGraph.from_edges({0: (0, 0), 1: (2, 0)}, [(0, 1)])
-        sp = inspected_spans(bars_from_graph(g), drive([[0, 0], [2, 0]]))
+        sp = inspected_spans(segments_from_graph(g), drive([[0, 0], [2, 0]]))
         with pytest.raises(ValueError, match="read-only"):
             sp.spans[0][0, 0] = 5.0
 
@@ -102,4 +102,4 @@ class TestInspectedSpans:
     def test_bad_parameters(self, kw: dict) -> None:
         g = StructureGraph.from_edges({0: (0, 0), 1: (2, 0)}, [(0, 1)])
         with pytest.raises(InvalidInputError, match="expected"):
-            inspected_spans(bars_from_graph(g), [[0, 0]], **kw)
+            inspected_spans(segments_from_graph(g), [[0, 0]], **kw)
