@@ -14,7 +14,7 @@ import shapely
 import bridgenav.trajectory as trajectory_module
 from bridgenav.errors import InvalidInputError
 from bridgenav.robot import RobotModel
-from bridgenav.rrt import plan_path
+from bridgenav.rrt import PlannerOptions, plan_path
 from bridgenav.trajectory import Trajectory, profile_duration_s, time_parameterize
 
 ROBOT = RobotModel()
@@ -90,7 +90,7 @@ class TestTimeParameterize:
         h = 0.3
         steel = shapely.union_all([shapely.box(-1.5, -h, 1.5, h), shapely.box(-h, -h, h, 1.5)])
         path = plan_path(steel, [[-1.2, 0.0], [0.0, 0.0], [0.0, 1.2], [0.0, 0.0], [1.2, 0.0]],
-                         [-1.2, 0.0, 0.0])
+                         [-1.2, 0.0, 0.0], options=PlannerOptions(margin_m=0.0))
         traj = time_parameterize(path)
         assert_limits(traj)
         # the reference passes through every planned pose, in order
