@@ -39,6 +39,7 @@ from bridgenav.goal import EndPolicy
 from bridgenav.mission import MAX_REPLANS, Deadlines, Stages
 from bridgenav.robot import RobotModel
 from bridgenav.rrt import PlannerOptions
+from bridgenav.trajectory import TRACKING_LIMIT_FRACTION
 
 if TYPE_CHECKING:
     from bridgenav.pipeline import PerceptionConfig
@@ -493,8 +494,8 @@ class MotionControllerSettings(ServiceSettings):
         2.0, description="control/progress messages per second while tracking"
     )
     limit_fraction: Annotated[float, Field(gt=0, le=1)] = Field(
-        0.9, description="trajectories use this fraction of every limit, so the tracker "
-        "keeps authority to catch up (wheel slip)"
+        TRACKING_LIMIT_FRACTION, description="trajectories use this fraction of every limit, "
+        "so the tracker keeps authority to catch up (wheel slip)"
     )
     robot: Robot = Robot()
 

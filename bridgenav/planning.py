@@ -19,7 +19,7 @@ from bridgenav.pipeline import Structure
 from bridgenav.postman import Route, inspection_route
 from bridgenav.robot import RobotModel
 from bridgenav.rrt import Path, PlannerOptions, plan_path
-from bridgenav.trajectory import Trajectory, time_parameterize
+from bridgenav.trajectory import TRACKING_LIMIT_FRACTION, Trajectory, time_parameterize
 from bridgenav.transform import wrap_angle
 
 __all__ = ["FramePlan", "plan_frame", "route_waypoints"]
@@ -35,7 +35,8 @@ class FramePlan:
     start_pose : (3,) robot pose the path starts from, ``[x_m, y_m, yaw_rad]``.
     route : shortest walk over every bar from the start vertex to the end vertex.
     path : rotate-translate poses, every one safe under PIBC.
-    trajectory : the jerk-limited time parameterisation of ``path``.
+    trajectory : the jerk-limited time parameterisation of ``path``, with the share of the
+        limits the motion controller uses (:data:`~bridgenav.trajectory.TRACKING_LIMIT_FRACTION`).
     """
 
     structure: Structure
@@ -121,7 +122,7 @@ def plan_frame(
     waypoints = route_waypoints([(structure.graph.vertex(v).x_m, structure.graph.vertex(v).y_m)
                                  for v in route.walk])
     path = plan_path(structure.steel, waypoints, pose, robot=robot, seed=seed, options=options)
-    trajectory = time_parameterize(path, robot)
+    trajectory = time_parameterize(path, robot, limit_fraction=TRACKING_LIMIT_FRACTION)
     return FramePlan(structure, pose, route, path, trajectory)
 
 

@@ -29,7 +29,18 @@ from numpy.typing import ArrayLike, NDArray
 from bridgenav.errors import InvalidInputError
 from bridgenav.robot import RobotModel, as_poses
 
-__all__ = ["Segment", "Trajectory", "TrajectoryState", "profile_duration_s", "time_parameterize"]
+__all__ = [
+    "TRACKING_LIMIT_FRACTION",
+    "Segment",
+    "Trajectory",
+    "TrajectoryState",
+    "profile_duration_s",
+    "time_parameterize",
+]
+
+#: The share of every limit the stack's trajectories use (the motion controller's default,
+#: and ``bridgenav plan``'s), so the tracker keeps authority to catch up after wheel slip.
+TRACKING_LIMIT_FRACTION = 0.9
 
 SegmentKind = Literal["move", "turn"]
 _XY_TOL_M = 1e-9

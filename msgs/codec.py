@@ -51,6 +51,7 @@ from bridgenav.msgs.models import (
     INT64_MAX,
     SCHEMA_NAME,
     SCHEMA_VERSION,
+    BaseMsg,
     ControlProgressMsg,
     ErrorEventMsg,
     LocalizationStatusMsg,
@@ -64,7 +65,6 @@ from bridgenav.msgs.models import (
     StructureMsg,
     TrajectoryMsg,
     VelocityCommandMsg,
-    _Message,
 )
 
 __all__ = [
@@ -123,7 +123,7 @@ Message = Annotated[
 """Any bridgenav message: a union discriminated by ``kind``."""
 
 #: kind tag -> model class.
-KINDS: dict[str, type[_Message]] = {
+KINDS: dict[str, type[BaseMsg]] = {
     cls.model_fields["kind"].default: cls
     for cls in (
         PointCloudMsg, RobotPoseMsg, StructureMsg, RouteMsg, PathMsg, TrajectoryMsg,
@@ -135,7 +135,7 @@ KINDS: dict[str, type[_Message]] = {
 #: Validates any message (a dict or JSON) through the discriminated union; built once.
 MESSAGE_ADAPTER: TypeAdapter[Any] = TypeAdapter(Message)
 
-M = TypeVar("M", bound=_Message)
+M = TypeVar("M", bound=BaseMsg)
 
 
 class CodecError(InvalidInputError):
@@ -143,7 +143,7 @@ class CodecError(InvalidInputError):
     truncated, corrupt), or an object that cannot be encoded."""
 
 
-def encode(msg: _Message) -> bytes:
+def encode(msg: BaseMsg) -> bytes:
     """Encode a message into one frame (see the module docstring).
 
     Parameters
@@ -167,7 +167,7 @@ def encode(msg: _Message) -> bytes:
     True
     """
     kind = getattr(msg, "kind", None)
-    if not isinstance(msg, _Message) or KINDS.get(kind) is not type(msg):  # type: ignore[arg-type]
+    if not isinstance(msg, BaseMsg) or KINDS.get(kind) is not type(msg):  # type: ignore[arg-type]
         raise CodecError(f"cannot encode an object of type {type(msg).__name__}")
     arrays: list[np.ndarray] = []
     body = msg.__pydantic_serializer__.to_json(
@@ -201,8 +201,8 @@ def encode(msg: _Message) -> bytes:
 @overload
 def decode(data: Any, expected: type[M]) -> M: ...
 @overload
-def decode(data: Any, expected: None = None) -> _Message: ...
-def decode(data: Any, expected: type[M] | None = None) -> _Message:
+def decode(data: Any, expected: None = None) -> BaseMsg: ...
+def decode(data: Any, expected: type[M] | None = None) -> BaseMsg:
     """Decode one frame.
 
     Parameters
@@ -313,7 +313,7 @@ def _read_meta(meta_b: memoryview) -> _Meta:
 
 
 def _read_arrays(view: memoryview, start: int, descr: list[tuple[str, list[int], int, int]],
-                 cls: type[_Message]) -> list[np.ndarray]:
+                 cls: type[BaseMsg]) -> list[np.ndarray]:
     cap = cls.max_array_elements
     table = []
     end = start

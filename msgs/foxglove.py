@@ -53,6 +53,7 @@ from numpy.typing import NDArray
 
 from bridgenav.msgs import keys
 from bridgenav.msgs.models import (
+    BaseMsg,
     ControlProgressMsg,
     ErrorEventMsg,
     LocalizationStatusMsg,
@@ -65,7 +66,6 @@ from bridgenav.msgs.models import (
     StructureMsg,
     TrajectoryMsg,
     VelocityCommandMsg,
-    _Message,
 )
 from bridgenav.transform import Transform
 
@@ -401,7 +401,7 @@ class FoxgloveConverter:
         """Every Foxglove topic this converter can produce -> its message type."""
         return {self.topic(s): t for s, t in CHANNELS.items()} | {TF_TOPIC: fg.FrameTransform}
 
-    def convert(self, key: str, msg: _Message) -> list[FoxgloveOut]:
+    def convert(self, key: str, msg: BaseMsg) -> list[FoxgloveOut]:
         """The Foxglove messages of ``msg``, received on Zenoh key ``key``."""
         prefix = self.root + "/"
         if not key.startswith(prefix):

@@ -34,6 +34,7 @@ __all__ = [
     "SCHEMA_NAME",
     "SCHEMA_VERSION",
     "BarCoverageMsg",
+    "BaseMsg",
     "ClusterMsg",
     "ControlProgressMsg",
     "ErrorEventMsg",
@@ -140,8 +141,9 @@ class Header(_Frozen):
         return cls(stamp_ns=time.time_ns(), frame_id=frame_id, seq=seq)
 
 
-class _Message(_Frozen):
-    """Base of the message kinds: a header in one of :attr:`allowed_frames`.
+class BaseMsg(_Frozen):
+    """Base of the message kinds: a header in one of :attr:`allowed_frames` (public: the
+    codec, the runner and the services type their generics with it).
 
     ``max_array_elements`` caps the elements of all of one message's arrays together (and
     each dimension): the codec refuses a bigger frame before it touches the buffers, and a
@@ -154,7 +156,7 @@ class _Message(_Frozen):
     header: Header
 
     @model_validator(mode="after")
-    def _check_frame(self) -> _Message:
+    def _check_frame(self) -> BaseMsg:
         if self.header.frame_id not in self.allowed_frames:
             raise ValueError(
                 f"header.frame_id {self.header.frame_id!r} is not valid for "
@@ -212,7 +214,7 @@ class RigidTransformMsg(_Frozen):
 # ---------------------------------------------------------------------------------------
 
 
-class PointCloudMsg(_Message):
+class PointCloudMsg(BaseMsg):
     """A depth-camera cloud with what a consumer needs to place it in ``odom`` (and ``map``).
 
     Attributes
@@ -254,7 +256,7 @@ class PointCloudMsg(_Message):
         return out
 
 
-class RobotPoseMsg(_Message):
+class RobotPoseMsg(BaseMsg):
     """The robot's planar pose and its body velocities: in ``map`` on ``state/pose`` and
     ``sim/truth_pose``, in ``odom`` on ``state/odom``."""
 
@@ -271,7 +273,7 @@ class RobotPoseMsg(_Message):
         return Pose2DMsg(x_m=self.x_m, y_m=self.y_m, yaw_rad=self.yaw_rad)
 
 
-class SteelMapMsg(_Message):
+class SteelMapMsg(BaseMsg):
     """The fused steel map in ``map`` (see :class:`bridgenav.steel_map.SteelMap`).
 
     A dense grid of ``rows`` x ``cols`` cells of ``resolution_m``; cell ``(r, c)`` covers
@@ -325,7 +327,7 @@ class SteelMapMsg(_Message):
         return np.frombuffer(data, dtype=np.uint8)
 
 
-class LocalizationStatusMsg(_Message):
+class LocalizationStatusMsg(BaseMsg):
     """The localizer's state, in ``map``, published with every registered (or failed) frame
     and at 1 Hz.
 
@@ -395,7 +397,7 @@ class StructureDiagnosticsMsg(_Frozen):
     warnings: tuple[Annotated[str, Field(max_length=500)], ...] = ()
 
 
-class StructureMsg(_Message):
+class StructureMsg(BaseMsg):
     """Perception's output: clusters with polygons and the structure graph, in ``map``."""
 
     allowed_frames: ClassVar[frozenset[str]] = frozenset({"map"})
@@ -449,7 +451,7 @@ class StructureMsg(_Message):
 # ---------------------------------------------------------------------------------------
 
 
-class RouteMsg(_Message):
+class RouteMsg(BaseMsg):
     """The inspection route: a walk over the structure graph (vertex and edge ids).
 
     ``edge_walk[i]`` joins ``walk[i]`` and ``walk[i + 1]``; ``deadhead_m`` is the length
@@ -480,7 +482,7 @@ class RouteMsg(_Message):
         return self
 
 
-class PathMsg(_Message):
+class PathMsg(BaseMsg):
     """Footprint-safe poses along the route: (M, 3) float64 ``[x_m, y_m, yaw_rad]`` in ``map``."""
 
     allowed_frames: ClassVar[frozenset[str]] = frozenset({"map"})
@@ -492,7 +494,7 @@ class PathMsg(_Message):
     length_m: NonNegFloat
 
 
-class TrajectoryMsg(_Message):
+class TrajectoryMsg(BaseMsg):
     """A time-parameterised trajectory the controller follows.
 
     ``samples`` is (K, 6) float64 ``[t_s, x_m, y_m, yaw_rad, v_mps, omega_radps]`` with ``t_s``
@@ -519,7 +521,7 @@ class TrajectoryMsg(_Message):
         return float(self.samples[-1, 0])
 
 
-class VelocityCommandMsg(_Message):
+class VelocityCommandMsg(BaseMsg):
     """A body-velocity command in ``base_link``; never to be applied after ``expires_ns``."""
 
     allowed_frames: ClassVar[frozenset[str]] = frozenset({"base_link"})
@@ -545,7 +547,7 @@ class VelocityCommandMsg(_Message):
 # ---------------------------------------------------------------------------------------
 
 
-class MissionGoalMsg(_Message):
+class MissionGoalMsg(BaseMsg):
     """What the mission asks the planners for, in ``map``.
 
     ``start``/``end`` are a structure-graph vertex id or a pose (the nearest vertex is used);
@@ -581,7 +583,7 @@ class BarCoverageMsg(_Frozen):
     fraction: Fraction
 
 
-class MissionStatusMsg(_Message):
+class MissionStatusMsg(BaseMsg):
     """The mission executive's report: state, overall progress in [0, 1], per-bar coverage."""
 
     allowed_frames: ClassVar[frozenset[str]] = frozenset({"map"})
@@ -593,7 +595,7 @@ class MissionStatusMsg(_Message):
     message: Annotated[str, Field(max_length=2000)] = ""
 
 
-class ControlProgressMsg(_Message):
+class ControlProgressMsg(BaseMsg):
     """The motion controller's progress along the trajectory of plan ``plan_id``.
 
     ``state`` is ``tracking`` while commands flow, ``done`` once the end of the trajectory
@@ -619,7 +621,7 @@ class ControlProgressMsg(_Message):
 # ---------------------------------------------------------------------------------------
 
 
-class ErrorEventMsg(_Message):
+class ErrorEventMsg(BaseMsg):
     """A typed error a service published instead of dying (on ``…/events/<service>``).
 
     ``input_key`` is the key of the input that caused it, ``error_type`` the exception class

@@ -15,8 +15,7 @@ import zenoh
 from numpy.typing import NDArray
 
 from bridgenav.errors import BridgenavError, InvalidInputError
-from bridgenav.msgs import CodecError, StructureMsg, decode
-from bridgenav.msgs.models import _Message
+from bridgenav.msgs import BaseMsg, CodecError, StructureMsg, decode
 from bridgenav.services.runner import Service
 
 __all__ = [
@@ -28,7 +27,7 @@ __all__ = [
     "walk_xy",
 ]
 
-M = TypeVar("M", bound=_Message)
+M = TypeVar("M", bound=BaseMsg)
 
 
 class MissingInputError(BridgenavError):

@@ -58,8 +58,7 @@ import zenoh
 
 from bridgenav.config import ServiceSettings, ZenohSettings, load_settings
 from bridgenav.errors import BridgenavError, InvalidInputError
-from bridgenav.msgs import ErrorEventMsg, FrameId, Header, decode, encode, keys
-from bridgenav.msgs.models import _Message
+from bridgenav.msgs import BaseMsg, ErrorEventMsg, FrameId, Header, decode, encode, keys
 
 __all__ = [
     "CHANNEL_CAPACITY",
@@ -80,7 +79,7 @@ __all__ = [
 
 log = logging.getLogger("bridgenav.services")
 
-M = TypeVar("M", bound=_Message)
+M = TypeVar("M", bound=BaseMsg)
 
 
 class TransportError(BridgenavError):
@@ -177,7 +176,7 @@ CHANNEL_CAPACITY: Mapping[str, int] = {
 _DEFAULT_CAPACITY = 32
 
 
-def _kind_of(cls: type[_Message]) -> str:
+def _kind_of(cls: type[BaseMsg]) -> str:
     return str(cls.model_fields["kind"].default)
 
 
@@ -341,7 +340,7 @@ class Service:
                 newest = msg
         return newest
 
-    def subscriber(self, key: str, kind: type[_Message] | None = None, *,
+    def subscriber(self, key: str, kind: type[BaseMsg] | None = None, *,
                    capacity: int | None = None) -> zenoh.Subscriber[Any]:
         """Declare a subscriber on a ring channel sized for ``kind`` (or ``capacity``)."""
         if capacity is None:
@@ -422,7 +421,7 @@ class Service:
                 handler(msg)
 
     @contextlib.contextmanager
-    def guard(self, input_key: Any, msg: _Message | None = None) -> Iterator[None]:
+    def guard(self, input_key: Any, msg: BaseMsg | None = None) -> Iterator[None]:
         """Catch any exception raised while handling one input: report it, go on.
 
         A ``zenoh.ZError`` while the service is stopping (the session is closing) is not a

@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import numpy as np
 import shapely
@@ -45,8 +45,19 @@ from bridgenav.errors import InvalidInputError, NoSteelInViewError
 from bridgenav.robot import RobotModel, as_poses
 from bridgenav.transform import Transform
 
-if TYPE_CHECKING:
-    from bridgenav.sim.structures import SteelStructure
+
+class Scene(Protocol):
+    """What the camera needs of a structure (:class:`bridgenav.sim.structures.SteelStructure`
+    is one): a protocol, so the camera does not import the structures that use it."""
+
+    @property
+    def name(self) -> str: ...
+    @property
+    def steel(self) -> shapely.Geometry: ...
+    @property
+    def top_z_m(self) -> float: ...
+    @property
+    def thickness_m(self) -> float: ...
 
 __all__ = [
     "LABEL_OUTLIER",
@@ -56,6 +67,7 @@ __all__ = [
     "CameraConfig",
     "DepthCamera",
     "Frame",
+    "Scene",
     "find_view_pose",
     "mount",
 ]
@@ -333,13 +345,15 @@ class DepthCamera:
                 return shapely.Polygon()
         return shapely.Polygon(poly)
 
-    def capture(self, structure: SteelStructure, pose_xyyaw: ArrayLike, *,
+    def capture(self, structure: Scene, pose_xyyaw: ArrayLike, *,
                 seed: int | np.random.Generator = 0, allow_empty: bool = False) -> Frame:
         """Take one frame of ``structure`` from the robot at ``pose_xyyaw``.
 
         Parameters
         ----------
-        structure : SteelStructure
+        structure : Scene
+            A :class:`~bridgenav.sim.structures.SteelStructure`, or anything with its
+            ``name``, ``steel``, ``top_z_m`` and ``thickness_m``.
         pose_xyyaw : (3,) array_like
             ``[x_m, y_m, yaw_rad]`` in ``map``; ``base_link`` sits at ``structure.top_z_m``.
         seed : int or numpy Generator, default 0

@@ -57,6 +57,7 @@ from numpy.typing import ArrayLike, NDArray
 from shapely.geometry import mapping, shape
 
 from bridgenav.errors import InvalidInputError
+from bridgenav.sim.camera import find_view_pose
 from bridgenav.structure_graph import Edge, StructureGraph, Vertex
 
 __all__ = [
@@ -749,8 +750,6 @@ def build_structure(layout: StructureLayout, *, name: str, seed: int = 0,
         raise StructureGeometryError(f"{name}: members {overlapping} overlap other steel",
                                      overlapping)
     shapely.prepare(steel)
-
-    from bridgenav.sim.camera import find_view_pose  # lazy: camera imports this module
 
     if view_pose is not None:
         view = np.array(view_pose, dtype=np.float64).reshape(3)
