@@ -63,11 +63,14 @@ def _every_settings_class() -> list[type[ServiceSettings]]:
     return [_resolve(entry.settings) for entry in SERVICES.values()]
 
 
-def _build(cls: type[ServiceSettings]) -> ServiceSettings:
-    """``cls`` from its defaults; a field with none (the recorder's output file) gets a
-    value of its type."""
-    required = {name: Path("out.mcap") for name, f in cls.model_fields.items()
-                if f.is_required() and f.annotation in (Path, "Path")}
+def _build(cls: type[ServiceSettings], where: Path) -> ServiceSettings:
+    """``cls`` from its defaults; a file it requires (the recorder's output, the replay's
+    input) is an empty file in ``where``."""
+    required = {}
+    for name, f in cls.model_fields.items():
+        if f.is_required() and f.annotation in (Path, "Path"):
+            required[name] = where / f"{name}.mcap"
+            required[name].touch()
     return cls(**required)
 
 
@@ -93,18 +96,21 @@ _BUILDS: dict[type[BaseModel], tuple[str, Any]] = {
 
 class TestEverySettingsClass:
     @pytest.mark.parametrize("cls", _every_settings_class(), ids=lambda c: c.__name__)
-    def test_its_groups_build_the_library_defaults(self, cls: type[ServiceSettings]) -> None:
-        settings = _build(cls)
+    def test_its_groups_build_the_library_defaults(self, cls: type[ServiceSettings],
+                                                   tmp_path: Path) -> None:
+        settings = _build(cls, tmp_path)
         for group in _groups(settings):
             if type(group) in _BUILDS:
                 builder, library = _BUILDS[type(group)]
                 assert getattr(group, builder)() == library, type(group).__name__
 
     @pytest.mark.parametrize("cls", _every_settings_class(), ids=lambda c: c.__name__)
-    def test_no_robot_number_outside_the_robot_group(self, cls: type[ServiceSettings]) -> None:
+    def test_no_robot_number_outside_the_robot_group(self, cls: type[ServiceSettings],
+                                                     tmp_path: Path) -> None:
         # feet and limits live in Robot only: a second copy is how they drifted before
         robot_fields = set(Robot.model_fields)
-        for model in (_build(cls), *_groups(_build(cls))):
+        settings = _build(cls, tmp_path)
+        for model in (settings, *_groups(settings)):
             if not isinstance(model, Robot):
                 assert not robot_fields & set(type(model).model_fields), type(model).__name__
 
