@@ -34,6 +34,7 @@ from pydantic_settings import (
     TomlConfigSettingsSource,
 )
 
+from bridgenav.control import SupervisionLimits
 from bridgenav.errors import InvalidInputError
 from bridgenav.goal import EndPolicy
 from bridgenav.mission import MAX_REPLANS, Deadlines, Stages
@@ -81,6 +82,7 @@ _NAME = r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$"
 _DEADLINES = Deadlines()
 _STAGES = Stages()
 _ROBOT = RobotModel()
+_SUPERVISION = SupervisionLimits()
 _PLANNER = PlannerOptions()
 
 _TOML_FILE: contextvars.ContextVar[Path | None] = contextvars.ContextVar(
@@ -482,13 +484,16 @@ class MotionControllerSettings(ServiceSettings):
         float, Field(gt=0, le=5, description="a command expires this long after it is sent")
     ] = 0.2
     pose_timeout_s: Annotated[float, Field(gt=0, le=10)] = Field(
-        0.5, description="tracking aborts (zero command) when the pose is older than this"
+        _SUPERVISION.pose_timeout_s,
+        description="tracking aborts (zero command) when the pose is older than this"
     )
     settle_s: Annotated[float, Field(ge=0, le=60)] = Field(
-        3.0, description="time allowed after the trajectory's end to reach its last pose"
+        _SUPERVISION.settle_s,
+        description="time allowed after the trajectory's end to reach its last pose"
     )
     goal_tolerance_m: Annotated[float, Field(gt=0, le=1)] = Field(
-        0.03, description="the end is reached within this distance of the last pose"
+        _SUPERVISION.goal_tolerance_m,
+        description="the end is reached within this distance of the last pose"
     )
     progress_rate_hz: Annotated[float, Field(gt=0, le=50)] = Field(
         2.0, description="control/progress messages per second while tracking"

@@ -32,6 +32,7 @@ from bridgenav.config import (
     SimRobotSettings,
     StagesGroup,
 )
+from bridgenav.control import SupervisionLimits
 from bridgenav.coverage import END_MARGIN_M, TOLERANCE_M, inspected_segments
 from bridgenav.errors import InvalidInputError
 from bridgenav.mission import Deadlines, InspectionProgress, MissionExecutive, Stages
@@ -177,6 +178,9 @@ class TestLibraryDefaultsAgree:
         assert _default(InspectionProgress.inspected_in, "tolerance_m") == TOLERANCE_M
 
     def test_planning_and_tracking(self) -> None:
+        s = MotionControllerSettings()
+        assert (SupervisionLimits(pose_timeout_s=s.pose_timeout_s, settle_s=s.settle_s,
+                                  goal_tolerance_m=s.goal_tolerance_m) == SupervisionLimits())
         assert _default(plan_frame, "options") is None  # PlannerOptions(), as the stack
         assert MotionControllerSettings().limit_fraction == TRACKING_LIMIT_FRACTION
         assert RoutePlannerSettings().method == _default(inspection_route, "method")
