@@ -1,5 +1,5 @@
-"""Replay (services/replay.py, ``bridgenav replay``): a recorded frame's cloud and goal, fed
-through freshly started perception and route planners, give the recorded structure and
+"""Replay (services/replay.py, ``bridgenav replay``): a recorded frame's cloud, goal and poses,
+fed through freshly started perception and route planners, give the recorded structure and
 route again (deterministic), and a different route when the route method is changed."""
 
 from __future__ import annotations
@@ -92,8 +92,9 @@ def test_replay_reproduces_the_structure_and_route(tmp_path: Path) -> None:
         names = ["hub", "perception", "route_planner", "route_planner_paper"]
         again.wait_live(names, timeout_s=60)
         obs = again.observer()
-        again.start("replay", input=str(recording), rate=2.0,
-                    keys=[keys.cloud(RID), keys.goal(RID)], wait_for=names[1:])
+        replayed = [keys.cloud(RID), keys.goal(RID), keys.pose(RID), keys.odom(RID)]
+        again.start("replay", input=str(recording), rate=2.0, keys=replayed,
+                    wait_for=names[1:])
         assert obs.wait_for(lambda o: len(_routes(o, 1)) == 2, 90), \
             again.procs["replay"].log_tail()
         (structure,) = [r.msg for r in obs.received("perception/structure")]
@@ -109,4 +110,7 @@ def test_replay_reproduces_the_structure_and_route(tmp_path: Path) -> None:
         assert second["exact"].walk != second["paper"].walk
         assert second["exact"].length_m <= second["paper"].length_m + 1e-9
         assert again.procs["replay"].popen.wait(30) == 0
-    assert "replayed 2 messages on 2 keys" in Path(again.procs["replay"].log_path).read_text()
+    n = sum(r.channel.topic in replayed for r in raw)
+    assert n > 2  # the cloud, the goal and the poses of the recorded frame
+    log = Path(again.procs["replay"].log_path).read_text()
+    assert f"replayed {n} messages on " in log, log[-2000:]
