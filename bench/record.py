@@ -213,19 +213,26 @@ def bench_replay(seconds: float, rate: float, tmp: Path) -> None:
     sub.undeclare()
     sub_session.close()
     hub.close()
-    t_rec = np.array([t for _, _, t in items], dtype=np.int64)
-    t_arr = np.array([t for t, _ in arrivals], dtype=np.int64)
-    n = min(len(t_rec), len(t_arr))
-    err_ms = ((t_arr[:n] - t_arr[0]) - (t_rec[:n] - t_rec[0]) / rate) / 1e6
+    # Each key arrives in order (priorities reorder keys, not one key's messages): pair the
+    # i-th arrival of a key with its i-th recorded message; the constant offset between the
+    # two clocks is removed (the median), what is left is the replay's timing error.
+    errs = []
+    for key in (keys.pose(RID), keys.cloud(RID)):
+        rec = np.array([t for k, _, t in items if k == key], dtype=np.float64)
+        arr = np.array([t for t, k in arrivals if k == key], dtype=np.float64)
+        n = min(len(rec), len(arr))
+        errs.append(arr[:n] - rec[:n] / rate)
+    err = np.concatenate(errs)
+    err_ms = np.abs(err - np.median(err)) / 1e6
     print(f"\n3. Replay timing: {len(items)} messages ({seconds:g} s of 50 Hz poses + 10 Hz "
-          f"clouds) at rate {rate:g}, {len(arrivals)} received")
-    print(f"{'error vs recorded schedule':30s} {'median ms':>10s} {'p99 ms':>8s} "
-          f"{'max |err| ms':>13s}")
+          f"clouds) at rate {rate:g}, {len(arrivals)} received (poses are DROP, as recorded)")
+    print(f"{'|error| vs recorded schedule':30s} {'median ms':>10s} {'p99 ms':>8s} "
+          f"{'max ms':>8s}")
     print(f"{'arrival at a subscriber':30s} {np.median(err_ms):10.2f} "
-          f"{np.percentile(err_ms, 99):8.2f} {np.max(np.abs(err_ms)):13.2f}")
+          f"{np.percentile(err_ms, 99):8.2f} {np.max(err_ms):8.2f}")
     if stats is not None:
         print(f"{'publication (replay itself)':30s} {1e3 * stats.mean_late_s:10.2f} "
-              f"{'':>8s} {1e3 * stats.max_late_s:13.2f}   (mean, max lateness)")
+              f"{'':>8s} {1e3 * stats.max_late_s:8.2f}   (mean and max lateness)")
 
 
 def main(argv: list[str] | None = None) -> None:
