@@ -62,6 +62,7 @@ __all__ = [
     "RecordingStats",
     "RecordingWriter",
     "iter_recording",
+    "key_expr",
     "recover",
     "run",
     "schema_name",
@@ -384,8 +385,22 @@ class Recorder:
         )
 
 
+def key_expr(text: str) -> zenoh.KeyExpr:
+    """``text`` as a Zenoh key expression.
+
+    Raises
+    ------
+    InvalidInputError : it is not a valid key expression.
+    """
+    try:
+        return zenoh.KeyExpr(text)
+    except zenoh.ZError as err:
+        raise InvalidInputError(f"{text!r} is not a Zenoh key expression: {err}") from err
+
+
 def run(settings: RecorderSettings) -> RecordingStats | None:
     """Record until SIGTERM/SIGINT or ``settings.duration_s``; the statistics (also logged)."""
+    key_expr(settings.keys)  # an invalid expression is an error before the file is created
     writer = RecordingWriter(settings.out, foxglove=settings.foxglove,
                              chunk_size=settings.chunk_size_bytes,
                              compression=settings.compression,

@@ -26,9 +26,9 @@ from bridgenav.config import ReplaySettings
 from bridgenav.errors import BridgenavError
 from bridgenav.msgs import keys
 from bridgenav.services import runner
-from bridgenav.services.recorder import RAW_ENCODING, Recording, iter_recording
+from bridgenav.services.recorder import RAW_ENCODING, Recording, iter_recording, key_expr
 
-__all__ = ["ReplayStats", "run"]
+__all__ = ["ReplayStats", "ReplayTimeoutError", "run"]
 
 
 class ReplayTimeoutError(BridgenavError):
@@ -59,7 +59,7 @@ class ReplayStats:
 
 def run(settings: ReplaySettings) -> ReplayStats | None:
     """Replay the recording once, then stop (also on SIGTERM/SIGINT); the statistics."""
-    patterns = [zenoh.KeyExpr(k) for k in settings.keys]
+    patterns = [key_expr(k) for k in settings.keys]
     with runner.service(settings) as svc:
         svc.ready()
         _wait_for(svc, settings)

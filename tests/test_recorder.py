@@ -119,6 +119,11 @@ class TestRecordingWriter:
 
     def test_bad_arguments(self, tmp_path: Path) -> None:
         from bridgenav.errors import InvalidInputError
+        from bridgenav.services.recorder import key_expr
+
+        with pytest.raises(InvalidInputError, match="not a Zenoh key expression"):
+            key_expr("bridgenav//x")
+        assert str(key_expr("bridgenav/**")) == "bridgenav/**"
 
         with pytest.raises(InvalidInputError, match="compression"):
             RecordingWriter(io.BytesIO(), compression="gzip")
