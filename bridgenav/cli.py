@@ -614,6 +614,24 @@ def _plan_figure(result: Any) -> Any:
     return fig
 
 
+@app.command()
+@_exit_codes
+def certs(
+    directory: Annotated[Path, typer.Argument(help="where to write; created if missing")],
+    robot_host: Annotated[str, typer.Option(
+        help="the robot's address or host name, as the base hub connects to it")],
+    days: Annotated[int, typer.Option(help="validity of every certificate")] = 365,
+) -> None:
+    """Write a CA, the robot's (CN bridgenav-robot) and the base station's (CN bridgenav-base)
+    certificates and keys, both users files with fresh passwords and passwords.json, for the
+    *.secure.json5 configs (keys and passwords mode 0600; see deploy/README.md)."""
+    from bridgenav.certs import write_certificates
+
+    made = write_certificates(directory, robot_host, days=days)
+    for name in made.files:
+        typer.echo(str(made.directory / name))
+
+
 def main() -> None:
     logging.basicConfig(
         level=logging.INFO, stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s"

@@ -216,6 +216,9 @@ class HubSettings(ServiceSettings):
 
     service_name: ClassVar[str] = "hub"
     zenoh: HubZenoh = HubZenoh()
+    insecure: bool = Field(
+        False, description="allow a listener beyond loopback with neither TLS nor "
+        "authentication (the hub refuses one otherwise)")
 
 
 class Robot(_Group):

@@ -19,10 +19,18 @@ brokering was removed in Zenoh 1.9). So the stack has a star topology per machin
 
 Between local processes Zenoh's shared memory carries large payloads through the router, so
 the extra hop is cheap (``bench/transport.py`` measures it).
+
+A hub refuses to open a door that anyone on a network could walk through: a listener on an
+address other than loopback must be TLS (``tls/``, ``quic/``) or the session must require a
+user name and password (``transport/auth/usrpwd``), unless ``HubSettings.insecure`` says
+otherwise explicitly (``BRIDGENAV_INSECURE=true``, or ``bridgenav stack --insecure``).
 """
 
 from __future__ import annotations
 
+import ipaddress
+import json
+import logging
 import time
 from dataclasses import dataclass
 
@@ -33,11 +41,68 @@ from bridgenav.errors import InvalidInputError
 from bridgenav.msgs import keys
 from bridgenav.services import runner
 
-__all__ = ["LiveService", "StatusReport", "live_services", "run"]
+__all__ = ["InsecureDoorError", "LiveService", "StatusReport", "exposed_listeners",
+           "live_services", "run"]
+
+
+class InsecureDoorError(InvalidInputError):
+    """A hub would listen beyond loopback with neither TLS nor authentication."""
+
+
+def exposed_listeners(conf: zenoh.Config) -> list[str]:
+    """The listen endpoints of ``conf`` that anyone on a network could use unauthenticated:
+    not on a loopback address, not TLS/QUIC, while no user/password login is required.
+
+    Raises
+    ------
+    InvalidInputError : an endpoint that does not parse.
+    """
+    mode = json.loads(conf.get_json("mode")) or "peer"
+    listen = json.loads(conf.get_json("listen/endpoints"))
+    if isinstance(listen, dict):  # a mode-dependent value
+        listen = listen.get(mode) or []
+    usrpwd = json.loads(conf.get_json("transport/auth/usrpwd"))
+    if isinstance(usrpwd, dict) and usrpwd.get("dictionary_file"):
+        return []
+    exposed = []
+    for endpoint in listen:
+        proto, sep, rest = str(endpoint).partition("/")
+        if not sep:
+            raise InvalidInputError(f"cannot read the listen endpoint {endpoint!r}")
+        if proto in ("tls", "quic", "unixsock-stream"):
+            continue
+        host = rest.split("#")[0].rsplit(":", 1)[0].strip("[]")
+        if host == "localhost" or _is_loopback(host):
+            continue
+        exposed.append(str(endpoint))
+    return exposed
+
+
+def _is_loopback(host: str) -> bool:
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False  # a host name other than localhost: it may resolve anywhere
 
 
 def run(settings: HubSettings) -> None:
-    """Serve as the door until SIGTERM/SIGINT."""
+    """Serve as the door until SIGTERM/SIGINT.
+
+    Raises
+    ------
+    InsecureDoorError : a listener beyond loopback with neither TLS nor authentication, and
+        ``settings.insecure`` is not set.
+    """
+    exposed = exposed_listeners(runner.zenoh_config(settings.zenoh))
+    if exposed and not settings.insecure:
+        raise InsecureDoorError(
+            f"refusing to listen on {', '.join(exposed)} with neither TLS nor authentication: "
+            "anyone on that network could command the robot. Listen on loopback, use the "
+            "secure configuration (deploy/zenoh/*.secure.json5), or set "
+            "BRIDGENAV_INSECURE=true to accept the risk explicitly")
+    if exposed:
+        logging.getLogger("bridgenav.hub").warning(
+            "INSECURE: listening on %s with neither TLS nor authentication", ", ".join(exposed))
     with runner.service(settings) as svc:
         z = settings.zenoh
         where = (f"config {z.config_file}" if z.config_file

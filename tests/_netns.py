@@ -426,7 +426,8 @@ class NetnsPair:
     def start_hub(self, side: Side = "robot") -> NsProc:
         """The robot's hub (``robot-hub.json5``), or the base's (``hub_base``), once ready."""
         if side == "robot":
-            env, name = self.zenoh_env("robot-hub"), "hub"
+            insecure = {} if self.secure else {"BRIDGENAV_INSECURE": "true"}
+            env, name = self.zenoh_env("robot-hub", **insecure), "hub"
         else:
             env, name = self.zenoh_env("base-hub", BRIDGENAV_INSTANCE="hub_base"), "hub_base"
         hub = self.start(side, [*bridgenav_cmd(), "run", "hub"], env=env, name=name)
@@ -474,6 +475,8 @@ class NetnsPair:
             service = "hub" if name in hubs else name
             if name == "hub_base":
                 values["instance"] = name
+            if name == "hub" and not self.secure:
+                values["insecure"] = True  # the lab door of deploy_configs, on purpose
             toml = self.workdir / f"{side}-{name}.toml"
             toml.write_text(toml_text(values))
             procs[name] = self.start(side, [*bridgenav_cmd(), "run", service, "--config",
@@ -588,9 +591,10 @@ Role = Literal["robot-hub", "robot-service", "base-service", "base-hub"]
 def deploy_configs(workdir: Path, *, base_hub: bool = True) -> dict[Role, Path]:
     """The Zenoh configs of the deployment, as the test uses them.
 
-    - ``robot-hub`` and ``robot-service`` are the deployed files *as they are*: inside the
-      robot namespace, ``tcp/0.0.0.0:7447`` means its loopback and its end of the link, and
-      ``tcp/127.0.0.1:7447`` its own private loopback.
+    - ``robot-service`` is the deployed file as it is; ``robot-hub`` the deployed file with
+      its loopback door opened on every address (``tcp/0.0.0.0:7447``: inside the robot
+      namespace, its loopback and its end of the link), which the hub accepts only when told
+      it is insecure on purpose.
     - ``base-hub`` is the deployed file with the robot's documentation address replaced by
       :data:`ROBOT_ADDR`: it listens on the base's own loopback and joins the robot's door.
     - ``base-service`` is the deployed file, a client of the base's loopback door (with
@@ -625,7 +629,13 @@ def deploy_configs(workdir: Path, *, base_hub: bool = True) -> dict[Role, Path]:
         raise ValueError(f"{paths['base-service']} must connect to {LOCAL_DOOR} only")
     if not base_hub:
         service.insert_json5("connect/endpoints", json.dumps([ROBOT_LINK_DOOR]))
-    out: dict[Role, Path] = {"robot-hub": paths["robot-hub"],
+    # The deployed robot hub listens on loopback only (it has no TLS and no login); across
+    # the test's link it opens the door on every address, as a lab bench would, explicitly
+    # insecure (the hub refuses otherwise: start_hub sets BRIDGENAV_INSECURE).
+    robot_hub = workdir / "robot-hub.lab.json5"
+    robot_hub.write_text(paths["robot-hub"].read_text().replace(
+        '"tcp/127.0.0.1:7447"', '"tcp/0.0.0.0:7447"'))
+    out: dict[Role, Path] = {"robot-hub": robot_hub,
                              "robot-service": paths["robot-service"]}
     for role, conf in (("base-hub", zenoh.Config.from_file(str(hub_file))),
                        ("base-service", service)):
@@ -635,45 +645,19 @@ def deploy_configs(workdir: Path, *, base_hub: bool = True) -> dict[Role, Path]:
     return out
 
 
-#: The users of the secure configs in the test copies: the robot's dictionary holds "robot"
-#: (its services) and "base" (the base hub), the base station's holds "base-service".
-SECURE_PASSWORDS = {"robot-service": "robot-pw", "base-hub": "base-pw",
-                    "base-service": "base-service-pw"}
+def make_certificates(tls_dir: Path) -> dict[str, str]:
+    """A throw-away CA, the two certificates the secure configs name and both users files,
+    in ``tls_dir``, by ``bridgenav certs`` (:func:`bridgenav.certs.write_certificates`):
+    ``robot-cert.pem`` with the robot's link address as its subjectAltName (the base hub
+    verifies it), ``base-cert.pem`` with common name ``bridgenav-base`` (the robot's access
+    control matches it). Valid for a day. Returns user -> password."""
+    from bridgenav.certs import write_certificates
+
+    return write_certificates(tls_dir, ROBOT_ADDR, days=1).passwords
 
 
-def _openssl(*args: str) -> None:
-    exe = shutil.which("openssl")
-    if exe is None:
-        raise RuntimeError("openssl not found: the secure-config test makes its certificates")
-    done = subprocess.run([exe, *args], capture_output=True, text=True, timeout=30)
-    if done.returncode != 0:
-        raise RuntimeError(f"openssl {args[0]} failed: {done.stderr.strip()}")
-
-
-def make_certificates(tls_dir: Path) -> None:
-    """A throw-away CA and the two certificates the secure configs name, in ``tls_dir``.
-
-    ``ca.pem``; ``robot-cert.pem`` (subjectAltName the robot's link address, which the base
-    hub verifies) and ``base-cert.pem`` (common name ``bridgenav-base``, which the robot's
-    access control matches), with their ``*-key.pem``. EC P-256, valid for a day.
-    """
-    tls_dir.mkdir(parents=True, exist_ok=True)
-    ec = ("-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256", "-nodes")
-    _openssl("req", "-x509", *ec, "-keyout", str(tls_dir / "ca-key.pem"),
-             "-out", str(tls_dir / "ca.pem"), "-days", "1", "-subj", "/CN=bridgenav-test-ca",
-             "-addext", "basicConstraints=critical,CA:TRUE",
-             "-addext", "keyUsage=critical,keyCertSign,cRLSign")
-    for who, san in (("robot", f"IP:{ROBOT_ADDR}"), ("base", "DNS:bridgenav-base")):
-        ext = tls_dir / f"{who}.ext"
-        ext.write_text(f"subjectAltName={san}\nbasicConstraints=CA:FALSE\n"
-                       "keyUsage=critical,digitalSignature\n"
-                       "extendedKeyUsage=serverAuth,clientAuth\n")
-        _openssl("req", *ec, "-keyout", str(tls_dir / f"{who}-key.pem"),
-                 "-out", str(tls_dir / f"{who}.csr"), "-subj", f"/CN=bridgenav-{who}")
-        _openssl("x509", "-req", "-in", str(tls_dir / f"{who}.csr"),
-                 "-CA", str(tls_dir / "ca.pem"), "-CAkey", str(tls_dir / "ca-key.pem"),
-                 "-CAcreateserial", "-days", "1", "-extfile", str(ext),
-                 "-out", str(tls_dir / f"{who}-cert.pem"))
+#: The user each secure config logs in as (its ``change-me`` is that user's password).
+SECURE_USERS = {"robot-service": "robot", "base-hub": "base", "base-service": "base-service"}
 
 
 def secure_configs(workdir: Path) -> dict[Role, Path]:
@@ -681,24 +665,20 @@ def secure_configs(workdir: Path) -> dict[Role, Path]:
 
     The files as they are, except what a deployment replaces too: the robot's documentation
     address by :data:`ROBOT_ADDR`, ``/etc/bridgenav/tls/`` by certificates made here
-    (:func:`make_certificates`), each machine's ``zenoh-users.txt`` by a dictionary of its
-    own, and ``change-me`` by :data:`SECURE_PASSWORDS`. Base-station files get shared
-    memory off, as in :func:`deploy_configs`.
+    (:func:`make_certificates`), each machine's ``zenoh-users.txt`` by the users file made
+    with them, and ``change-me`` by the password of the config's user (:data:`SECURE_USERS`).
+    Base-station files get shared memory off, as in :func:`deploy_configs`.
 
     Raises
     ------
     FileNotFoundError : a deployed secure config is missing.
-    RuntimeError : openssl is missing or fails.
     """
     import zenoh
 
     workdir = Path(workdir)
     tls_dir = workdir / "tls"
-    make_certificates(tls_dir)
-    users = {"robot": workdir / "robot-users.txt", "base": workdir / "base-users.txt"}
-    users["robot"].write_text(f"robot:{SECURE_PASSWORDS['robot-service']}\n"
-                              f"base:{SECURE_PASSWORDS['base-hub']}\n")
-    users["base"].write_text(f"base-service:{SECURE_PASSWORDS['base-service']}\n")
+    passwords = make_certificates(tls_dir)
+    users = {"robot": tls_dir / "robot-users.txt", "base": tls_dir / "base-users.txt"}
     out: dict[Role, Path] = {}
     for role in ("robot-hub", "robot-service", "base-hub", "base-service"):
         path = DEPLOY_ZENOH / f"{role}.secure.json5"
@@ -708,8 +688,8 @@ def secure_configs(workdir: Path) -> dict[Role, Path]:
         text = (path.read_text().replace(DOC_ROBOT_ADDR, ROBOT_ADDR)
                 .replace("/etc/bridgenav/tls/", f"{tls_dir}/")
                 .replace("/etc/bridgenav/zenoh-users.txt", str(users[side])))
-        if role in SECURE_PASSWORDS:
-            text = text.replace('"change-me"', json.dumps(SECURE_PASSWORDS[role]))
+        if role in SECURE_USERS:
+            text = text.replace('"change-me"', json.dumps(passwords[SECURE_USERS[role]]))
         out[role] = workdir / f"{role}.secure.json5"
         out[role].write_text(text)
         if side == "base":
@@ -825,6 +805,7 @@ def _summary(topic: str, payload: bytes) -> dict[str, Any]:
     from bridgenav.msgs import (
         ControlProgressMsg,
         ErrorEventMsg,
+        MissionGoalMsg,
         MissionStatusMsg,
         PathMsg,
         RobotPoseMsg,
@@ -837,7 +818,7 @@ def _summary(topic: str, payload: bytes) -> dict[str, Any]:
 
     kind = {"pose": RobotPoseMsg, "cmd_vel": VelocityCommandMsg, "path": PathMsg, "route": RouteMsg,
             "status": MissionStatusMsg, "structure": StructureMsg, "trajectory": TrajectoryMsg,
-            "progress": ControlProgressMsg, "events": ErrorEventMsg}[topic]
+            "progress": ControlProgressMsg, "events": ErrorEventMsg, "goal": MissionGoalMsg}[topic]
     msg: Any = decode(payload, kind)
     row: dict[str, Any] = {"stamp_ns": msg.header.stamp_ns, "seq": msg.header.seq}
     if topic == "pose":
@@ -866,6 +847,7 @@ RECORDABLE = {
     "pose": "state/pose", "cmd_vel": "control/cmd_vel", "path": "plan/path",
     "route": "plan/route", "status": "mission/status", "structure": "perception/structure",
     "trajectory": "control/trajectory", "progress": "control/progress", "events": "events/*",
+    "goal": "mission/goal",
 }
 
 

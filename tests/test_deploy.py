@@ -20,6 +20,7 @@ import zenoh
 
 from bridgenav.config import HubSettings, ServiceSettings, load_settings
 from bridgenav.services import runner
+from bridgenav.services.hub import exposed_listeners
 
 DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
 UNITS = DEPLOY / "systemd"
@@ -172,7 +173,7 @@ class TestZenohConfigs:
     def test_robot_listens_on_the_door_and_services_connect_to_it(self) -> None:
         hub = zenoh.Config.from_file(str(ZENOH / "robot-hub.json5"))
         svc = zenoh.Config.from_file(str(ZENOH / "robot-service.json5"))
-        assert _get(hub, "listen/endpoints") == ["tcp/0.0.0.0:7447"]
+        assert _get(hub, "listen/endpoints") == [LOOPBACK_DOOR]  # no unauthenticated door out
         assert _get(svc, "connect/endpoints") == [LOOPBACK_DOOR]
 
     def test_the_base_hub_alone_crosses_the_link(self) -> None:
@@ -181,9 +182,6 @@ class TestZenohConfigs:
         assert _get(hub, "listen/endpoints") == [LOOPBACK_DOOR]  # nothing on the network
         assert _get(hub, "connect/endpoints") == [f"tcp/{ROBOT_PLACEHOLDER}:7447"]
         assert _get(hub, "connect/exit_on_failure") is False  # up without the robot in range
-        # The port the robot's hub opens on every address (0.0.0.0).
-        robot = _get(zenoh.Config.from_file(str(ZENOH / "robot-hub.json5")), "listen/endpoints")
-        assert robot == ["tcp/0.0.0.0:7447"]
         # Every other config is a client of its own machine's loopback door, or the robot's
         # hub (which connects nowhere): only the base hubs cross the link.
         for path in sorted(ZENOH.glob("*.json5")):
@@ -226,6 +224,32 @@ class TestZenohConfigs:
         assert cmd_rules and not any("cmd_vel" in k or "sensor" in k or k == "bridgenav/**"
                                      for r in cmd_rules for k in r["key_exprs"])
 
+    def test_the_base_identity_publishes_only_what_base_services_produce(self) -> None:
+        acl = _get(zenoh.Config.from_file(str(ZENOH / "robot-hub.secure.json5")),
+                   "access_control")
+        policy = next(p for p in acl["policies"] if p["subjects"] == ["base-station"])
+        rules = [r for r in acl["rules"] if r["id"] in policy["rules"]]
+        assert all(r["permission"] == "allow" for r in rules)
+
+        def keys_for(flow: str, message: str) -> set[str]:
+            return {k for r in rules if flow in r["flows"] and message in r["messages"]
+                    for k in r["key_exprs"]}
+
+        produced = {f"bridgenav/*/{k}" for k in (
+            "plan/route", "plan/path", "events/route_planner", "events/path_planner",
+            "events/hub_base", "health/route_planner", "health/path_planner",
+            "health/hub_base")}
+        assert keys_for("ingress", "put") == produced
+        assert keys_for("ingress", "liveliness_token") == produced
+        assert keys_for("egress", "put") == {f"bridgenav/*/{k}" for k in (
+            "perception/structure", "mission/goal", "plan/route", "state/pose")}
+        assert not keys_for("ingress", "delete") | keys_for("ingress", "query")
+        assert not keys_for("ingress", "declare_queryable") | keys_for("egress", "query")
+
+    @pytest.mark.parametrize("path", sorted(ZENOH.glob("*hub*.json5")), ids=lambda p: p.name)
+    def test_no_hub_opens_an_unauthenticated_door(self, path: Path) -> None:
+        assert exposed_listeners(zenoh.Config.from_file(str(path))) == []
+
     @pytest.mark.parametrize("name", ["robot-hub.json5", "robot-service.json5",
                                       "base-hub.json5", "base-service.json5"])
     def test_the_runner_loads_them(self, name: str) -> None:
@@ -252,6 +276,26 @@ def _named_files(text: str) -> set[str]:
 
 
 class TestReadme:
+    def test_secrets_are_never_installed_world_readable(self) -> None:
+        text = (DEPLOY / "README.md").read_text()
+        lines = [ln for ln in text.splitlines() if ln.startswith("sudo install -m")]
+        secret = re.compile(r"key\.pem|users\.txt|\.secure\.json5")
+        with_password = {p.name for p in ZENOH.glob("*.json5") if "password" in
+                         p.read_text().split("access_control")[0].replace("// ", "#")
+                         and '"change-me"' in p.read_text()}
+        assert with_password == {"robot-service.secure.json5", "base-hub.secure.json5",
+                                 "base-service.secure.json5"}
+        checked = 0
+        for ln in lines:
+            mode = ln.split()[3]
+            names = set(re.findall(r"[\w.-]+\.(?:pem|txt|json5)", ln))
+            if secret.search(ln) and (names & with_password or "key.pem" in ln
+                                      or "users.txt" in ln):
+                assert mode in ("0640", "0600"), ln
+                assert "-g bridgenav" in ln, ln
+                checked += 1
+        assert checked >= 7
+
     def test_every_deployed_file_is_installed_by_the_readme(self) -> None:
         named = _named_files((DEPLOY / "README.md").read_text())
         files = [*UNITS.iterdir(), *ZENOH.glob("*.json5"), *(DEPLOY / "env").iterdir()]

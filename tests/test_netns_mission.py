@@ -4,8 +4,7 @@ First the link itself (``_netns.NetnsPair``): namespaces made and removed (also 
 fails, and when a dead run left some), the deployed pattern over the veth pair (the robot's
 hub listens, the base station's hub joins it, each side's processes are clients of their own
 hub), ``bridgenav status`` from both sides and a pub/sub crossing the link both ways, stopped
-by a cut and resumed; the same with the secure configs (mutual TLS across the link,
-user/password at both hubs, the robot's access control). Then issue 6,
+by a cut and resumed (the secure configs: ``test_netns_secure.py``). Then issue 6,
 test 2: the mission split across the two, sim_robot, perception, motion_controller and
 mission on the robot, route_planner and path_planner on the base station; once it is done,
 a base service and a robot service are SIGKILLed and must leave ``bridgenav status`` (seen
@@ -27,7 +26,6 @@ from _netns import (
     BASE_ADDR,
     ROBOT_ADDR,
     NetnsPair,
-    bridgenav_cmd,
     gone_after_s,
     idle_service_argv,
     remove_stale,
@@ -120,46 +118,6 @@ class TestLink:
                                      ) is None
             net.link_up()
             assert at_robot.wait_for(lambda r: True, "raw", 20, after_ns=time.time_ns())
-
-    def test_secure_configs_across_the_link(self, tmp_path: Path) -> None:
-        """The ``*.secure.json5`` pair of hubs: what the robot's access control lets through.
-
-        Each denied flow has an allowed twin through the same hubs in the same run, so a
-        zero is the access control's doing, not a dead link: plans cross to the robot, velocity
-        commands do not; the structure crosses to the base station, poses do not.
-        """
-        require_netns()
-        with NetnsPair(tmp_path, secure=True) as net:
-            net.start_hubs()
-            net.start_service("base", "probe_base", argv=idle_service_argv("probe_base"))
-            net.start_service("robot", "probe_robot", argv=idle_service_argv("probe_robot"))
-            everyone = ["hub", "hub_base", "probe_base", "probe_robot"]
-            assert wait_until(lambda: net.live("robot") == everyone, 20)
-            assert net.live("base") == everyone
-            k = "bridgenav/ara1/"
-            route_at_robot = net.record("robot", ["raw"], name="route", raw_key=k + "plan/route")
-            cmd_at_robot = net.record("robot", ["raw"], name="cmd", raw_key=k + "control/cmd_vel")
-            at_base = net.record("base", ["raw"], name="all", raw_key=k + "**")
-            for side, key in (("base", "plan/route"), ("base", "control/cmd_vel"),
-                              ("robot", "perception/structure"), ("robot", "state/pose")):
-                net.publish(side, k + key, rate_hz=50, name=f"pub-{key.replace('/', '-')}")
-            # Wait for 20 of each allowed kind; by then every publisher has run for > 0.4 s.
-            assert route_at_robot.wait_for(lambda r: int(r["payload"].split()[0]) >= 20, "raw",
-                                           20), route_at_robot.proc.stderr()
-            assert at_base.wait_for(lambda r: r["key"] == k + "perception/structure"
-                                    and int(r["payload"].split()[0]) >= 20, "raw", 20)
-            # The base's own command publisher runs: its hub routes the commands locally.
-            assert at_base.wait_for(lambda r: r["key"] == k + "control/cmd_vel", "raw", 5)
-            # An allowed twin arrives within milliseconds; a second of nothing is a denial.
-            assert cmd_at_robot.wait_for(lambda r: True, "raw", 1.0) is None
-            assert k + "state/pose" not in {r["key"] for r in at_base.rows("raw")}
-            # Without the password the base hub lets nobody in; the robot has no plain door
-            # on the link.
-            with pytest.raises(AssertionError, match="cannot reach the door"):
-                net.status("base")
-            r = net.run("base", [*bridgenav_cmd(), "status", "--connect", f"tcp/{ROBOT_ADDR}:7447",
-                                 "--timeout-s", "2"])
-            assert r.returncode != 0 and "cannot reach the door" in r.stderr, r.stderr
 
 
 #: Issue 6, test 2: what runs where. The robot carries the robot (simulated), perception,

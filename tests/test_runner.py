@@ -46,6 +46,7 @@ from bridgenav.msgs import (
     keys,
 )
 from bridgenav.services import SERVICES, runner
+from bridgenav.services import hub as hub_module
 from bridgenav.services.hub import live_services
 from bridgenav.transform import Transform
 
@@ -588,6 +589,52 @@ class TestDoor:
 
 
 @pytest.mark.integration
+class TestInsecureDoor:
+    @pytest.mark.parametrize(("listen", "exposed"), [
+        (["tcp/127.0.0.1:7447"], []),
+        (["tcp/[::1]:7447", "tcp/localhost:7447"], []),
+        (["tcp/0.0.0.0:7447"], ["tcp/0.0.0.0:7447"]),
+        (["tcp/127.0.0.1:7447", "udp/192.0.2.10:7447"], ["udp/192.0.2.10:7447"]),
+        (["tls/0.0.0.0:7448", "quic/[::]:7448"], []),
+        (["tcp/[::]:7447#iface=eth0"], ["tcp/[::]:7447#iface=eth0"]),
+    ])
+    def test_exposed_listeners(self, listen: list[str], exposed: list[str]) -> None:
+        conf = zenoh.Config()
+        conf.insert_json5("mode", '"router"')
+        conf.insert_json5("listen/endpoints", json.dumps(listen))
+        assert hub_module.exposed_listeners(conf) == exposed
+        conf.insert_json5("transport/auth/usrpwd/dictionary_file", '"/etc/users.txt"')
+        assert hub_module.exposed_listeners(conf) == []  # a login is required
+
+    def test_zenoh_default_listener_of_a_router_is_exposed(self) -> None:
+        conf = zenoh.Config()
+        conf.insert_json5("mode", '"router"')
+        assert hub_module.exposed_listeners(conf) == ["tcp/[::]:7447"]
+
+    def test_the_hub_refuses_unless_told_insecure(self, free_port, open_session) -> None:
+        door = f"tcp/0.0.0.0:{free_port()}"
+        settings = load_settings(HubSettings, zenoh={"listen": [door]})
+        with pytest.raises(hub_module.InsecureDoorError, match="BRIDGENAV_INSECURE=true"):
+            hub_module.run(settings)
+        insecure = load_settings(HubSettings, zenoh={"listen": [door]}, insecure=True)
+        stop = threading.Event()
+        t = threading.Thread(target=lambda: _run_hub_until(insecure, stop), daemon=True)
+        t.start()
+        try:
+            client = open_session(connect=[door.replace("0.0.0.0", "127.0.0.1")])
+            assert client is not None  # the door opened: the hub runs, explicitly insecure
+        finally:
+            stop.set()
+            t.join(5)
+        assert not t.is_alive()
+
+
+def _run_hub_until(settings: HubSettings, stop: threading.Event) -> None:
+    with runner.service(settings, stop=stop) as svc:
+        svc.ready()
+        svc.wait()
+
+
 class TestCommands:
     def test_run_hub_status_and_sigkill(self, launch, bridgenav_cmd, service_env,
                                         free_port) -> None:
