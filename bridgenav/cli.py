@@ -613,6 +613,80 @@ def _plan_figure(result: Any) -> Any:
     ax.legend(loc="best")
     return fig
 
+mission_app = typer.Typer(no_args_is_help=True, help="The mission's stored state "
+                          "(the state directory of the mission service).")
+app.add_typer(mission_app, name="mission")
+
+_STATE_DIR_OPTION = typer.Option(
+    "--state-dir", help="the mission's state directory (default: the mission settings' "
+    "state_dir: $STATE_DIRECTORY under systemd, else ./state)")
+_CONFIG_OPTION = typer.Option("--config", help="TOML settings file of the mission service")
+
+
+def _state_dir(state_dir: Path | None, config: Path | None) -> Path:
+    if state_dir is not None:
+        return state_dir
+    from bridgenav.config import MissionSettings, load_settings
+
+    return Path(load_settings(MissionSettings, config).state_dir)
+
+
+@mission_app.command("status")
+@_exit_codes
+def mission_status(
+    state_dir: Annotated[Path | None, _STATE_DIR_OPTION] = None,
+    config: Annotated[Path | None, _CONFIG_OPTION] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="print JSON to stdout")] = False,
+) -> None:
+    """Show the stored mission: phase, goal in flight, ids, poses and inspected spans."""
+    from bridgenav.mission_store import MissionStore
+
+    with MissionStore(_state_dir(state_dir, config), readonly=True) as store:
+        record = store.record()
+    if as_json:
+        typer.echo(json.dumps(record.to_dict(), indent=1))
+        return
+    goal = record.goal
+    covered = sum(float((v[:, 1] - v[:, 0]).sum()) for v in record.intervals.values())
+    lines = [
+        f"mission {record.mission_id} in {record.state_dir}",
+        f"phase: {record.phase or 'none yet'}" + (f" ({record.message})" if record.message
+                                                  else ""),
+        "goal in flight: " + ("none" if goal is None else
+                              f"{goal.goal_id} ({goal.phase}, frame {goal.frame_index})"),
+        "next ids: " + (", ".join(f"{k} {v}" for k, v in sorted(record.next_ids.items()))
+                        or "none handed out"),
+        f"executed poses: {record.n_poses}",
+        f"inspected: {covered:.2f} m over {len(record.intervals)} segments",
+        "blobs: " + (", ".join(f"{k} ({v} B)" for k, v in sorted(record.blobs.items()))
+                     or "none"),
+    ]
+    typer.echo("\n".join(lines))
+
+
+@mission_app.command("reset")
+@_exit_codes
+def mission_reset(
+    state_dir: Annotated[Path | None, _STATE_DIR_OPTION] = None,
+    config: Annotated[Path | None, _CONFIG_OPTION] = None,
+) -> None:
+    """Forget the stored mission (poses, progress, phase, map, graph); ids never repeat.
+
+    Refused (exit 1) while a mission service holds the state directory.
+    """
+    from bridgenav.mission_store import DB_NAME, MissionStore
+
+    directory = _state_dir(state_dir, config)
+    if not (directory / DB_NAME).is_file():
+        typer.echo(f"no mission state in {directory}: nothing to reset", err=True)
+        return
+    with MissionStore(directory) as store:
+        old = store.record()
+        store.reset()
+        new = store.record()
+    typer.echo(f"mission {old.mission_id} ({old.n_poses} poses, phase {old.phase or 'none'}) "
+               f"forgotten; new mission {new.mission_id} in {directory}")
+
 
 @app.command()
 @_exit_codes

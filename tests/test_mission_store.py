@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import sqlite3
@@ -13,7 +14,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from typer.testing import CliRunner
 
+from bridgenav.cli import app
 from bridgenav.errors import InvalidInputError
 from bridgenav.mission_store import (
     DB_NAME,
@@ -222,3 +225,55 @@ def test_a_writer_killed_mid_stream_loses_at_most_the_update_in_flight(
             assert len(set(gids)) == len(gids)
             assert rec.next_ids["goal"] > max(gids)
             assert s._db.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+
+
+class TestMissionCommands:
+    def _populated(self, d: Path) -> str:
+        with MissionStore(d) as s:
+            s.next_id("goal")
+            s.update(poses=[[0.0, 0.0, 0.0], [0.5, 0.0, 0.0]], phase="executing",
+                     message="goal 0: executing", goal=GoalInFlight(0, "executing"),
+                     intervals={3: [[0.0, 0.5]]}, blobs={"frame": b"abc"})
+            return s.record().mission_id
+
+    def test_status(self, tmp_path: Path) -> None:
+        mission = self._populated(tmp_path)
+        out = CliRunner().invoke(app, ["mission", "status", "--state-dir", str(tmp_path)])
+        assert out.exit_code == 0, out.output
+        assert f"mission {mission}" in out.output
+        assert "phase: executing (goal 0: executing)" in out.output
+        assert "goal in flight: 0 (executing, frame 0)" in out.output
+        assert "next ids: goal 1" in out.output and "executed poses: 2" in out.output
+        assert "inspected: 0.50 m over 1 segments" in out.output
+        out = CliRunner().invoke(app, ["mission", "status", "--state-dir", str(tmp_path),
+                                       "--json"])
+        d = json.loads(out.stdout)
+        assert (d["mission_id"], d["n_poses"], d["next_ids"], d["blobs"]) == \
+            (mission, 2, {"goal": 1}, {"frame": 3})
+
+    def test_status_without_state_exits_1(self, tmp_path: Path) -> None:
+        out = CliRunner().invoke(app, ["mission", "status", "--state-dir", str(tmp_path)])
+        assert out.exit_code == 1 and "no mission state" in out.output
+
+    def test_reset(self, tmp_path: Path) -> None:
+        mission = self._populated(tmp_path)
+        out = CliRunner().invoke(app, ["mission", "reset", "--state-dir", str(tmp_path)])
+        assert out.exit_code == 0, out.output
+        assert f"mission {mission} (2 poses, phase executing) forgotten" in out.output
+        with MissionStore(tmp_path, readonly=True) as r:
+            rec = r.record()
+        assert (rec.n_poses, rec.phase, rec.next_ids, rec.mission_id != mission) == \
+            (0, None, {"goal": 1}, True)
+
+    def test_reset_is_refused_while_a_mission_runs(self, tmp_path: Path) -> None:
+        self._populated(tmp_path)
+        with MissionStore(tmp_path):  # the running mission service's hold
+            out = CliRunner().invoke(app, ["mission", "reset", "--state-dir", str(tmp_path)])
+        assert out.exit_code == 1 and "in use by process" in out.output
+        with MissionStore(tmp_path, readonly=True) as r:
+            assert r.record().n_poses == 2
+
+    def test_reset_without_state(self, tmp_path: Path) -> None:
+        out = CliRunner().invoke(app, ["mission", "reset", "--state-dir", str(tmp_path / "x")])
+        assert out.exit_code == 0 and "nothing to reset" in out.output
+        assert not (tmp_path / "x").exists()
