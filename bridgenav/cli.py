@@ -619,7 +619,7 @@ app.add_typer(mission_app, name="mission")
 
 _STATE_DIR_OPTION = typer.Option(
     "--state-dir", help="the mission's state directory (default: the mission settings' "
-    "state_dir: $STATE_DIRECTORY under systemd, else ./state)")
+    "state_dir, $STATE_DIRECTORY under systemd)")
 _CONFIG_OPTION = typer.Option("--config", help="TOML settings file of the mission service")
 
 
@@ -628,7 +628,12 @@ def _state_dir(state_dir: Path | None, config: Path | None) -> Path:
         return state_dir
     from bridgenav.config import MissionSettings, load_settings
 
-    return Path(load_settings(MissionSettings, config).state_dir)
+    configured = load_settings(MissionSettings, config).state_dir
+    if configured is None:
+        raise InvalidInputError("no state directory: give --state-dir, or set the mission's "
+                                "state_dir (BRIDGENAV_STATE_DIR, or STATE_DIRECTORY as systemd "
+                                "does)")
+    return Path(configured)
 
 
 @mission_app.command("status")

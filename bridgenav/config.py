@@ -23,6 +23,7 @@ from __future__ import annotations
 import contextvars
 import dataclasses
 import functools
+import os
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Literal, TypeVar
 
@@ -36,8 +37,8 @@ from pydantic_settings import (
 
 from bridgenav.control import SupervisionLimits
 from bridgenav.errors import InvalidInputError
+from bridgenav.executive import MAX_REPLANS, Deadlines, Stages
 from bridgenav.goal import EndPolicy
-from bridgenav.mission import MAX_REPLANS, Deadlines, Stages
 from bridgenav.robot import RobotModel
 from bridgenav.rrt import PlannerOptions
 from bridgenav.trajectory import TRACKING_LIMIT_FRACTION
@@ -510,7 +511,7 @@ class MotionControllerSettings(ServiceSettings):
 
 class StagesGroup(_Group):
     """The process (health/events name) serving each stage of a frame
-    (:class:`bridgenav.mission.Stages`, whose defaults these are)."""
+    (:class:`bridgenav.executive.Stages`, whose defaults these are)."""
 
     robot: str = Field(_STAGES.robot, pattern=_NAME,
                        description="publishes clouds and poses: the simulator or the driver")
@@ -527,8 +528,15 @@ class StagesGroup(_Group):
         return self
 
     def model(self) -> Stages:
-        """The library's :class:`~bridgenav.mission.Stages`."""
+        """The library's :class:`~bridgenav.executive.Stages`."""
         return Stages(**self.model_dump())
+
+
+def _systemd_state_directory() -> Path | None:
+    """``$STATE_DIRECTORY`` (set by systemd's ``StateDirectory=``; the first of several), or
+    None."""
+    first = os.environ.get("STATE_DIRECTORY", "").split(":", 1)[0]
+    return Path(first) if first else None
 
 
 class MissionSettings(ServiceSettings):
@@ -576,6 +584,16 @@ class MissionSettings(ServiceSettings):
     status_rate_hz: Annotated[float, Field(gt=0, le=50)] = Field(
         2.0, description="mission/status messages per second"
     )
+    adopt_timeout_s: Annotated[float, Field(gt=0, le=3600)] = Field(
+        _DEADLINES.adopt_s, description="after a restart, how long without any sign of the "
+        "previous life's plan before it is taken as no longer in flight"
+    )
+    state_dir: Path | None = Field(
+        default_factory=_systemd_state_directory,
+        description="directory of the mission's stored state (mission.sqlite3), so a "
+        "restarted mission continues; default $STATE_DIRECTORY (systemd StateDirectory=); "
+        "None: a temporary directory, removed at exit (nothing survives a restart)"
+    )
 
     @property
     def required_services(self) -> tuple[str, ...]:
@@ -584,12 +602,12 @@ class MissionSettings(ServiceSettings):
         return self.services if self.services is not None else self.stages.model().all
 
     def deadlines(self) -> Deadlines:
-        """The executive's :class:`~bridgenav.mission.Deadlines` from these timeouts."""
+        """The executive's :class:`~bridgenav.executive.Deadlines` from these timeouts."""
         return Deadlines(
             frame_s=self.frame_timeout_s, route_s=self.route_timeout_s,
             path_s=self.path_timeout_s, trajectory_s=self.trajectory_timeout_s,
             execution_factor=self.execution_factor, execution_slack_s=self.execution_slack_s,
-            services_back_s=self.services_back_timeout_s,
+            services_back_s=self.services_back_timeout_s, adopt_s=self.adopt_timeout_s,
         )
 
 

@@ -2,7 +2,7 @@
 
 Words, as used across bridgenav: a **bar** is a steel member, a cluster of kind ``"bar"``
 named by its cluster id (``MissionGoalMsg.inspected_bars``, ``MissionStatusMsg.coverage``,
-:class:`bridgenav.mission.BarState` all count bars). Its centreline is the chain of structure
+:class:`bridgenav.executive.BarState` all count bars). Its centreline is the chain of structure
 graph edges whose ``edge.cluster`` is that id (a perceived bar runs end -> centre -> border),
 so one bar is one or more **segments**: the straight centreline of one graph edge. This module
 judges segments; a bar is inspected when every one of its segments is.

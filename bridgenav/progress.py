@@ -12,21 +12,34 @@ nothing.
 The record may have gaps: a mission that was down while the robot moved, or a pose stream
 that stalled. Consecutive poses farther apart than ``max_step_m`` are not joined, so an
 unrecorded stretch is never counted as inspected.
+
+Also here: a bar's centreline as a polyline (:func:`bar_centrelines`) and the centrelines of
+the bars finished in earlier frames (:class:`InspectionProgress`), which the executive
+(:mod:`bridgenav.executive`) keeps per frame.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
+import networkx as nx
 import numpy as np
 import shapely
 from numpy.typing import ArrayLike, NDArray
 
-from bridgenav.coverage import Segments
+from bridgenav.coverage import END_MARGIN_M, TOLERANCE_M, Segments
 from bridgenav.errors import InvalidInputError
+from bridgenav.structure_graph import StructureGraph
 
-__all__ = ["Spans", "executed_runs", "inspected_spans"]
+__all__ = [
+    "InspectionProgress",
+    "Spans",
+    "bar_centrelines",
+    "executed_runs",
+    "inspected_spans",
+]
 
 
 @dataclass(frozen=True, slots=True)
@@ -101,8 +114,8 @@ def inspected_spans(
     bars: Segments,
     poses: ArrayLike,
     *,
-    tolerance_m: float = 0.1,
-    end_margin_m: float = 0.3,
+    tolerance_m: float = TOLERANCE_M,
+    end_margin_m: float = END_MARGIN_M,
     spacing_m: float = 0.005,
     max_step_m: float = 0.25,
 ) -> Spans:
@@ -188,3 +201,130 @@ def inspected_spans(
     spans = tuple(pairs[owner == i].copy() for i in range(len(seg)))
     return Spans(spans, np.column_stack([lo, hi]), inspected, fraction.astype(np.float64),
                  bars.edge_ids.copy())
+
+
+def bar_centrelines(
+    graph: StructureGraph, bars: Iterable[int]
+) -> dict[int, NDArray[np.float64]]:
+    """Each bar's centreline: the polyline of the graph edges along it, in ``map``.
+
+    A perceived bar's edges run end -> centre -> border (or border -> centre -> border);
+    chained in order they are the line the robot's reference point travels.
+
+    Parameters
+    ----------
+    graph : StructureGraph
+    bars : iterable of int
+        Cluster ids of the bars.
+
+    Returns
+    -------
+    dict bar id -> (K, 2) float64, read-only, K >= 2.
+
+    Raises
+    ------
+    InvalidInputError
+        A bar has no edge, or its edges do not form one simple path.
+
+    Examples
+    --------
+    >>> from bridgenav.structure_graph import Edge, Vertex
+    >>> g = StructureGraph((Vertex(0, 0, 0, "end"), Vertex(1, 1, 0, "centre"),
+    ...                     Vertex(2, 2, 0, "border")), (Edge(0, 1, 0, 1, 7), Edge(1, 1, 2, 1, 7)))
+    >>> bar_centrelines(g, [7])[7].tolist()
+    [[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]]
+    """
+    out: dict[int, NDArray[np.float64]] = {}
+    for bar in bars:
+        edges = [e for e in graph.edges if e.cluster == bar]
+        if not edges:
+            raise InvalidInputError(f"bar {bar} has no edge in the graph")
+        g = nx.Graph()
+        g.add_edges_from((e.u, e.v) for e in edges)
+        ends = sorted(v for v, d in g.degree() if d == 1)
+        if len(ends) != 2 or g.number_of_edges() != len(edges) or not nx.is_connected(g):
+            raise InvalidInputError(f"the edges of bar {bar} do not form one simple path")
+        # Start at the free end, if any, so a polyline runs from its end inwards.
+        kinds = {v: graph.vertex(v).kind for v in ends}
+        first = next((v for v in ends if kinds[v] == "end"), ends[0])
+        order = nx.shortest_path(g, first, ends[1] if first == ends[0] else ends[0])
+        line = np.array([[graph.vertex(v).x_m, graph.vertex(v).y_m] for v in order],
+                        dtype=np.float64)
+        line.flags.writeable = False
+        out[int(bar)] = line
+    return out
+
+
+@dataclass(frozen=True, slots=True)
+class InspectionProgress:
+    """Bars inspected so far, kept in ``map`` so that any later frame can use them.
+
+    Attributes
+    ----------
+    centrelines : tuple of (K, 2) float64
+        Centrelines of the inspected bars (``map``, metres), read-only.
+    frames : int
+        Frames completed.
+    """
+
+    centrelines: tuple[NDArray[np.float64], ...] = ()
+    frames: int = 0
+
+    def __post_init__(self) -> None:
+        for c in self.centrelines:
+            c.flags.writeable = False
+
+    def with_frame(self, inspected: Iterable[ArrayLike]) -> InspectionProgress:
+        """A copy with one more frame and the given inspected centrelines added."""
+        lines = tuple(np.array(c, dtype=np.float64).reshape(-1, 2) for c in inspected)
+        return InspectionProgress(self.centrelines + lines, self.frames + 1)
+
+    def inspected_in(
+        self,
+        bars: Mapping[int, ArrayLike],
+        *,
+        tolerance_m: float = TOLERANCE_M,
+        min_fraction: float = 0.9,
+    ) -> tuple[int, ...]:
+        """Ids of ``bars`` (id -> (K, 2) centreline in ``map``) already inspected.
+
+        A bar counts as inspected when at least ``min_fraction`` of its centreline (sampled
+        every 2 cm) lies within ``tolerance_m`` of an inspected centreline.
+
+        Raises
+        ------
+        InvalidInputError
+            A centreline that is not (K >= 2, 2) finite, or bad thresholds.
+
+        Examples
+        --------
+        >>> p = InspectionProgress().with_frame([[[0.0, 0.0], [2.0, 0.0]]])
+        >>> p.inspected_in({4: [[0.5, 0.05], [1.5, 0.05]], 5: [[0.0, 1.0], [2.0, 1.0]]})
+        (4,)
+        """
+        if not (tolerance_m > 0 and 0 < min_fraction <= 1):
+            raise InvalidInputError(
+                f"tolerance_m = {tolerance_m}, min_fraction = {min_fraction}; expected > 0 "
+                "and in (0, 1]"
+            )
+        if not self.centrelines:
+            return ()
+        done = shapely.MultiLineString([shapely.LineString(c) for c in self.centrelines])
+        shapely.prepare(done)
+        out = []
+        for bar, line in bars.items():
+            pts = _sample_polyline(line, 0.02)
+            near = shapely.distance(done, shapely.points(pts)) <= tolerance_m
+            if near.mean() >= min_fraction:
+                out.append(int(bar))
+        return tuple(sorted(out))
+
+
+def _sample_polyline(line: ArrayLike, step_m: float) -> NDArray[np.float64]:
+    p = np.asarray(line, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 2 or len(p) < 2 or not np.isfinite(p).all():
+        raise InvalidInputError(f"a centreline must be a finite (K >= 2, 2) array, got {p.shape}")
+    seg = np.hypot(*np.diff(p, axis=0).T)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    t = np.linspace(0.0, s[-1], max(2, math.ceil(s[-1] / step_m) + 1))
+    return np.column_stack([np.interp(t, s, p[:, 0]), np.interp(t, s, p[:, 1])])

@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from bridgenav.mission import Phase
+from bridgenav.executive import Phase
 from bridgenav.msgs.arrays import ArraySpec
 from bridgenav.steel_map import NOT_STEEL
 from bridgenav.structure_graph import Edge, StructureGraph, Vertex
@@ -570,7 +570,7 @@ class MissionGoalMsg(BaseMsg):
     frame_index: NonNegInt = 0
 
 
-#: The mission's phase on the wire: the executive's :class:`bridgenav.mission.Phase` itself
+#: The mission's phase on the wire: the executive's :class:`bridgenav.executive.Phase` itself
 #: (one definition; the wire only names it).
 MissionState = Phase
 

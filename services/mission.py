@@ -1,33 +1,47 @@
-"""The mission process: the executive that drives one inspection frame end to end.
+"""The mission process: the executive that drives inspection frames end to end, and keeps
+the mission's state so that a restarted process continues the same mission.
 
 It waits (with a deadline) for the liveliness token of every service in ``services``,
 reporting which are missing; then, from the robot's current pose, publishes a
 ``mission/goal`` that asks for a fresh frame, and follows the frame through structure,
 route, path, trajectory and execution, each with a deadline. Coverage is measured from the
 executed poses (``state/pose``) over the perceived structure's bars
-(:func:`bridgenav.coverage.inspected_bars`, through :class:`bridgenav.mission.MissionExecutive`).
-``mission/status`` reports the phase, the progress, the coverage of every bar and a message:
-DONE when every bar is inspected and the controller reports the trajectory complete, FAILED
-with the reason otherwise (a deadline, a typed error event from the service of the current
-stage, the feet off the steel, a bar missed). The liveliness of every other process is fed
-to the executive: losing one the frame needs (the controller while executing...) PAUSES it,
-reported at once on ``mission/status``; when it is back, a new goal for the same frame is
-published from the current pose with the bars inspected so far. The logic is pure and lives in
-:mod:`bridgenav.mission`; this module only moves messages in and out.
-"""
+(:func:`bridgenav.progress.inspected_spans`, through
+:class:`bridgenav.executive.MissionExecutive`). ``mission/status`` reports the phase, the
+progress, the coverage of every bar and a message: DONE when every bar is inspected and the
+controller reports the trajectory complete, FAILED with the reason otherwise (a deadline, a
+typed error event from the service of the current stage, the feet off the steel, a bar
+missed). The liveliness of every other process is fed to the executive: losing one the frame
+needs (the controller while executing...) PAUSES it, reported at once on ``mission/status``;
+when it is back, a new goal for the same frame is published from the current pose with the
+bars inspected so far.
 
+State (:class:`bridgenav.mission_store.MissionStore` in ``state_dir``, one writer): every
+executed pose, the phase and goal in flight, the frame's structure and the inspected spans
+are stored as they change, one transaction per loop tick, and a goal's id is stored before
+the goal is published. At start the store's content is handed to the executive
+(:class:`bridgenav.executive.PriorState`): the plan the previous life left in flight is
+adopted, then the stored frame is continued with what the pose record has not covered. The
+logic is pure and lives in :mod:`bridgenav.executive`; this module only moves messages and
+state in and out.
+"""
 from __future__ import annotations
 
 import contextlib
+import json
+import tempfile
 import threading
 import time
 from collections import deque
+from pathlib import Path
 
 import numpy as np
 import zenoh
 
 from bridgenav.config import MissionSettings
-from bridgenav.mission import GoalRequest, MissionExecutive, Phase
+from bridgenav.errors import InvalidInputError
+from bridgenav.executive import FrameRecord, GoalRequest, MissionExecutive, Phase, PriorState
+from bridgenav.mission_store import GoalInFlight, MissionStore
 from bridgenav.msgs import (
     BarCoverageMsg,
     ControlProgressMsg,
@@ -97,14 +111,40 @@ def _status(out: TypedPublisher[MissionStatusMsg], ex: MissionExecutive) -> Miss
     )
 
 
+def _prior(store: MissionStore, svc: Service) -> PriorState | None:
+    """What the store holds of earlier lives (None for a new mission)."""
+    record = store.record()
+    if record.n_poses == 0 and record.goal is None and "frame" not in record.blobs:
+        return None
+    frame = None
+    raw = store.blob("frame")
+    if raw is not None:
+        try:
+            frame = FrameRecord.from_dict(json.loads(raw))
+        except (ValueError, InvalidInputError) as err:
+            svc.log.error("stored frame unreadable, continuing without it: %s", err)
+    goal = record.goal
+    prior = PriorState(poses=store.poses(), next_goal_id=record.next_ids.get("goal", 0),
+                       plan_in_flight=None if goal is None else goal.goal_id, frame=frame)
+    svc.log.info("continuing mission %s: %d poses, next goal %d, frame %s, plan in flight %s",
+                 record.mission_id, len(prior.poses), prior.next_goal_id,
+                 None if frame is None else frame.frame_index, prior.plan_in_flight)
+    return prior
+
+
 class _Mission:
-    def __init__(self, svc: Service, settings: MissionSettings) -> None:
+    def __init__(self, svc: Service, settings: MissionSettings, store: MissionStore) -> None:
         self.svc = svc
         self.settings = settings
+        self.store = store
         rid = svc.robot_id
         self.ex = MissionExecutive(settings.deadlines(), end=settings.end,
                                    stages=settings.stages.model(),
-                                   max_replans=settings.max_replans)
+                                   max_replans=settings.max_replans, prior=_prior(store, svc))
+        self._new_poses: list[tuple[int, np.ndarray]] = []
+        self._stored: tuple[object, ...] = ()
+        self._stored_frame: tuple[int, int] | None = None
+        self._stored_fraction: np.ndarray | None = None
         self.poses = svc.subscriber(keys.pose(rid), RobotPoseMsg, capacity=256)
         self.inputs = [
             (svc.subscriber(keys.structure(rid), StructureMsg), StructureMsg, self._structure),
@@ -128,7 +168,7 @@ class _Mission:
         return self.ex.on_structure(now, msg.header.stamp_ns, msg.to_graph(), bars)
 
     def _route(self, msg: RouteMsg, now: float) -> bool:
-        return self.ex.on_route(now, msg.plan_id, msg.length_m)
+        return self.ex.on_route(now, msg.plan_id, msg.length_m, msg.structure_stamp_ns)
 
     def _path(self, msg: PathMsg, now: float) -> bool:
         return self.ex.on_path(now, msg.plan_id, msg.length_m)
@@ -148,7 +188,8 @@ class _Mission:
     def tick(self, now: float) -> None:
         for pose in drain(self.svc, self.poses, RobotPoseMsg):
             self.pose = pose.pose.as_array()
-            self.ex.on_pose(self.pose)
+            if self.ex.on_pose(self.pose):
+                self._new_poses.append((pose.header.stamp_ns, self.pose))
         for back, name in self.alive.changes():
             if name == self.svc.name:
                 continue
@@ -167,9 +208,54 @@ class _Mission:
         if self.ex.can_resume and self.pose is not None:
             self._resume(now)
         self.changed |= self.ex.tick(now)
+        self.persist()
+
+    def _goal_in_flight(self) -> GoalInFlight | None:
+        ex = self.ex
+        if ex.adopting is not None:
+            return GoalInFlight(ex.adopting, ex.phase.value, ex.report.frame_index)
+        r = ex.report
+        if r.goal_id is None or r.phase is Phase.DONE:
+            return None
+        return GoalInFlight(r.goal_id, r.phase.value, r.frame_index)
+
+    def persist(self) -> None:
+        """Store what changed since the last call, in one transaction: the poses recorded,
+        the phase, the goal in flight, the frame, the inspected spans."""
+        ex = self.ex
+        goal = self._goal_in_flight()
+        state = (ex.phase, ex.message, goal)
+        frame = ex.frame_record
+        key = None if frame is None else (frame.frame_index, frame.structure_stamp_ns)
+        spans = ex.spans
+        fraction = None if spans is None else spans.fraction
+        new_spans = fraction is not None and (
+            self._stored_fraction is None or fraction.shape != self._stored_fraction.shape
+            or not np.array_equal(fraction, self._stored_fraction))
+        if not self._new_poses and state == self._stored and key == self._stored_frame \
+                and not new_spans:
+            return
+        poses = self._new_poses
+        self.store.update(
+            poses=np.array([p for _, p in poses]).reshape(-1, 3) if poses else None,
+            stamps_ns=[t for t, _ in poses] if poses else None,
+            goal_id=None if goal is None else goal.goal_id,
+            phase=ex.phase.value, message=ex.message[:2000], goal=goal,
+            intervals=spans.by_edge() if new_spans and spans is not None else None,
+            blobs=({"frame": json.dumps(frame.to_dict()).encode()}
+                   if frame is not None and key != self._stored_frame else None),
+        )
+        self._new_poses = []
+        self._stored, self._stored_frame = state, key
+        if new_spans:
+            self._stored_fraction = fraction
 
     def _publish_goal(self, goal: GoalRequest, header: Header) -> None:
         x, y, yaw = (float(v) for v in goal.start_pose)
+        # The id is stored before it is published: a restarted mission never reuses it.
+        self.store.update(ids_used={"goal": goal.goal_id},
+                          goal=GoalInFlight(goal.goal_id, self.ex.phase.value,
+                                            goal.frame_index))
         self.goal_out.put(MissionGoalMsg(
             header=header, goal_id=goal.goal_id, start=Pose2DMsg(x_m=x, y_m=y, yaw_rad=yaw),
             end=goal.end, inspected_bars=goal.inspected_bars,
@@ -217,9 +303,19 @@ class _Mission:
 
 
 def run(settings: MissionSettings) -> None:
-    """Serve until SIGTERM/SIGINT."""
-    with runner.service(settings) as svc:
-        mission = _Mission(svc, settings)
+    """Serve until SIGTERM/SIGINT, continuing the mission stored in ``settings.state_dir``
+    (a temporary directory when None: nothing then survives a restart)."""
+    with contextlib.ExitStack() as stack:
+        state_dir = settings.state_dir
+        if state_dir is None:
+            state_dir = Path(stack.enter_context(
+                tempfile.TemporaryDirectory(prefix="bridgenav-mission-")))
+        store = stack.enter_context(MissionStore(state_dir))
+        svc = stack.enter_context(runner.service(settings))
+        if settings.state_dir is None:
+            svc.log.warning("no state_dir: the mission's state is kept in %s and removed at "
+                            "exit, so a restarted mission starts afresh", state_dir)
+        mission = _Mission(svc, settings, store)
         svc.ready()
         period = 1.0 / settings.status_rate_hz
         last = -period
@@ -231,5 +327,6 @@ def run(settings: MissionSettings) -> None:
                 mission.publish()
                 last, last_phase = now, mission.ex.phase
         mission.ex.stop("the mission service is stopping")
+        mission.persist()
         with contextlib.suppress(zenoh.ZError):
             mission.publish()

@@ -35,10 +35,11 @@ from bridgenav.config import (
 from bridgenav.control import SupervisionLimits
 from bridgenav.coverage import END_MARGIN_M, TOLERANCE_M, inspected_segments
 from bridgenav.errors import InvalidInputError
-from bridgenav.mission import Deadlines, InspectionProgress, MissionExecutive, Stages
+from bridgenav.executive import Deadlines, MissionExecutive, Stages
 from bridgenav.pipeline import PerceptionConfig
 from bridgenav.planning import plan_frame
 from bridgenav.postman import inspection_route
+from bridgenav.progress import InspectionProgress, inspected_spans
 from bridgenav.robot import RobotModel
 from bridgenav.rrt import PlannerOptions
 from bridgenav.services import SERVICES
@@ -176,6 +177,8 @@ class TestLibraryDefaultsAgree:
         assert _default(MissionExecutive, "tolerance_m") == TOLERANCE_M
         assert _default(MissionExecutive, "end_margin_m") == END_MARGIN_M
         assert _default(InspectionProgress.inspected_in, "tolerance_m") == TOLERANCE_M
+        assert _default(inspected_spans, "tolerance_m") == TOLERANCE_M
+        assert _default(inspected_spans, "end_margin_m") == END_MARGIN_M
 
     def test_planning_and_tracking(self) -> None:
         s = MotionControllerSettings()

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_mission import _star  # the T used by both modules
+from test_progress import _star  # the T used by both modules
 
 from bridgenav.errors import InvalidInputError, NoRouteError
 from bridgenav.goal import RouteGoal, required_edges, resolve_goal, route_endpoints

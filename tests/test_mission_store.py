@@ -277,3 +277,19 @@ class TestMissionCommands:
         out = CliRunner().invoke(app, ["mission", "reset", "--state-dir", str(tmp_path / "x")])
         assert out.exit_code == 0 and "nothing to reset" in out.output
         assert not (tmp_path / "x").exists()
+
+    def test_the_state_dir_comes_from_the_settings(self, tmp_path: Path,
+                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+        self._populated(tmp_path / "systemd")
+        for name in [k for k in os.environ if k.startswith("BRIDGENAV_")]:
+            monkeypatch.delenv(name)
+        monkeypatch.setenv("STATE_DIRECTORY", f"{tmp_path / 'systemd'}:/elsewhere")
+        out = CliRunner().invoke(app, ["mission", "status"])
+        assert out.exit_code == 0 and "executed poses: 2" in out.output
+        monkeypatch.setenv("BRIDGENAV_STATE_DIR", str(tmp_path / "none"))
+        out = CliRunner().invoke(app, ["mission", "status"])
+        assert out.exit_code == 1 and "no mission state in" in out.output
+        monkeypatch.delenv("STATE_DIRECTORY")
+        monkeypatch.delenv("BRIDGENAV_STATE_DIR")
+        out = CliRunner().invoke(app, ["mission", "status"])
+        assert out.exit_code == 1 and "no state directory: give --state-dir" in out.output

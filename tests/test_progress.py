@@ -9,9 +9,14 @@ import pytest
 
 from bridgenav.coverage import inspected_segments, segments_from_graph
 from bridgenav.errors import InvalidInputError
-from bridgenav.progress import executed_runs, inspected_spans
+from bridgenav.progress import (
+    InspectionProgress,
+    bar_centrelines,
+    executed_runs,
+    inspected_spans,
+)
 from bridgenav.sim.structures import make_structure
-from bridgenav.structure_graph import StructureGraph
+from bridgenav.structure_graph import Edge, StructureGraph, Vertex
 
 
 def drive(points: list[list[float]], step_m: float = 0.01) -> np.ndarray:
@@ -103,3 +108,53 @@ class TestInspectedSpans:
         g = StructureGraph.from_edges({0: (0, 0), 1: (2, 0)}, [(0, 1)])
         with pytest.raises(InvalidInputError, match="expected"):
             inspected_spans(segments_from_graph(g), [[0, 0]], **kw)
+
+
+def _star() -> StructureGraph:
+    """A T: centre 0 at the origin, ends 1 (2 m east), 2 (1 m north), 3 (3 m west)."""
+    return StructureGraph(
+        (Vertex(0, 0.0, 0.0, "centre"), Vertex(1, 2.0, 0.0, "end"),
+         Vertex(2, 0.0, 1.0, "end"), Vertex(3, -3.0, 0.0, "end"), Vertex(9, 9.0, 9.0, "end")),
+        (Edge(0, 0, 1, 2.0, 10), Edge(1, 0, 2, 1.0, 11), Edge(2, 0, 3, 3.0, 12)),
+    )
+
+
+class TestBarCentrelines:
+    def test_a_perceived_bar_runs_from_its_free_end_inwards(self) -> None:
+        g = StructureGraph(
+            (Vertex(0, 0.0, 0.0, "border"), Vertex(1, 1.0, 0.0, "centre"),
+             Vertex(2, 2.0, 0.1, "end"), Vertex(3, 0.0, -1.0, "centre")),
+            (Edge(0, 0, 1, 1.0, 5), Edge(1, 1, 2, 1.0, 5), Edge(2, 3, 0, 1.0, 6)),
+        )
+        lines = bar_centrelines(g, [5])
+        assert lines[5].tolist() == [[2.0, 0.1], [1.0, 0.0], [0.0, 0.0]]
+        assert not lines[5].flags.writeable
+
+    def test_errors(self) -> None:
+        with pytest.raises(InvalidInputError, match="bar 99 has no edge"):
+            bar_centrelines(_star(), [99])
+        branched = StructureGraph(_star().vertices, tuple(
+            Edge(e.id, e.u, e.v, e.length_m, 1) for e in _star().edges))
+        with pytest.raises(InvalidInputError, match="one simple path"):
+            bar_centrelines(branched, [1])
+
+
+class TestInspectionProgress:
+    def test_a_next_frame_finds_the_bars_already_done(self) -> None:
+        p = InspectionProgress().with_frame([[[0.0, 0.0], [3.0, 0.0]]])
+        assert p.frames == 1
+        bars = {
+            1: [[0.2, 0.08], [2.8, 0.08]],    # the same bar, seen 8 cm off
+            2: [[2.0, 0.0], [5.0, 0.0]],      # overlaps by a third only
+            3: [[0.0, 2.0], [3.0, 2.0]],      # elsewhere
+        }
+        assert p.inspected_in(bars) == (1,)
+        assert p.inspected_in(bars, min_fraction=0.3) == (1, 2)
+        assert InspectionProgress().inspected_in(bars) == ()
+
+    def test_errors(self) -> None:
+        p = InspectionProgress().with_frame([[[0.0, 0.0], [3.0, 0.0]]])
+        with pytest.raises(InvalidInputError, match="finite"):
+            p.inspected_in({1: [[0.0, 0.0]]})
+        with pytest.raises(InvalidInputError, match="tolerance_m"):
+            p.inspected_in({1: [[0.0, 0.0], [1.0, 0.0]]}, tolerance_m=0.0)

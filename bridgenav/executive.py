@@ -1,9 +1,10 @@
-"""The mission executive's logic: the bars of a frame, inspection progress, the state machine.
+"""The mission executive: the state machine that drives frames from goal to DONE.
 
 Pure: no transport, no clock of its own (every call is given the time), no I/O. The
 ``mission`` service (:mod:`bridgenav.services.mission`) feeds it the messages it receives and
 publishes what it returns. Turning a goal into route arguments is :mod:`bridgenav.goal`'s job
-(the ``route_planner`` service calls it); "bar" means what :mod:`bridgenav.coverage` says (a
+(the ``route_planner`` service calls it); inspection progress is :mod:`bridgenav.progress`'s
+(derived from the executed poses); "bar" means what :mod:`bridgenav.coverage` says (a
 cluster id; its centreline is the chain of graph edges of that cluster).
 
 One frame of a mission goes through the phases of :class:`Phase` (the wire's
@@ -28,10 +29,19 @@ same frame from the robot's current pose, with the bars already inspected from t
 poses as ``inspected_bars`` (a fresh frame instead when a planner, which keeps the structure
 only in memory, was restarted).
 
-Progress is kept across frames in :class:`InspectionProgress`: the bars inspected so far as
-centrelines in ``map``, so a next frame (a later issue: multi-frame inspection) can find
-which of its bars are already done (:meth:`InspectionProgress.inspected_in`) and pass them
-as the goal's ``inspected_bars``.
+**Continuing after a restart.** A bar's coverage counts every executed pose of the mission,
+earlier frames and earlier lives of the process included (:attr:`MissionExecutive.record`;
+gaps in the record are never counted, :func:`bridgenav.progress.inspected_spans`). A
+restarted mission is given what the previous life stored (:class:`PriorState`, from
+:mod:`bridgenav.mission_store`): the pose record, the next goal id (ids never repeat, so a
+stale "aborted" of the previous life's plan is ignored like any other plan's), the frame it
+was working on (:class:`FrameRecord`) and the goal whose plan the controller may still be
+driving. That plan is **adopted** explicitly: the executive reports EXECUTING "adopting plan
+G" and records the poses while the controller finishes or drops it (its "done" or
+"aborted", or no sign of it for :attr:`Deadlines.adopt_s`); then :meth:`MissionExecutive.start`
+continues the stored frame with a goal that plans on it (``request_frame`` False) and lists
+the bars already inspected, or ends DONE at once when none is left. A route planned on
+another structure (the planners lost the frame too) fails the frame, naming both stamps.
 """
 
 from __future__ import annotations
@@ -40,21 +50,15 @@ import enum
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
-import networkx as nx
 import numpy as np
-import shapely
 from numpy.typing import ArrayLike, NDArray
 
-from bridgenav.coverage import (
-    END_MARGIN_M,
-    TOLERANCE_M,
-    Segments,
-    inspected_segments,
-    segments_from_graph,
-)
+from bridgenav.coverage import END_MARGIN_M, TOLERANCE_M, Segments, segments_from_graph
 from bridgenav.errors import InvalidInputError
 from bridgenav.goal import END_POLICIES, EndPolicy
+from bridgenav.progress import InspectionProgress, Spans, bar_centrelines, inspected_spans
 from bridgenav.robot import as_poses
 from bridgenav.structure_graph import StructureGraph
 
@@ -62,151 +66,14 @@ __all__ = [
     "MAX_REPLANS",
     "BarState",
     "Deadlines",
+    "FrameRecord",
     "GoalRequest",
-    "InspectionProgress",
     "MissionExecutive",
     "MissionReport",
     "Phase",
+    "PriorState",
     "Stages",
-    "bar_centrelines",
 ]
-
-# ---------------------------------------------------------------------------------------
-# Bars of a frame
-# ---------------------------------------------------------------------------------------
-
-
-def bar_centrelines(
-    graph: StructureGraph, bars: Iterable[int]
-) -> dict[int, NDArray[np.float64]]:
-    """Each bar's centreline: the polyline of the graph edges along it, in ``map``.
-
-    A perceived bar's edges run end -> centre -> border (or border -> centre -> border);
-    chained in order they are the line the robot's reference point travels.
-
-    Parameters
-    ----------
-    graph : StructureGraph
-    bars : iterable of int
-        Cluster ids of the bars.
-
-    Returns
-    -------
-    dict bar id -> (K, 2) float64, read-only, K >= 2.
-
-    Raises
-    ------
-    InvalidInputError
-        A bar has no edge, or its edges do not form one simple path.
-
-    Examples
-    --------
-    >>> from bridgenav.structure_graph import Edge, Vertex
-    >>> g = StructureGraph((Vertex(0, 0, 0, "end"), Vertex(1, 1, 0, "centre"),
-    ...                     Vertex(2, 2, 0, "border")), (Edge(0, 1, 0, 1, 7), Edge(1, 1, 2, 1, 7)))
-    >>> bar_centrelines(g, [7])[7].tolist()
-    [[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]]
-    """
-    out: dict[int, NDArray[np.float64]] = {}
-    for bar in bars:
-        edges = [e for e in graph.edges if e.cluster == bar]
-        if not edges:
-            raise InvalidInputError(f"bar {bar} has no edge in the graph")
-        g = nx.Graph()
-        g.add_edges_from((e.u, e.v) for e in edges)
-        ends = sorted(v for v, d in g.degree() if d == 1)
-        if len(ends) != 2 or g.number_of_edges() != len(edges) or not nx.is_connected(g):
-            raise InvalidInputError(f"the edges of bar {bar} do not form one simple path")
-        # Start at the free end, if any, so a polyline runs from its end inwards.
-        kinds = {v: graph.vertex(v).kind for v in ends}
-        first = next((v for v in ends if kinds[v] == "end"), ends[0])
-        order = nx.shortest_path(g, first, ends[1] if first == ends[0] else ends[0])
-        line = np.array([[graph.vertex(v).x_m, graph.vertex(v).y_m] for v in order],
-                        dtype=np.float64)
-        line.flags.writeable = False
-        out[int(bar)] = line
-    return out
-
-
-# ---------------------------------------------------------------------------------------
-# Progress across frames
-# ---------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True, slots=True)
-class InspectionProgress:
-    """Bars inspected so far, kept in ``map`` so that any later frame can use them.
-
-    Attributes
-    ----------
-    centrelines : tuple of (K, 2) float64
-        Centrelines of the inspected bars (``map``, metres), read-only.
-    frames : int
-        Frames completed.
-    """
-
-    centrelines: tuple[NDArray[np.float64], ...] = ()
-    frames: int = 0
-
-    def __post_init__(self) -> None:
-        for c in self.centrelines:
-            c.flags.writeable = False
-
-    def with_frame(self, inspected: Iterable[ArrayLike]) -> InspectionProgress:
-        """A copy with one more frame and the given inspected centrelines added."""
-        lines = tuple(np.array(c, dtype=np.float64).reshape(-1, 2) for c in inspected)
-        return InspectionProgress(self.centrelines + lines, self.frames + 1)
-
-    def inspected_in(
-        self,
-        bars: Mapping[int, ArrayLike],
-        *,
-        tolerance_m: float = TOLERANCE_M,
-        min_fraction: float = 0.9,
-    ) -> tuple[int, ...]:
-        """Ids of ``bars`` (id -> (K, 2) centreline in ``map``) already inspected.
-
-        A bar counts as inspected when at least ``min_fraction`` of its centreline (sampled
-        every 2 cm) lies within ``tolerance_m`` of an inspected centreline.
-
-        Raises
-        ------
-        InvalidInputError
-            A centreline that is not (K >= 2, 2) finite, or bad thresholds.
-
-        Examples
-        --------
-        >>> p = InspectionProgress().with_frame([[[0.0, 0.0], [2.0, 0.0]]])
-        >>> p.inspected_in({4: [[0.5, 0.05], [1.5, 0.05]], 5: [[0.0, 1.0], [2.0, 1.0]]})
-        (4,)
-        """
-        if not (tolerance_m > 0 and 0 < min_fraction <= 1):
-            raise InvalidInputError(
-                f"tolerance_m = {tolerance_m}, min_fraction = {min_fraction}; expected > 0 "
-                "and in (0, 1]"
-            )
-        if not self.centrelines:
-            return ()
-        done = shapely.MultiLineString([shapely.LineString(c) for c in self.centrelines])
-        shapely.prepare(done)
-        out = []
-        for bar, line in bars.items():
-            pts = _sample_polyline(line, 0.02)
-            near = shapely.distance(done, shapely.points(pts)) <= tolerance_m
-            if near.mean() >= min_fraction:
-                out.append(int(bar))
-        return tuple(sorted(out))
-
-
-def _sample_polyline(line: ArrayLike, step_m: float) -> NDArray[np.float64]:
-    p = np.asarray(line, dtype=np.float64)
-    if p.ndim != 2 or p.shape[1] != 2 or len(p) < 2 or not np.isfinite(p).all():
-        raise InvalidInputError(f"a centreline must be a finite (K >= 2, 2) array, got {p.shape}")
-    seg = np.hypot(*np.diff(p, axis=0).T)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    t = np.linspace(0.0, s[-1], max(2, math.ceil(s[-1] / step_m) + 1))
-    return np.column_stack([np.interp(t, s, p[:, 0]), np.interp(t, s, p[:, 1])])
-
 
 # ---------------------------------------------------------------------------------------
 # The state machine
@@ -302,6 +169,8 @@ class Deadlines:
     execution_factor, execution_slack_s : execution may take the trajectory's duration
         times the factor plus the slack.
     services_back_s : from the loss of a needed service to its return (PAUSED).
+    adopt_s : after a restart, how long without any sign (route, path, trajectory,
+        progress) of the previous life's plan before it is taken as no longer in flight.
     """
 
     frame_s: float = 30.0
@@ -311,10 +180,11 @@ class Deadlines:
     execution_factor: float = 1.5
     execution_slack_s: float = 20.0
     services_back_s: float = 30.0
+    adopt_s: float = 3.0
 
     def __post_init__(self) -> None:
         for name in ("frame_s", "route_s", "path_s", "trajectory_s", "execution_factor",
-                     "services_back_s"):
+                     "services_back_s", "adopt_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise InvalidInputError(f"Deadlines.{name} = {value!r}; expected a finite > 0")
@@ -381,6 +251,67 @@ class MissionReport:
     message: str
 
 
+@dataclass(frozen=True, slots=True)
+class FrameRecord:
+    """The frame a mission is working on, as a restarted mission needs it.
+
+    Attributes
+    ----------
+    frame_index : int
+    structure_stamp_ns : the stamp of the frame's structure (the planners answer on it).
+    graph : its structure graph in ``map``.
+    bar_ids : cluster ids of its bars, sorted.
+    """
+
+    frame_index: int
+    structure_stamp_ns: int
+    graph: StructureGraph
+    bar_ids: tuple[int, ...]
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form (the mission store keeps it as the ``"frame"`` blob)."""
+        return {"frame_index": self.frame_index, "structure_stamp_ns": self.structure_stamp_ns,
+                "graph": self.graph.to_dict(), "bar_ids": list(self.bar_ids)}
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> FrameRecord:
+        """Read :meth:`to_dict` output back.
+
+        Raises
+        ------
+        InvalidInputError
+            A field missing or malformed.
+        """
+        try:
+            return cls(int(data["frame_index"]), int(data["structure_stamp_ns"]),
+                       StructureGraph.from_dict(data["graph"]),
+                       tuple(sorted(int(b) for b in data["bar_ids"])))
+        except (KeyError, TypeError, ValueError) as err:
+            raise InvalidInputError(f"malformed frame record: {err!r}") from err
+
+
+@dataclass(frozen=True, slots=True)
+class PriorState:
+    """What earlier lives of the mission left (read from :mod:`bridgenav.mission_store`).
+
+    Attributes
+    ----------
+    poses : (M, 3) float64, the executed poses in ``map`` recorded so far, in order.
+    next_goal_id : the lowest goal id never handed out.
+    plan_in_flight : the goal whose plan the controller may still be driving (the previous
+        life's goal in an active phase), or None.
+    frame : the frame being worked on, or None (none perceived yet).
+    """
+
+    poses: NDArray[np.float64] = field(default_factory=lambda: np.empty((0, 3)))
+    next_goal_id: int = 0
+    plan_in_flight: int | None = None
+    frame: FrameRecord | None = None
+
+    def __post_init__(self) -> None:
+        self.poses.flags.writeable = False
+
+
 @dataclass(slots=True)
 class _Frame:
     goal: GoalRequest
@@ -416,11 +347,13 @@ class MissionExecutive:
     stages : Stages, optional
         The process serving each stage (default :class:`Stages`' names).
     tolerance_m, end_margin_m : float
-        The inspection rule (DESIGN.md, :func:`bridgenav.coverage.inspected_segments`):
+        The inspection rule (DESIGN.md, :func:`bridgenav.progress.inspected_spans`):
         every centreline point farther than ``end_margin_m`` from a free end within
         ``tolerance_m`` of the executed path.
     max_replans : int
         Re-plans of one frame after lost services; a needed service lost once more fails it.
+    prior : PriorState, optional
+        What earlier lives of this mission left: continue it (see the module docstring).
 
     Examples
     --------
@@ -443,6 +376,7 @@ class MissionExecutive:
         tolerance_m: float = TOLERANCE_M,
         end_margin_m: float = END_MARGIN_M,
         max_replans: int = MAX_REPLANS,
+        prior: PriorState | None = None,
     ) -> None:
         if end not in END_POLICIES:
             raise InvalidInputError(f"end policy {end!r}; expected one of {list(END_POLICIES)}")
@@ -462,6 +396,27 @@ class MissionExecutive:
         self._frame: _Frame | None = None
         self._deadline_s = math.inf
         self._waiting_for = ""
+        self._record: list[NDArray[np.float64]] = []
+        self._restored: FrameRecord | None = None
+        self._adopt: int | None = None
+        self.spans: Spans | None = None
+        if prior is not None:
+            self._restore(prior)
+
+    def _restore(self, prior: PriorState) -> None:
+        if len(prior.poses):
+            self._record.append(as_poses(prior.poses, name="prior poses").copy())
+        self._next_goal = int(prior.next_goal_id)
+        self._restored = prior.frame
+        if prior.frame is not None:
+            self.progress = InspectionProgress((), prior.frame.frame_index)
+        if prior.plan_in_flight is not None:
+            self._adopt = int(prior.plan_in_flight)
+            self.phase = Phase.EXECUTING
+            # The clock starts at the first tick: the constructor is given no time.
+            self.message = (f"adopting plan {self._adopt} of the previous life: waiting for "
+                            "the controller to finish or drop it")
+            self._waiting_for = self.message
 
     # -- reporting ---------------------------------------------------------------------
     @property
@@ -492,6 +447,25 @@ class MissionExecutive:
         if f is None or not f.poses:
             return np.empty((0, 3))
         return np.vstack(f.poses)
+
+    @property
+    def record(self) -> NDArray[np.float64]:
+        """(M, 3) every executed pose of the mission, earlier lives first: the geometric
+        record coverage is judged from."""
+        return np.vstack(self._record) if self._record else np.empty((0, 3))
+
+    @property
+    def adopting(self) -> int | None:
+        """The previous life's plan being adopted, or None."""
+        return self._adopt
+
+    @property
+    def frame_record(self) -> FrameRecord | None:
+        """The current frame as a restart needs it (None before its structure)."""
+        f = self._frame
+        if f is None or f.graph is None or f.structure_stamp_ns is None:
+            return None
+        return FrameRecord(f.goal.frame_index, f.structure_stamp_ns, f.graph, f.bar_ids)
 
     # -- transitions -------------------------------------------------------------------
     def _enter(self, phase: Phase, now_s: float, wait_s: float, message: str) -> bool:
@@ -532,12 +506,38 @@ class MissionExecutive:
         if self.phase not in (Phase.IDLE, Phase.DONE):
             raise InvalidInputError(f"cannot start a frame while {self.phase.value}")
         p = as_poses(pose, name="pose")[0].copy()
+        restored, self._restored = self._restored, None
+        if restored is not None:
+            return self._continue(now_s, p, restored, int(goal_stamp_ns))
         goal = GoalRequest(self._next_goal, self.progress.frames, p, self.end)
         self._next_goal += 1
         self._frame = _Frame(goal, int(goal_stamp_ns))
         self._enter(Phase.WAITING_FOR_FRAME, now_s, self.deadlines.frame_s,
                     f"goal {goal.goal_id}: waiting for the structure of a fresh frame")
         return goal
+
+    def _continue(self, now_s: float, pose: NDArray[np.float64], frame: FrameRecord,
+                  goal_stamp_ns: int) -> GoalRequest:
+        """Continue a stored frame: plan on its structure what the record has not covered."""
+        f = _Frame(GoalRequest(self._next_goal, frame.frame_index, pose, self.end),
+                   goal_stamp_ns)
+        self._frame = f
+        self._take_structure(f, frame.structure_stamp_ns, frame.graph, frame.bar_ids)
+        self._update_coverage()
+        done = tuple(b.bar_id for b in f.bars if b.inspected)
+        f.goal = GoalRequest(self._next_goal, frame.frame_index, pose, self.end, done,
+                             request_frame=False)
+        self._next_goal += 1
+        gid = f.goal.goal_id
+        if len(done) == len(f.bar_ids):
+            self._finish(f"goal {gid}: done, all {len(f.bars)} bars of frame "
+                         f"{frame.frame_index} inspected before the restart")
+        else:
+            self._enter(Phase.PLANNING_ROUTE, now_s, self.deadlines.route_s,
+                        f"goal {gid}: continuing frame {frame.frame_index} after a restart "
+                        f"from the current pose, bars {list(done)} already inspected: "
+                        "waiting for the route")
+        return f.goal
 
     def on_structure(
         self, now_s: float, stamp_ns: int, graph: StructureGraph, bar_ids: Iterable[int]
@@ -557,26 +557,55 @@ class MissionExecutive:
         if not set(bars) <= on_edges:
             return self.fail(f"goal {f.goal.goal_id}: bars {sorted(set(bars) - on_edges)} "
                              "have no edge in the structure graph")
+        self._take_structure(f, stamp_ns, graph, bars)
+        self._update_coverage()
+        return self._enter(Phase.PLANNING_ROUTE, now_s, self.deadlines.route_s,
+                           f"goal {f.goal.goal_id}: {len(bars)} bars perceived, "
+                           "waiting for the route")
+
+    @staticmethod
+    def _take_structure(f: _Frame, stamp_ns: int, graph: StructureGraph,
+                        bars: tuple[int, ...]) -> None:
         f.graph, f.bar_ids = graph, bars
         f.segments = segments_from_graph(graph)
         f.edge_bar = np.array([-1 if e.cluster is None else e.cluster for e in graph.edges],
                               dtype=np.int64)
         f.structure_stamp_ns = int(stamp_ns)
         f.bars = tuple(BarState(b, False, 0.0) for b in bars)
-        return self._enter(Phase.PLANNING_ROUTE, now_s, self.deadlines.route_s,
-                           f"goal {f.goal.goal_id}: {len(bars)} bars perceived, "
-                           "waiting for the route")
 
-    def on_route(self, now_s: float, plan_id: int, length_m: float) -> bool:
-        """The route of ``plan_id`` arrived."""
+    def _adopted_sign(self, now_s: float, plan_id: int) -> bool:
+        """A message of the plan being adopted: it is still in flight."""
+        if self._adopt is None or plan_id != self._adopt:
+            return False
+        self._deadline_s = now_s + self.deadlines.adopt_s
+        return False
+
+    def _end_adoption(self, message: str) -> bool:
+        self._adopt = None
+        self.phase = Phase.IDLE
+        self._deadline_s = math.inf
+        self.message = message
+        return True
+
+    def on_route(self, now_s: float, plan_id: int, length_m: float,
+                 structure_stamp_ns: int | None = None) -> bool:
+        """The route of ``plan_id`` arrived, planned on the structure stamped
+        ``structure_stamp_ns`` (when given, it must be the frame's)."""
+        self._adopted_sign(now_s, plan_id)
         f = self._frame
         if self.phase is not Phase.PLANNING_ROUTE or f is None or plan_id != f.goal.goal_id:
             return False
+        if structure_stamp_ns is not None and structure_stamp_ns != f.structure_stamp_ns:
+            return self.fail(
+                f"goal {plan_id}: the route was planned on the structure stamped "
+                f"{structure_stamp_ns}, not on this frame's ({f.structure_stamp_ns}): the "
+                "route planner no longer holds the frame")
         return self._enter(Phase.PLANNING_PATH, now_s, self.deadlines.path_s,
                            f"goal {plan_id}: route of {length_m:.2f} m, waiting for the path")
 
     def on_path(self, now_s: float, plan_id: int, length_m: float) -> bool:
         """The path of ``plan_id`` arrived: execution begins (the trajectory is awaited)."""
+        self._adopted_sign(now_s, plan_id)
         f = self._frame
         if self.phase is not Phase.PLANNING_PATH or f is None or plan_id != f.goal.goal_id:
             return False
@@ -586,6 +615,7 @@ class MissionExecutive:
 
     def on_trajectory(self, now_s: float, plan_id: int, duration_s: float) -> bool:
         """The controller's trajectory of ``plan_id``: sets the execution deadline."""
+        self._adopted_sign(now_s, plan_id)
         f = self._frame
         if self.phase is not Phase.EXECUTING or f is None or plan_id != f.goal.goal_id:
             return False
@@ -595,14 +625,28 @@ class MissionExecutive:
         self.message = f"goal {plan_id}: executing a {duration_s:.1f} s trajectory"
         return True
 
-    def on_pose(self, pose: ArrayLike) -> None:
-        """An executed pose (recorded while executing, and while paused: the robot may
-        still be moving when the controller's link is lost)."""
-        if self.phase in (Phase.EXECUTING, Phase.PAUSED) and self._frame is not None:
-            self._frame.poses.append(as_poses(pose, name="pose")[0].copy())
+    def on_pose(self, pose: ArrayLike) -> bool:
+        """An executed pose: recorded (True) while executing, adopting and paused (the robot
+        may still be moving when the controller's link is lost)."""
+        if self.phase not in (Phase.EXECUTING, Phase.PAUSED):
+            return False
+        p = as_poses(pose, name="pose")[0].copy()
+        self._record.append(p[None, :])
+        if self._frame is not None:
+            self._frame.poses.append(p)
+        return True
 
     def on_progress(self, now_s: float, plan_id: int, state: str, message: str = "") -> bool:
-        """The controller's progress: ``"done"`` ends the frame, ``"aborted"`` fails it."""
+        """The controller's progress: ``"done"`` ends the frame, ``"aborted"`` fails it.
+
+        While adopting the previous life's plan, its ``"done"`` or ``"aborted"`` ends the
+        adoption (IDLE: a frame may start) and ``"tracking"`` shows it still in flight.
+        """
+        if self._adopt is not None and plan_id == self._adopt:
+            if state in ("done", "aborted"):
+                return self._end_adoption(f"plan {plan_id} of the previous life {state}"
+                                          + (f" ({message})" if message else ""))
+            return self._adopted_sign(now_s, plan_id)
         f = self._frame
         if self.phase is not Phase.EXECUTING or f is None or plan_id != f.goal.goal_id:
             return False
@@ -634,6 +678,8 @@ class MissionExecutive:
         path...), and always when the robot reports its feet off the steel."""
         if self.finished or self.phase is Phase.IDLE:
             return False
+        if self._adopt is not None and error_type != "OffSteelError":
+            return False  # no goal of this life is in flight: nothing to fail
         if error_type == "OffSteelError" or service in self.stages.of(self.phase):
             goal = "" if self._frame is None else f"goal {self._frame.goal.goal_id}: "
             return self.fail(f"{goal}{service} reported {error_type}: {message}")
@@ -766,6 +812,14 @@ class MissionExecutive:
         """Check the deadline; refresh the coverage while executing."""
         if self.finished or self.phase is Phase.IDLE:
             return False
+        if self._adopt is not None:
+            if self._deadline_s == math.inf:
+                self._deadline_s = now_s + self.deadlines.adopt_s
+            elif now_s > self._deadline_s:
+                return self._end_adoption(
+                    f"plan {self._adopt} of the previous life: no sign of it for "
+                    f"{self.deadlines.adopt_s:g} s, not in flight")
+            return False
         if self.phase is Phase.PAUSED and now_s > self._deadline_s:
             f = self._frame
             assert f is not None and f.paused_in is not None
@@ -794,19 +848,16 @@ class MissionExecutive:
         f = self._frame
         if f is None or f.segments is None:
             return
-        poses = self.executed_poses
-        if len(poses) == 0:
-            f.bars = tuple(BarState(b, False, 0.0) for b in f.bar_ids)
-            return
-        cov = inspected_segments(f.segments, poses[:, :2], tolerance_m=self.tolerance_m,
-                             end_margin_m=self.end_margin_m)
+        cov = inspected_spans(f.segments, self.record, tolerance_m=self.tolerance_m,
+                              end_margin_m=self.end_margin_m)
+        self.spans = cov
         seg = f.segments.segments
         length = np.hypot(*(seg[:, 1] - seg[:, 0]).T)
         states = []
         for b in f.bar_ids:
             on = f.edge_bar == b
             w = length[on]
-            frac = (float((cov.covered_fraction[on] * w).sum() / w.sum()) if w.sum() > 0
-                    else float(cov.covered_fraction[on].min()))
+            frac = (float((cov.fraction[on] * w).sum() / w.sum()) if w.sum() > 0
+                    else float(cov.fraction[on].min()))
             states.append(BarState(b, bool(cov.inspected[on].all()), frac))
         f.bars = tuple(states)

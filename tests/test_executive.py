@@ -1,72 +1,23 @@
-"""The mission executive's pure logic: centrelines, progress, and the state machine
-(deadlines, typed errors, coverage, done)."""
+"""The mission executive's pure logic: the state machine (deadlines, typed errors, coverage,
+done, lost services) and continuing after a restart."""
 
 from __future__ import annotations
+
+import json
 
 import numpy as np
 import pytest
 
 from bridgenav.errors import InvalidInputError
-from bridgenav.mission import (
+from bridgenav.executive import (
     Deadlines,
-    InspectionProgress,
+    FrameRecord,
     MissionExecutive,
     Phase,
+    PriorState,
     Stages,
-    bar_centrelines,
 )
 from bridgenav.structure_graph import Edge, StructureGraph, Vertex
-
-
-def _star() -> StructureGraph:
-    """A T: centre 0 at the origin, ends 1 (2 m east), 2 (1 m north), 3 (3 m west)."""
-    return StructureGraph(
-        (Vertex(0, 0.0, 0.0, "centre"), Vertex(1, 2.0, 0.0, "end"),
-         Vertex(2, 0.0, 1.0, "end"), Vertex(3, -3.0, 0.0, "end"), Vertex(9, 9.0, 9.0, "end")),
-        (Edge(0, 0, 1, 2.0, 10), Edge(1, 0, 2, 1.0, 11), Edge(2, 0, 3, 3.0, 12)),
-    )
-
-
-class TestBarCentrelines:
-    def test_a_perceived_bar_runs_from_its_free_end_inwards(self) -> None:
-        g = StructureGraph(
-            (Vertex(0, 0.0, 0.0, "border"), Vertex(1, 1.0, 0.0, "centre"),
-             Vertex(2, 2.0, 0.1, "end"), Vertex(3, 0.0, -1.0, "centre")),
-            (Edge(0, 0, 1, 1.0, 5), Edge(1, 1, 2, 1.0, 5), Edge(2, 3, 0, 1.0, 6)),
-        )
-        lines = bar_centrelines(g, [5])
-        assert lines[5].tolist() == [[2.0, 0.1], [1.0, 0.0], [0.0, 0.0]]
-        assert not lines[5].flags.writeable
-
-    def test_errors(self) -> None:
-        with pytest.raises(InvalidInputError, match="bar 99 has no edge"):
-            bar_centrelines(_star(), [99])
-        branched = StructureGraph(_star().vertices, tuple(
-            Edge(e.id, e.u, e.v, e.length_m, 1) for e in _star().edges))
-        with pytest.raises(InvalidInputError, match="one simple path"):
-            bar_centrelines(branched, [1])
-
-
-class TestInspectionProgress:
-    def test_a_next_frame_finds_the_bars_already_done(self) -> None:
-        p = InspectionProgress().with_frame([[[0.0, 0.0], [3.0, 0.0]]])
-        assert p.frames == 1
-        bars = {
-            1: [[0.2, 0.08], [2.8, 0.08]],    # the same bar, seen 8 cm off
-            2: [[2.0, 0.0], [5.0, 0.0]],      # overlaps by a third only
-            3: [[0.0, 2.0], [3.0, 2.0]],      # elsewhere
-        }
-        assert p.inspected_in(bars) == (1,)
-        assert p.inspected_in(bars, min_fraction=0.3) == (1, 2)
-        assert InspectionProgress().inspected_in(bars) == ()
-
-    def test_errors(self) -> None:
-        p = InspectionProgress().with_frame([[[0.0, 0.0], [3.0, 0.0]]])
-        with pytest.raises(InvalidInputError, match="finite"):
-            p.inspected_in({1: [[0.0, 0.0]]})
-        with pytest.raises(InvalidInputError, match="tolerance_m"):
-            p.inspected_in({1: [[0.0, 0.0], [1.0, 0.0]]}, tolerance_m=0.0)
-
 
 # ---------------------------------------------------------------------------------------
 # The state machine
@@ -355,3 +306,128 @@ class TestLostServices:
             MissionExecutive(max_replans=-1)
         with pytest.raises(InvalidInputError, match="services_back_s"):
             Deadlines(services_back_s=0.0)
+
+
+# ---------------------------------------------------------------------------------------
+# Continuing after a restart
+# ---------------------------------------------------------------------------------------
+
+
+def _first_life(n_poses: int = 200) -> tuple[MissionExecutive, int]:
+    """A life that perceived the frame, got going and drove ``n_poses`` of the walk."""
+    ex = MissionExecutive()
+    gid = _to_executing(ex)
+    for pose in _walk()[:n_poses]:
+        ex.on_pose(pose)
+    ex.tick(10.0)
+    return ex, gid
+
+
+def _prior(ex: MissionExecutive, *, in_flight: int | None = None) -> PriorState:
+    frame = ex.frame_record
+    assert frame is not None
+    back = FrameRecord.from_dict(json.loads(json.dumps(frame.to_dict())))  # as stored
+    return PriorState(poses=ex.record, next_goal_id=ex.report.goal_id + 1,  # type: ignore[operator]
+                      plan_in_flight=in_flight, frame=back)
+
+
+class TestRestart:
+    def test_the_stored_frame_is_continued_with_its_progress(self) -> None:
+        first, gid = _first_life(200)  # bar 0 driven
+        assert [b.inspected for b in first.report.bars] == [True, False]
+        ex = MissionExecutive(prior=_prior(first))
+        assert ex.phase is Phase.IDLE and len(ex.record) == 200
+        goal = ex.start(100.0, [2.0, 0.0, np.pi / 2], goal_stamp_ns=10_000)
+        assert goal.goal_id == gid + 1  # never a previous life's id
+        assert (goal.request_frame, goal.inspected_bars) == (False, (0,))
+        assert ex.phase is Phase.PLANNING_ROUTE
+        assert [b.inspected for b in ex.report.bars] == [True, False]
+        assert ex.on_route(101.0, goal.goal_id, 2.0, structure_stamp_ns=150)
+        assert ex.on_path(102.0, goal.goal_id, 2.0)
+        assert ex.on_trajectory(103.0, goal.goal_id, 15.0)
+        for pose in _walk()[200:]:
+            ex.on_pose(pose)
+        assert ex.on_progress(120.0, goal.goal_id, "done")
+        assert ex.report.phase is Phase.DONE, ex.report.message
+
+    def test_a_stale_abort_of_the_previous_life_cannot_fail_the_new_one(self) -> None:
+        first, gid = _first_life(200)
+        ex = MissionExecutive(prior=_prior(first))
+        goal = ex.start(100.0, [2.0, 0.0, 0.0], goal_stamp_ns=10_000)
+        assert not ex.on_progress(100.5, gid, "aborted", "preempted")
+        assert not ex.on_route(100.6, gid, 9.0)
+        assert ex.phase is Phase.PLANNING_ROUTE and goal.goal_id != gid
+
+    def test_the_plan_in_flight_is_adopted_until_it_ends(self) -> None:
+        first, gid = _first_life(200)
+        ex = MissionExecutive(prior=_prior(first, in_flight=gid))
+        assert (ex.phase, ex.adopting) == (Phase.EXECUTING, gid)
+        assert f"adopting plan {gid}" in ex.report.message
+        assert not ex.tick(100.0)  # the adoption clock starts
+        # the controller still drives the old plan: its poses count
+        for t, pose in enumerate(_walk()[200:300]):
+            assert ex.on_pose(pose)
+            ex.on_progress(100.0 + t * 0.04, gid, "tracking")
+        assert not ex.tick(104.5) and ex.phase is Phase.EXECUTING
+        # errors of a stage while adopting fail nothing: no goal of this life is in flight
+        assert not ex.on_error(104.6, "motion_controller", "NoPathError", "x")
+        assert ex.on_progress(105.0, gid, "done")
+        assert (ex.phase, ex.adopting) == (Phase.IDLE, None)
+        assert f"plan {gid} of the previous life done" in ex.report.message
+        goal = ex.start(105.1, [2.0, 1.0, np.pi / 2], goal_stamp_ns=20_000)
+        assert goal.goal_id == gid + 1 and goal.inspected_bars == (0,)
+        assert len(ex.record) == 300
+
+    def test_an_aborted_plan_in_flight_ends_the_adoption_not_the_mission(self) -> None:
+        first, gid = _first_life(50)
+        ex = MissionExecutive(prior=_prior(first, in_flight=gid))
+        ex.tick(0.0)
+        assert ex.on_progress(1.0, gid, "aborted", "the service stops")
+        assert ex.phase is Phase.IDLE and "aborted (the service stops)" in ex.report.message
+
+    def test_no_sign_of_the_plan_ends_the_adoption(self) -> None:
+        first, gid = _first_life(50)
+        ex = MissionExecutive(Deadlines(adopt_s=2.0), prior=_prior(first, in_flight=gid))
+        assert not ex.tick(10.0)
+        assert not ex.tick(11.9)
+        ex.on_trajectory(11.95, gid, 30.0)  # a sign: the deadline moves on
+        assert not ex.tick(13.0)
+        assert ex.tick(14.0)
+        assert ex.phase is Phase.IDLE and "no sign of it for 2 s" in ex.report.message
+
+    def test_feet_off_the_steel_fail_while_adopting(self) -> None:
+        first, gid = _first_life(50)
+        ex = MissionExecutive(prior=_prior(first, in_flight=gid))
+        assert ex.on_error(1.0, "sim_robot", "OffSteelError", "rear foot")
+        assert ex.phase is Phase.FAILED
+
+    def test_every_bar_done_before_the_restart_is_done_at_start(self) -> None:
+        first, _ = _first_life(400)
+        ex = MissionExecutive(prior=_prior(first))
+        ex.start(100.0, [2.0, 2.0, 0.0], goal_stamp_ns=1)
+        assert ex.report.phase is Phase.DONE
+        assert "inspected before the restart" in ex.report.message
+
+    def test_a_route_on_another_structure_fails_naming_both(self) -> None:
+        first, _ = _first_life(200)
+        ex = MissionExecutive(prior=_prior(first))
+        goal = ex.start(100.0, [2.0, 0.0, 0.0], goal_stamp_ns=10_000)
+        assert ex.on_route(101.0, goal.goal_id, 2.0, structure_stamp_ns=9_999)
+        assert ex.phase is Phase.FAILED
+        assert "stamped 9999, not on this frame's (150)" in ex.report.message
+
+    def test_a_gap_in_the_record_is_not_inspected(self) -> None:
+        # The previous life drove to x = 1.0; the robot then moved on unrecorded to x = 1.6.
+        first, _ = _first_life(100)
+        later = np.column_stack([np.linspace(1.6, 2.0, 40), np.zeros(40), np.zeros(40)])
+        prior = _prior(first)
+        ex = MissionExecutive(prior=PriorState(poses=np.vstack([prior.poses, later]),
+                                               next_goal_id=prior.next_goal_id,
+                                               frame=prior.frame))
+        goal = ex.start(100.0, [2.0, 0.0, 0.0], goal_stamp_ns=1)
+        assert goal.inspected_bars == ()
+        assert 0.5 < ex.report.bars[0].fraction < 0.8
+
+    def test_frame_record_errors(self) -> None:
+        with pytest.raises(InvalidInputError, match="malformed frame record"):
+            FrameRecord.from_dict({"frame_index": 0})
