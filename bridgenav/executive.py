@@ -396,7 +396,9 @@ class MissionExecutive:
         self._frame: _Frame | None = None
         self._deadline_s = math.inf
         self._waiting_for = ""
-        self._record: list[NDArray[np.float64]] = []
+        # The record grows by doubling: appends are amortised O(1), never a copy per pose.
+        self._rec = np.empty((0, 3))
+        self._n_rec = 0
         self._restored: FrameRecord | None = None
         self._adopt: int | None = None
         self.spans: Spans | None = None
@@ -405,7 +407,7 @@ class MissionExecutive:
 
     def _restore(self, prior: PriorState) -> None:
         if len(prior.poses):
-            self._record.append(as_poses(prior.poses, name="prior poses").copy())
+            self._append_record(as_poses(prior.poses, name="prior poses"))
         self._next_goal = int(prior.next_goal_id)
         self._restored = prior.frame
         if prior.frame is not None:
@@ -452,7 +454,18 @@ class MissionExecutive:
     def record(self) -> NDArray[np.float64]:
         """(M, 3) every executed pose of the mission, earlier lives first: the geometric
         record coverage is judged from."""
-        return np.vstack(self._record) if self._record else np.empty((0, 3))
+        view = self._rec[:self._n_rec]
+        view.flags.writeable = False
+        return view
+
+    def _append_record(self, poses: NDArray[np.float64]) -> None:
+        need = self._n_rec + len(poses)
+        if need > len(self._rec):
+            grown = np.empty((max(need, 2 * len(self._rec), 1024), 3))
+            grown[:self._n_rec] = self._rec[:self._n_rec]
+            self._rec = grown
+        self._rec[self._n_rec:need] = poses
+        self._n_rec = need
 
     @property
     def adopting(self) -> int | None:
@@ -627,11 +640,16 @@ class MissionExecutive:
 
     def on_pose(self, pose: ArrayLike) -> bool:
         """An executed pose: recorded (True) while executing, adopting and paused (the robot
-        may still be moving when the controller's link is lost)."""
+        may still be moving when the controller's link is lost), unless it repeats the last
+        one (within 1 mm and 0.01 rad: a robot standing still adds nothing to the record)."""
         if self.phase not in (Phase.EXECUTING, Phase.PAUSED):
             return False
         p = as_poses(pose, name="pose")[0].copy()
-        self._record.append(p[None, :])
+        if self._n_rec:
+            last = self._rec[self._n_rec - 1]
+            if math.hypot(*(p[:2] - last[:2])) < 1e-3 and abs(p[2] - last[2]) < 1e-2:
+                return False
+        self._append_record(p[None, :])
         if self._frame is not None:
             self._frame.poses.append(p)
         return True

@@ -431,3 +431,14 @@ class TestRestart:
     def test_frame_record_errors(self) -> None:
         with pytest.raises(InvalidInputError, match="malformed frame record"):
             FrameRecord.from_dict({"frame_index": 0})
+
+    def test_the_record_grows_without_repeats(self) -> None:
+        ex = MissionExecutive()
+        _to_executing(ex)
+        walk = _walk(1500)
+        for pose in walk:
+            assert ex.on_pose(pose)
+        assert not ex.on_pose(walk[-1] + [0.0005, 0.0, 0.001])  # standing still
+        assert ex.on_pose(walk[-1] + [0.0, 0.0, 0.05])  # turning in place is recorded
+        np.testing.assert_array_equal(ex.record[:3000], walk)
+        assert ex.record.shape == (3001, 3) and not ex.record.flags.writeable
