@@ -1,182 +1,177 @@
-"""Perception that knows its view (issue 10 item 1): frontier vertices where bars leave it.
-
-Partial frames of the large layouts (truss, grid), from their view pose near one end and
-from a pose near the junction closest to the middle. The view is the camera's footprint on
-the steel plane (frustum within range) placed at the pose, in ``map``. Judged against the
-simulator's truth: a perceived ``end`` must be a true free end of the structure, a perceived
-junction must be (mostly) true junction steel, and frontiers lie on the view's edge.
-"""
+"""Tests for bridgenav.frontier: the route to the next frame and its frontier policies."""
 
 from __future__ import annotations
-
-import math
-from functools import cache
 
 import numpy as np
 import pytest
 import shapely
-from shapely.geometry import box
 
+from bridgenav.bridge_graph import (
+    BridgeCluster,
+    BridgeGraph,
+    grow_bridge_graph,
+    inspection_progress,
+)
 from bridgenav.errors import InvalidInputError
-from bridgenav.graph_construction import build_structure_graph
-from bridgenav.msgs import GraphVertexMsg, Header, StructureMsg
-from bridgenav.pipeline import Structure, perceive, perceive_xy
-from bridgenav.sim.camera import DepthCamera, find_view_pose
-from bridgenav.sim.structures import SteelStructure, make_structure
-from bridgenav.structure_graph import StructureGraph, Vertex
+from bridgenav.frontier import POLICIES, next_frame_route
+from bridgenav.pipeline import perceive_xy
+from bridgenav.sim.mission import simulate_mission, steel_cells
+from bridgenav.sim.structures import make_structure
+from bridgenav.steel_map import SteelMap
+from bridgenav.structure_graph import Edge, StructureGraph, Vertex
 
-#: A perceived free end this close to a true one is that end (half a flange and a margin).
-END_TOLERANCE_M = 0.4
-#: A perceived junction is a true one when at least this share of its area is junction steel.
-JUNCTION_SHARE = 0.25
+W = 0.6  # flange width, m
 
 
-def view_at(camera: DepthCamera, pose: np.ndarray) -> shapely.Polygon:
-    """The camera's footprint on the steel plane (base_link z = 0) placed at ``pose``."""
-    c, s = math.cos(pose[2]), math.sin(pose[2])
-    fp = camera.footprint(plane_z_m=0.0)
-    return shapely.affinity.affine_transform(fp, [c, -s, s, c, float(pose[0]), float(pose[1])])
+def _bars(segments: dict[int, tuple[tuple[float, float], tuple[float, float]]],
+          kinds: dict[tuple[float, float], str]) -> BridgeGraph:
+    """A bridge graph of straight bars, one edge and one cluster each; vertex kinds by
+    position (default ``junction``), frontier clusters where a frontier vertex ends them."""
+    points = sorted({p for seg in segments.values() for p in seg})
+    vid = {p: i for i, p in enumerate(points)}
+    vertices = tuple(Vertex(vid[p], p[0], p[1], kinds.get(p, "junction")) for p in points)
+    edges = tuple(Edge(k, vid[a], vid[b], float(np.hypot(b[0] - a[0], b[1] - a[1])), k)
+                  for k, (a, b) in segments.items())
+    polys = {k: shapely.LineString([a, b]).buffer(W / 2, cap_style="flat")
+             for k, (a, b) in segments.items()}
+    steel = shapely.union_all([shapely.LineString([a, b]).buffer(W / 2, cap_style="square",
+                                                                 join_style="mitre")
+                               for a, b in segments.values()])
+    front = {k for k, (a, b) in segments.items()
+             if kinds.get(a) == "frontier" or kinds.get(b) == "frontier"}
+    clusters = tuple(BridgeCluster(k, "bar", polys[k], [a, b], k in front)
+                     for k, (a, b) in segments.items())
+    frontiers = tuple(sorted(vid[p] for p, kind in kinds.items() if kind == "frontier"))
+    return BridgeGraph(StructureGraph(vertices, edges), clusters, frontiers, steel,
+                       steel.buffer(1.0), max(segments) + 1)
 
 
-def mid_pose(structure: SteelStructure, camera: DepthCamera) -> np.ndarray:
-    x0, y0, x1, y1 = structure.steel.bounds
-    mid = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
-    j = min(structure.junctions, key=lambda j: float(np.hypot(*(j.centre_xy - mid))))
-    return find_view_pose(structure.steel, camera=camera,
-                          region=(float(j.centre_xy[0]), float(j.centre_xy[1]), 1.5))
+# A T: a 6 m bar along x with a 2 m stem up from x = 1; frontiers at both far ends of the
+# long bar (x = -1 close by, x = 5 far away) and none on the stem (a free end).
+T_BARS = {0: ((-1.0, 0.0), (1.0, 0.0)), 1: ((1.0, 0.0), (5.0, 0.0)), 2: ((1.0, 0.0), (1.0, 2.0))}
+T_KINDS = {(-1.0, 0.0): "frontier", (5.0, 0.0): "frontier", (1.0, 2.0): "end"}
 
 
-@cache
-def frame(shape: str, where: str, seed: int) -> tuple[SteelStructure, np.ndarray, object, object]:
-    structure = make_structure(shape, seed=seed)
-    camera = DepthCamera()
-    pose = structure.view_pose if where == "end" else mid_pose(structure, camera)
-    shot = camera.capture(structure, pose, seed=seed)
-    return structure, np.asarray(shot.points), shot.map_from_camera, view_at(camera, pose)
+class TestPolicies:
+    def test_nearest_takes_the_closest_frontier(self) -> None:
+        b = _bars(T_BARS, T_KINDS)
+        nxt = next_frame_route(b, inspection_progress(b, np.zeros((0, 2))), (1.5, 0.0),
+                               policy="nearest")
+        assert nxt.graph.vertex(nxt.frontier).x_m < 0  # the one at x = -1
+        assert nxt.route is not None and nxt.route.walk[-1] == nxt.frontier
+
+    def test_the_route_covers_every_required_edge_and_ends_at_the_frontier(self) -> None:
+        b = _bars(T_BARS, T_KINDS)
+        p = inspection_progress(b, np.zeros((0, 2)))
+        for policy in POLICIES:
+            nxt = next_frame_route(b, p, (1.0, 0.5), policy=policy)
+            assert nxt.required and set(nxt.required) <= set(nxt.route.edge_walk)
+            assert nxt.route.walk[0] == nxt.start and nxt.route.walk[-1] == nxt.frontier
+            assert next(c.vertex for c in nxt.candidates) == nxt.frontier
+            # only the stem (cluster 2) is required: both halves of the long bar are unsettled
+            assert {nxt.graph.edges[i].cluster for i in range(len(nxt.graph.edges))
+                    if nxt.graph.edges[i].id in nxt.required} == {2}
+
+    def test_cheapest_minimises_the_route_and_lookahead_the_route_and_the_way_back(self) -> None:
+        # from the stem's top, both frontiers after the stem: -1 is 2 + 2 m away, 5 is 2 + 4
+        b = _bars(T_BARS, T_KINDS)
+        p = inspection_progress(b, np.zeros((0, 2)))
+        cheap = next_frame_route(b, p, (1.0, 1.9), policy="cheapest")
+        assert cheap.graph.vertex(cheap.frontier).x_m < 0
+        by_vertex = {c.vertex: c for c in cheap.candidates}
+        assert sorted(c.route_m for c in by_vertex.values()) == [c.score_m for c in
+                                                                cheap.candidates]
+        look = next_frame_route(b, p, (1.0, 1.9), policy="lookahead")
+        assert all(c.score_m > c.route_m for c in look.candidates)
+
+    def test_unknown_policy(self) -> None:
+        b = _bars(T_BARS, T_KINDS)
+        with pytest.raises(InvalidInputError, match="policy"):
+            next_frame_route(b, inspection_progress(b, np.zeros((0, 2))), (0, 0),
+                             policy="random")  # type: ignore[arg-type]
 
 
-def free_ends(structure: SteelStructure) -> np.ndarray:
-    return np.array([[v.x_m, v.y_m] for v in structure.graph.vertices if v.kind == "end"])
+class TestEnd:
+    def test_nothing_left_is_complete(self) -> None:
+        b = _bars({0: ((0.0, 0.0), (3.0, 0.0))}, {(0.0, 0.0): "end", (3.0, 0.0): "end"})
+        path = np.column_stack([np.linspace(0.3, 2.7, 120), np.zeros(120)])
+        nxt = next_frame_route(b, inspection_progress(b, path), (2.7, 0.0))
+        assert nxt.complete and nxt.frontier is None and nxt.unreachable == ()
+
+    def test_with_no_frontier_the_route_covers_what_is_left(self) -> None:
+        b = _bars({0: ((0.0, 0.0), (3.0, 0.0))}, {(0.0, 0.0): "end", (3.0, 0.0): "end"})
+        nxt = next_frame_route(b, inspection_progress(b, np.zeros((0, 2))), (1.5, 0.0))
+        assert not nxt.complete and nxt.frontier is None
+        assert set(nxt.required) <= set(nxt.route.edge_walk)
+
+    def test_a_gap_is_reported_by_id_with_its_reason(self) -> None:
+        bars = {0: ((0.0, 0.0), (3.0, 0.0)), 5: ((0.0, 3.0), (3.0, 3.0))}  # no steel between
+        b = _bars(bars, {(0.0, 0.0): "end", (3.0, 0.0): "end", (0.0, 3.0): "end",
+                         (3.0, 3.0): "end"})
+        nxt = next_frame_route(b, inspection_progress(b, np.zeros((0, 2))), (1.0, 0.0))
+        assert [(u.cluster_id, "gap" in u.reason) for u in nxt.unreachable] == [(5, True)]
+        assert {nxt.graph.edges[i].cluster for i in range(len(nxt.graph.edges))
+                if nxt.graph.edges[i].id in nxt.required} == {0}
+
+    def test_an_excluded_bar_is_reported_with_the_callers_reason(self) -> None:
+        b = _bars(T_BARS, T_KINDS)
+        nxt = next_frame_route(b, inspection_progress(b, np.zeros((0, 2))), (1.0, 0.5),
+                               excluded={2: "TurnImpossibleError: leg 3"})
+        assert [(u.cluster_id, u.reason) for u in nxt.unreachable] == [
+            (2, "TurnImpossibleError: leg 3")]
+        assert all(nxt.graph.edges[i].cluster != 2 for i in range(len(nxt.graph.edges)))
+
+    def test_a_frontier_already_looked_at_is_not_taken_again(self) -> None:
+        b = _bars({0: ((0.0, 0.0), (3.0, 0.0))}, {(0.0, 0.0): "end", (3.0, 0.0): "frontier"})
+        p = inspection_progress(b, np.zeros((0, 2)))
+        first = next_frame_route(b, p, (0.5, 0.0))
+        at = first.graph.vertex(first.frontier)
+        again = next_frame_route(b, p, (at.x_m, at.y_m), looked_from=[[at.x_m, at.y_m, 0.0]])
+        assert again.frontier is None
+        assert [u.cluster_id for u in again.unreachable] == [0]
+        assert "did not see past it" in again.unreachable[0].reason
 
 
-def invented_ends(s: Structure, structure: SteelStructure) -> list[tuple[float, float]]:
-    ends = free_ends(structure).reshape(-1, 2)
-    out = []
-    for v in s.graph.vertices:
-        if v.kind != "end":
-            continue
-        gap = float(np.hypot(*(ends - [v.x_m, v.y_m]).T).min()) if len(ends) else math.inf
-        if gap > END_TOLERANCE_M:
-            out.append((v.x_m, v.y_m))
-    return out
+def _partial(shape: str, window: shapely.Polygon) -> BridgeGraph:
+    steel = make_structure(shape, seed=1).steel
+    m = SteelMap()
+    seen = shapely.intersection(steel, window)
+    x0, y0, x1, y1 = seen.bounds
+    xx, yy = np.meshgrid(np.arange(np.floor(x0 / 0.02), np.ceil(x1 / 0.02)) * 0.02 + 0.01,
+                         np.arange(np.floor(y0 / 0.02), np.ceil(y1 / 0.02)) * 0.02 + 0.01)
+    pts = np.column_stack([xx.ravel(), yy.ravel()])
+    m.fuse(pts[shapely.contains_xy(seen, pts[:, 0], pts[:, 1])],
+           np.asarray(window.exterior.coords)[:-1])
+    known = m.known_geometry()
+    return grow_bridge_graph(perceive_xy(steel_cells(m), view=known), known)
 
 
-def junction_shares(s: Structure, structure: SteelStructure) -> list[float]:
-    true = shapely.union_all([j.polygon for j in structure.junctions])
-    return [c.polygon.intersection(true).area / c.polygon.area
-            for c in s.clusters if c.kind == "junction"]
+@pytest.mark.parametrize(("shape", "y_cut"), [("truss", 3.0), ("truss", 6.5), ("grid", 4.0),
+                                              ("grid", 8.0)])
+def test_routes_on_partial_maps_cover_what_is_required_and_end_at_a_frontier(shape, y_cut
+                                                                             ) -> None:
+    b = _partial(shape, shapely.box(-6.0, -2.0, 6.0, y_cut))
+    assert b.frontiers
+    p = inspection_progress(b, np.zeros((0, 2)))
+    start = b.cluster(b.bar_ids[0]).centreline.mean(axis=0)
+    for policy in POLICIES:
+        nxt = next_frame_route(b, p, start, policy=policy)
+        assert nxt.route is not None and nxt.frontier is not None
+        assert nxt.graph.vertex(nxt.frontier).kind == "frontier"
+        assert set(nxt.required) <= set(nxt.route.edge_walk)
+        assert nxt.route.walk[-1] == nxt.frontier
+        # the frontier's approach is on the known steel, short of the cut
+        at = nxt.graph.vertex(nxt.frontier)
+        assert b.steel.buffer(0.01).contains(shapely.Point(at.x_m, at.y_m))
 
 
-#: Frames on which perception with the view must make no end and no junction up; the truss
-#: frames are those whose junction-adjacent bars Algorithm 2 ends cleanly (see the report).
-FRAMES = [("grid", w, seed) for w in ("end", "mid") for seed in (1, 2, 3, 4, 5)] + [
-    ("truss", "end", seed) for seed in (2, 3, 4, 5)
-] + [("truss", "mid", seed) for seed in (2, 5)]
-
-
-class TestPartialFrames:
-    @pytest.mark.parametrize(("shape", "where", "seed"), FRAMES)
-    def test_bars_leaving_the_view_end_in_frontiers(self, shape: str, where: str,
-                                                    seed: int) -> None:
-        structure, points, to_map, view = frame(shape, where, seed)
-        s = perceive(points, transform=to_map, view=view)
-        assert invented_ends(s, structure) == []
-        frontiers = [v for v in s.graph.vertices if v.kind == "frontier"]
-        assert frontiers, "a partial frame of a large layout has bars leaving the view"
-        for v in frontiers:
-            # On the view's edge (the trimmed outline lies within a cell of it) and on steel.
-            assert view.boundary.distance(shapely.Point(v.x_m, v.y_m)) <= 0.05
-            assert structure.steel.distance(shapely.Point(v.x_m, v.y_m)) <= 0.05
-        # A frontier is a leaf: the end of its bar, joined to that bar's centre only.
-        degree = s.graph.to_networkx().degree
-        assert all(degree[v.id] == 1 for v in frontiers)
-
-    @pytest.mark.parametrize(("shape", "where", "seed"), FRAMES)
-    def test_no_junction_made_of_the_view_edge(self, shape: str, where: str, seed: int) -> None:
-        structure, points, to_map, view = frame(shape, where, seed)
-        s = perceive(points, transform=to_map, view=view)
-        assert min(junction_shares(s, structure), default=1.0) >= JUNCTION_SHARE
-
-    def test_without_the_view_the_frame_edge_makes_ends_and_junctions(self) -> None:
-        """The same frames perceived blind: the checks above would fail (they can fail)."""
-        made_up_ends = made_up_junctions = 0
-        for shape, where, seed in FRAMES:
-            structure, points, to_map, _ = frame(shape, where, seed)
-            s = perceive(points, transform=to_map)
-            assert not any(v.kind == "frontier" for v in s.graph.vertices)
-            made_up_ends += len(invented_ends(s, structure))
-            made_up_junctions += sum(x < JUNCTION_SHARE for x in junction_shares(s, structure))
-        assert made_up_ends >= len(FRAMES)
-        assert made_up_junctions >= 1
-
-
-def steel_cells(structure: SteelStructure, known: shapely.Polygon, cell_m: float) -> np.ndarray:
-    """Centres of the cells of a ``cell_m`` map grid on the steel inside ``known``: what a
-    fused steel map's steel cells are."""
-    x0, y0, x1, y1 = known.bounds
-    gx, gy = np.meshgrid(np.arange(x0, x1, cell_m) + cell_m / 2,
-                         np.arange(y0, y1, cell_m) + cell_m / 2)
-    xy = np.column_stack([gx.ravel(), gy.ravel()])
-    keep = shapely.contains_xy(structure.steel.intersection(known), xy[:, 0], xy[:, 1])
-    return xy[keep]
-
-
-class TestProjectedPoints:
-    """perceive_xy: the 2-D entry for a fused map's steel cells, with its known area."""
-
-    def test_grid_map_cells_with_a_known_area(self) -> None:
-        structure = make_structure("grid", seed=1)
-        x0, y0, x1, y1 = structure.steel.bounds
-        known = box(x0 - 0.5, y0 - 0.5, 0.5 * (x0 + x1), y1 + 0.5)  # the left half
-        s = perceive_xy(steel_cells(structure, known, 0.02), view=known)
-        assert invented_ends(s, structure) == []
-        inside = [j for j in structure.junctions
-                  if j.polygon.intersection(known).area >= 0.5 * j.polygon.area]
-        assert sum(c.kind == "junction" for c in s.clusters) == len(inside) == 9
-        # One frontier per member that the known area's edge cuts.
-        cut = sum(
-            shapely.LineString(m.centreline).crosses(known.boundary) for m in structure.members
-        )
-        frontiers = [v for v in s.graph.vertices if v.kind == "frontier"]
-        assert len(frontiers) == cut
-        assert all(abs(v.x_m - 0.5 * (x0 + x1)) <= 0.05 for v in frontiers)
-
-    def test_bad_view(self) -> None:
-        pts = steel_cells(make_structure("grid", seed=1), box(-50, -50, 50, 50), 0.05)
-        with pytest.raises(InvalidInputError, match="view"):
-            perceive_xy(pts, view="not a polygon")
-        with pytest.raises(InvalidInputError, match="empty"):
-            perceive_xy(pts, view=shapely.Polygon())
-
-
-class TestGraphAndWire:
-    def test_an_exit_on_the_view_edge_is_a_frontier(self) -> None:
-        bar = box(0.0, 0.0, 2.0, 0.6)
-        g = build_structure_graph([bar], ["bar"], view=box(-1.0, -1.0, 2.0, 2.0))
-        kinds = {(round(v.x_m, 2), v.kind) for v in g.vertices}
-        assert kinds == {(1.0, "centre"), (0.0, "end"), (2.0, "frontier")}
-        assert [v.kind for v in build_structure_graph([bar], ["bar"]).vertices].count("end") == 2
-
-    def test_frontier_on_the_wire(self) -> None:
-        graph = StructureGraph.from_dict({
-            "vertices": [{"id": 0, "x": 0.0, "y": 0.0, "kind": "centre"},
-                         {"id": 1, "x": 1.0, "y": 0.0, "kind": "frontier"}],
-            "edges": [{"u": 0, "v": 1}],
-        })
-        assert graph.vertex(1).kind == "frontier"
-        msg = StructureMsg(header=Header(stamp_ns=1, frame_id="map"), clusters=(),
-                           **StructureMsg.graph_fields(graph))
-        assert msg.to_graph().vertex(1).kind == "frontier"
-        assert GraphVertexMsg(id=1, x_m=0.0, y_m=0.0, kind="frontier").kind == "frontier"
-        with pytest.raises(InvalidInputError):
-            StructureGraph((Vertex(0, 0.0, 0.0, "edge"),), ())  # type: ignore[arg-type]
+def test_a_shape_larger_than_its_first_view_is_inspected_frame_by_frame() -> None:
+    """The I seen first from one end: later frames must show the rest; every true bar is
+    inspected, no pose leaves the true steel."""
+    s = make_structure("I", seed=1)
+    run = simulate_mission(s, start_pose=(1.06, -0.45, -np.pi / 2), max_frames=12)
+    assert run.complete, run.unreachable
+    assert len(run.frames) >= 2
+    assert run.true_inspected.all(), run.true_fraction
+    assert run.off_steel_poses == 0
+    assert run.progress.bars_inspected == run.progress.bars_known

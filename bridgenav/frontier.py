@@ -1,0 +1,404 @@
+"""The route to the next frame: inspect what is known and not yet inspected, end at a frontier.
+
+After each frame the robot knows more of the bridge. :func:`next_frame_route` plans the walk
+over the bridge graph (:mod:`bridgenav.bridge_graph`) whose required edges are the parts of
+known bars not inspected yet (:attr:`bridgenav.bridge_graph.Progress.required_edges`), from
+where the robot stands to the frontier chosen by a policy, where the next frame is taken (the
+paper: "the ending point is selected to make the next inspection convenient"). The walk is
+the exact open postman with ``required=`` (:func:`bridgenav.postman.inspection_route`).
+
+Policies (:data:`POLICIES`):
+
+- ``"nearest"``: the frontier nearest the robot along the graph (the classic exploration
+  rule; it ignores what must be inspected on the way);
+- ``"cheapest"``: the frontier whose postman route (required edges, then the frontier) is
+  shortest, so the route ends where inspecting the rest left the robot anyway;
+- ``"lookahead"``: the route plus the distance from the frontier to the nearest other
+  frontier, so the robot does not end where it will only have to come back from.
+
+With no frontier left, the route covers what remains and ends wherever that is shortest; with
+nothing left either, the mission is complete. Clusters that cannot be reached are reported
+with the reason (:class:`Unreachable`), never dropped silently: those in a part of the graph
+that no known steel joins to the robot's (a gap), and those the caller excludes (a turn the
+path planner found impossible, with its message).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Literal
+
+import networkx as nx
+import numpy as np
+from numpy.typing import ArrayLike
+
+from bridgenav.bridge_graph import BridgeGraph, Progress
+from bridgenav.errors import InvalidInputError
+from bridgenav.pibc import poses_safe, prepare_steel
+from bridgenav.postman import Route, inspection_route
+from bridgenav.robot import RobotModel
+from bridgenav.structure_graph import Edge, StructureGraph, Vertex
+
+__all__ = ["POLICIES", "FrontierCandidate", "FrontierPolicy", "NextRoute", "Unreachable",
+           "next_frame_route"]
+
+FrontierPolicy = Literal["nearest", "cheapest", "lookahead"]
+POLICIES: tuple[str, ...] = ("nearest", "cheapest", "lookahead")
+
+#: The robot's position joins the graph on the nearest edge when this close to it (metres).
+START_SNAP_M = 0.3
+
+
+@dataclass(frozen=True, slots=True)
+class FrontierCandidate:
+    """One frontier vertex and what the policy made of it.
+
+    Attributes
+    ----------
+    vertex : vertex id in :attr:`NextRoute.graph`.
+    x_m, y_m : its position in ``map``.
+    distance_m : shortest distance from the start along the graph (inf: not reachable).
+    route_m : length of the postman route ending there (NaN when the policy did not need it).
+    score_m : the policy's score (lowest wins).
+    """
+
+    vertex: int
+    x_m: float
+    y_m: float
+    distance_m: float
+    route_m: float
+    score_m: float
+
+
+@dataclass(frozen=True, slots=True)
+class Unreachable:
+    """A cluster with parts left to inspect that the route cannot reach, and why."""
+
+    cluster_id: int
+    reason: str
+
+
+@dataclass(frozen=True, slots=True)
+class NextRoute:
+    """Result of :func:`next_frame_route`.
+
+    Attributes
+    ----------
+    route : Route or None
+        The walk on :attr:`graph`; None when the mission is complete (nothing reachable is
+        left to inspect and no frontier is left) or nothing reachable remains.
+    graph : StructureGraph
+        The graph the route walks: the progress's route graph, with the robot's position
+        joined to it as a vertex (kind ``border``) when it lies on an edge.
+    start : vertex id where the walk begins (None when every edge was excluded).
+    frontier : vertex id of the chosen frontier, or None (no frontier reachable).
+    policy : the policy used.
+    required : edge ids of :attr:`graph` the walk must travel.
+    candidates : every reachable frontier with its score, best first.
+    unreachable : clusters left to inspect (or behind a frontier) that cannot be reached.
+    """
+
+    route: Route | None
+    graph: StructureGraph
+    start: int | None
+    frontier: int | None
+    policy: str
+    required: tuple[int, ...]
+    candidates: tuple[FrontierCandidate, ...]
+    unreachable: tuple[Unreachable, ...]
+
+    @property
+    def complete(self) -> bool:
+        """Nothing reachable left: no required edge and no frontier."""
+        return self.route is None
+
+
+def next_frame_route(
+    bridge: BridgeGraph,
+    progress: Progress,
+    position_xy: ArrayLike,
+    *,
+    policy: FrontierPolicy = "cheapest",
+    excluded: Mapping[int, str] | None = None,
+    start_snap_m: float = START_SNAP_M,
+    robot: RobotModel | None = None,
+    margin_m: float = 0.03,
+    looked_from: ArrayLike | None = None,
+    stale_m: float = 0.25,
+) -> NextRoute:
+    """The route over the uninspected parts of known bars, ending at the next frame's frontier.
+
+    Parameters
+    ----------
+    bridge : BridgeGraph
+        The bridge graph (``map``); its frontier vertices are the candidate ends.
+    progress : Progress
+        :func:`bridgenav.bridge_graph.inspection_progress` of ``bridge``: its route graph
+        and required edges.
+    position_xy : (2,) or (3,) array_like
+        The robot's position in ``map`` (a yaw, if given, is ignored).
+    policy : {"nearest", "cheapest", "lookahead"}
+        How the frontier is chosen (module docstring).
+    excluded : mapping cluster id -> reason, optional
+        Clusters not to travel nor inspect (a turn into them is impossible in mobile mode):
+        reported as unreachable with the reason.
+    start_snap_m : float
+        The position joins the nearest edge when this close to it, else the walk starts at
+        the nearest vertex.
+    robot, margin_m
+        Feet (DESIGN.md defaults) and their margin inside ``bridge.steel``: each frontier
+        vertex is moved back along its edge to the farthest position where the robot,
+        heading along the edge, stands safely (PIBC): the next frame is taken there. A
+        frontier with no such position is not a candidate (reported in ``unreachable``).
+    looked_from : (F, 3) array_like, optional
+        Poses frames were already taken from (``map``). A frontier whose approach lies within
+        ``stale_m`` of one that faced it (heading within 60 degrees of it) is not a candidate:
+        a frame from there did not see past it (reported in ``unreachable``).
+
+    Returns
+    -------
+    NextRoute
+
+    Raises
+    ------
+    InvalidInputError
+        An unknown policy, a malformed position, progress of another graph, an empty graph.
+
+    Notes
+    -----
+    One Dijkstra from the start; ``"nearest"`` then solves one postman, ``"cheapest"`` and
+    ``"lookahead"`` one per reachable frontier (F postman solves, each a sparse-blossom
+    T-join: milliseconds on bridge graphs of ~100 edges), and with no frontier one per
+    candidate end (the vertices of the required edges).
+
+    Examples
+    --------
+    >>> import shapely
+    >>> from bridgenav.bridge_graph import BridgeCluster, inspection_progress
+    >>> g = StructureGraph((Vertex(0, 0.0, 0.0, "end"), Vertex(1, 2.0, 0.0, "frontier")),
+    ...                    (Edge(0, 0, 1, 2.0, 0),))
+    >>> bar = BridgeCluster(0, "bar", shapely.box(0, -0.3, 2, 0.3), [[0, 0], [2, 0]], True)
+    >>> b = BridgeGraph(g, (bar,), (1,), bar.polygon, shapely.box(-1, -1, 2, 1), 1)
+    >>> nxt = next_frame_route(b, inspection_progress(b, np.zeros((0, 2))), (0.5, 0.0))
+    >>> nxt.graph.vertex(nxt.frontier).kind, round(nxt.route.length_m, 2)  # stops 0.32 m short
+    ('frontier', 1.18)
+    """
+    if policy not in POLICIES:
+        raise InvalidInputError(f"policy {policy!r}; expected one of {list(POLICIES)}")
+    if not isinstance(bridge, BridgeGraph) or not isinstance(progress, Progress):
+        raise InvalidInputError("expected a BridgeGraph and its Progress")
+    p = np.asarray(position_xy, dtype=np.float64).reshape(-1)
+    if p.shape not in ((2,), (3,)) or not np.isfinite(p).all():
+        raise InvalidInputError(f"position_xy must be a finite (x, y[, yaw]), got {position_xy!r}")
+    if not (math.isfinite(start_snap_m) and start_snap_m >= 0):
+        raise InvalidInputError(f"start_snap_m = {start_snap_m!r}; expected >= 0")
+    excluded = dict(excluded or {})
+    base = progress.route_graph
+    if not base.edges:
+        raise InvalidInputError("the bridge graph has no edges")
+    frontier_ids = {v.id for v in base.vertices if v.kind == "frontier"}
+    if frontier_ids != set(bridge.frontiers):
+        raise InvalidInputError("progress was not computed on this bridge graph")
+
+    looked = np.asarray([] if looked_from is None else looked_from,
+                        dtype=np.float64).reshape(-1, 3)
+    keep = tuple(e for e in base.edges if e.cluster not in excluded)
+    kept = StructureGraph(base.vertices, keep)
+    if not keep:
+        gone = tuple(Unreachable(c, r) for c, r in sorted(excluded.items()))
+        return NextRoute(None, kept, None, None, policy, (), (), gone)
+    approached = _approach(kept, frontier_ids, bridge.steel, robot or RobotModel(), margin_m)
+    lost: dict[int, str] = {}
+    for f in sorted(frontier_ids):
+        cluster = next((e.cluster for e in keep if f in (e.u, e.v)), None)
+        if cluster is None:
+            continue
+        v = kept.vertex(f)
+        where = f"the frontier at ({v.x_m:.2f}, {v.y_m:.2f})"
+        if f not in approached:
+            lost[cluster] = f"{where}: no safe pose on its edge to take the next frame from"
+        elif _stale(approached.vertex(f), v, looked, stale_m):
+            lost[cluster] = f"{where}: a frame taken facing it did not see past it"
+    frontier_ids = {f for f in frontier_ids if f in approached
+                    and not _stale(approached.vertex(f), kept.vertex(f), looked, stale_m)}
+    graph, start, required_set = _join_start(approached, p[:2], start_snap_m,
+                                             set(progress.required_edges))
+    g = nx.Graph()
+    g.add_nodes_from(v.id for v in graph.vertices)
+    for e in graph.edges:
+        if not g.has_edge(e.u, e.v) or g[e.u][e.v]["weight"] > e.length_m:
+            g.add_edge(e.u, e.v, weight=e.length_m)
+    dist = nx.single_source_dijkstra_path_length(g, start)
+    reach = set(dist)
+
+    required = tuple(sorted(e.id for e in graph.edges if e.id in required_set
+                            and e.u in reach and e.v in reach))
+    unreachable = _unreachable(graph, base, required_set, {**lost, **excluded}, reach,
+                               frontier_ids)
+    frontiers = sorted(f for f in frontier_ids if f in reach and f in graph)
+    sub = StructureGraph(tuple(v for v in graph.vertices if v.id in reach),
+                         tuple(e for e in graph.edges if e.u in reach))
+
+    def postman(t: int) -> Route:
+        return inspection_route(sub, start, t, required=required)
+
+    candidates: list[FrontierCandidate] = []
+    routes: dict[int, Route] = {}
+    for f in frontiers:
+        v = graph.vertex(f)
+        if policy == "nearest":
+            route_m, score = math.nan, dist[f]
+        else:
+            routes[f] = postman(f)
+            route_m = routes[f].length_m
+            others = [_dist(g, f, o) for o in frontiers if o != f]
+            score = route_m + (min(others) if policy == "lookahead" and others else 0.0)
+        candidates.append(FrontierCandidate(f, v.x_m, v.y_m, dist[f], route_m, score))
+    candidates.sort(key=lambda c: (c.score_m, c.vertex))
+    if candidates:
+        chosen = candidates[0].vertex
+        route = routes.get(chosen) or postman(chosen)
+        return NextRoute(route, graph, start, chosen, policy, required, tuple(candidates),
+                         unreachable)
+    if not required:
+        return NextRoute(None, graph, start, None, policy, required, (), unreachable)
+    ends = sorted({start} | {e.u for e in sub.edges if e.id in required_set}
+                  | {e.v for e in sub.edges if e.id in required_set})
+    route = min((postman(t) for t in ends), key=lambda r: (r.length_m, r.end))
+    return NextRoute(route, graph, start, None, policy, required, (), unreachable)
+
+
+def _stale(approach: Vertex, cut: Vertex, looked: np.ndarray, stale_m: float) -> bool:
+    """A frame was taken within ``stale_m`` of the approach, facing the frontier's cut."""
+    if not len(looked):
+        return False
+    near = np.hypot(looked[:, 0] - approach.x_m, looked[:, 1] - approach.y_m) <= stale_m
+    bearing = np.arctan2(cut.y_m - looked[:, 1], cut.x_m - looked[:, 0])
+    off = np.abs((bearing - looked[:, 2] + math.pi) % (2 * math.pi) - math.pi)
+    return bool((near & (off <= math.radians(60.0))).any())
+
+
+def _dist(g: nx.Graph, a: int, b: int) -> float:
+    """Shortest distance along ``g`` (edge attribute ``weight``), inf when not connected."""
+    try:
+        return float(nx.dijkstra_path_length(g, a, b))
+    except nx.NetworkXNoPath:
+        return math.inf
+
+
+def _approach(graph: StructureGraph, frontier_ids: set[int], steel: object,
+              robot: RobotModel, margin_m: float, step_m: float = 0.02,
+              reach_m: float = 1.0) -> StructureGraph:
+    """Each frontier vertex moved back to where the next frame is taken: the farthest safe
+    pose along its edge heading along it; failing that, the safe position nearest to it
+    (5 cm grid within ``reach_m``, any of 16 headings within 60 degrees of facing it).
+    Frontiers with neither (and their edges) are dropped."""
+    if not frontier_ids:
+        return graph
+    try:
+        region = prepare_steel(steel, margin_m=margin_m)
+    except InvalidInputError:
+        return StructureGraph(graph.vertices, tuple(e for e in graph.edges
+                                                    if e.u not in frontier_ids
+                                                    and e.v not in frontier_ids))
+    xy = {v.id: np.array([v.x_m, v.y_m]) for v in graph.vertices}
+    moved: dict[int, np.ndarray] = {}
+    for e in graph.edges:
+        f = e.v if e.v in frontier_ids else e.u if e.u in frontier_ids else None
+        if f is None:
+            continue
+        a = xy[e.u if f == e.v else e.v]
+        d = xy[f] - a
+        length = float(np.hypot(*d))
+        n = max(2, math.ceil(length / step_m) + 1)
+        t = np.linspace(0.0, 1.0, n)[:, None]
+        poses = np.column_stack([a + t * d, np.full(n, math.atan2(d[1], d[0]))])
+        safe = np.flatnonzero(poses_safe(region, poses))
+        if len(safe) and length > 1e-9:
+            moved[f] = poses[int(safe[-1]), :2]
+            continue
+        spot = _nearest_safe(region, xy[f], robot, reach_m)
+        if spot is not None:
+            moved[f] = spot
+    vertices = tuple(Vertex(v.id, float(moved[v.id][0]), float(moved[v.id][1]), v.kind)
+                     if v.id in moved else v for v in graph.vertices
+                     if v.id not in frontier_ids or v.id in moved)
+    pos = {v.id: np.array([v.x_m, v.y_m]) for v in vertices}
+    edges = tuple(
+        Edge(e.id, e.u, e.v, float(np.hypot(*(pos[e.u] - pos[e.v]))), e.cluster)
+        if (e.u in moved or e.v in moved) else e
+        for e in graph.edges if e.u in pos and e.v in pos
+    )
+    return StructureGraph(vertices, edges)
+
+
+def _nearest_safe(region: object, target: np.ndarray, robot: RobotModel, reach_m: float,
+                  grid_m: float = 0.05, n_headings: int = 16) -> np.ndarray | None:
+    """The safe position nearest ``target`` with a heading within 60 degrees of facing it."""
+    k = np.arange(-reach_m, reach_m + 1e-9, grid_m)
+    gx, gy = np.meshgrid(target[0] + k, target[1] + k)
+    pos = np.column_stack([gx.ravel(), gy.ravel()])
+    gap = np.hypot(*(pos - target).T)
+    pos, gap = pos[gap <= reach_m], gap[gap <= reach_m]
+    bearing = np.arctan2(target[1] - pos[:, 1], target[0] - pos[:, 0])
+    offsets = np.linspace(-math.radians(60.0), math.radians(60.0), n_headings)
+    poses = np.column_stack([np.repeat(pos, n_headings, axis=0),
+                             (bearing[:, None] + offsets[None, :]).ravel()])
+    ok = poses_safe(region, poses, robot).reshape(len(pos), n_headings).any(axis=1)
+    if not ok.any():
+        return None
+    return pos[np.flatnonzero(ok)[int(np.argmin(gap[ok]))]]
+
+
+def _join_start(graph: StructureGraph, p: np.ndarray, snap_m: float, required: set[int]
+                ) -> tuple[StructureGraph, int, set[int]]:
+    """The graph with the position joined as a vertex on its nearest edge (split there; both
+    halves of a required edge are required), or the nearest vertex with an edge when no edge
+    is within ``snap_m``; the start vertex; the required edge ids."""
+    xy = {v.id: np.array([v.x_m, v.y_m]) for v in graph.vertices}
+    used = sorted({e.u for e in graph.edges} | {e.v for e in graph.edges})
+    if not used:
+        raise InvalidInputError("no edge is left once the excluded clusters are removed")
+    best: tuple[float, Edge, float] | None = None
+    for e in graph.edges:
+        a, b = xy[e.u], xy[e.v]
+        ab = b - a
+        t = float(np.clip((p - a) @ ab / max(float(ab @ ab), 1e-18), 0.0, 1.0))
+        d = float(np.hypot(*(a + t * ab - p)))
+        if best is None or d < best[0]:
+            best = (d, e, t)
+    assert best is not None
+    d, e, t = best
+    length = float(np.hypot(*(xy[e.v] - xy[e.u])))
+    if d <= snap_m and 0.02 < t * length < length - 0.02:
+        vid = max(xy) + 1
+        q = xy[e.u] + t * (xy[e.v] - xy[e.u])
+        nid = max(x.id for x in graph.edges) + 1
+        edges = (*(x for x in graph.edges if x.id != e.id),
+                 Edge(e.id, e.u, vid, t * e.length_m, e.cluster),
+                 Edge(nid, vid, e.v, (1.0 - t) * e.length_m, e.cluster))
+        joined = StructureGraph(
+            (*graph.vertices, Vertex(vid, float(q[0]), float(q[1]), "border")), edges)
+        return joined, vid, required | ({nid} if e.id in required else set())
+    near = np.array([xy[i] for i in used])
+    return graph, used[int(np.argmin(np.hypot(*(near - p).T)))], required
+
+
+def _unreachable(
+    graph: StructureGraph, base: StructureGraph, required_set: set[int],
+    excluded: Mapping[int, str], reach: set[int], frontier_ids: set[int],
+) -> tuple[Unreachable, ...]:
+    out: dict[int, str] = {}
+    for cid, reason in excluded.items():
+        if any(e.cluster == cid for e in base.edges):
+            out[cid] = reason  # a frontier lost or a cluster excluded
+    for e in graph.edges:
+        if e.cluster is None or e.cluster in out:
+            continue
+        left = e.id in required_set or e.u in frontier_ids or e.v in frontier_ids
+        if left and (e.u not in reach or e.v not in reach):
+            out[e.cluster] = ("no known steel joins it to the robot's position (a gap in "
+                              "mobile mode)")
+    return tuple(Unreachable(c, r) for c, r in sorted(out.items()))

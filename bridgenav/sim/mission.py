@@ -1,0 +1,420 @@
+"""A whole-bridge mission in one process: frame after frame until the bridge is inspected.
+
+:func:`simulate_mission` runs the loop the distributed stack runs, with the transport and the
+clock taken out, so that policies can be compared on whole missions in seconds:
+
+1. a frame: the true steel inside the camera's view footprint at the robot's pose, sampled
+   at the map's cell centres, is fused into the steel map
+   (:class:`bridgenav.steel_map.SteelMap`, with the footprint as the view; ideal
+   localisation: the stack's localiser registers each frame to the map instead);
+2. the map's steel cells are perceived with its known area as the view
+   (:func:`bridgenav.pipeline.perceive_xy`) and grown into the bridge graph
+   (:func:`bridgenav.bridge_graph.grow_bridge_graph`, stable ids);
+3. progress from the executed poses (:func:`bridgenav.bridge_graph.inspection_progress`) and
+   the route to the next frame (:func:`bridgenav.frontier.next_frame_route`);
+4. the path over the known steel only (:func:`bridgenav.rrt.plan_path`: the robot never
+   drives on ground no frame has seen), its jerk-limited trajectory; the executed poses are
+   the trajectory sampled at 50 Hz (ideal tracking);
+5. repeat at the route's end until no frontier and nothing reachable is left.
+
+A leg with no footprint-safe path excludes the cluster it heads into, with the planner's
+message as the reason, and the frame is re-planned without it.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import shapely
+from numpy.typing import ArrayLike, NDArray
+
+from bridgenav.bridge_graph import BridgeGraph, Progress, grow_bridge_graph, inspection_progress
+from bridgenav.coverage import inspected_segments, segments_from_graph
+from bridgenav.errors import InvalidInputError, NoPathError, SegmentationError
+from bridgenav.frontier import FrontierPolicy, NextRoute, Unreachable, next_frame_route
+from bridgenav.pibc import motion_safe, poses_safe, prepare_steel
+from bridgenav.pipeline import perceive_xy
+from bridgenav.planning import route_waypoints
+from bridgenav.robot import RobotModel, as_poses
+from bridgenav.rrt import PlannerOptions, path_length_m, plan_leg
+from bridgenav.sim.camera import DepthCamera
+from bridgenav.sim.structures import SteelStructure
+from bridgenav.steel_map import STEEL, UNKNOWN, SteelMap
+from bridgenav.trajectory import time_parameterize
+
+__all__ = ["PLANNER", "FrameRecord", "MissionRun", "lower_bound_s", "plan_far", "simulate_mission",
+           "steel_cells"]
+
+
+#: The path planner's options in simulated missions (see :func:`simulate_mission`).
+PLANNER = PlannerOptions(margin_m=0.03, time_budget_s=60.0, max_iterations=3000)
+
+
+@dataclass(frozen=True, slots=True)
+class FrameRecord:
+    """One frame of a simulated mission.
+
+    Attributes
+    ----------
+    index : frame number from 0.
+    pose : (3,) where it was taken, ``map`` (the route to the next frame starts there).
+    bars_known, bars_inspected, frontiers : after the frame (progress lines).
+    route_m, path_m, drive_s : the route to the next frame, its path and trajectory time.
+    compute_s : perception, bridge graph, route and path planning wall time.
+    """
+
+    index: int
+    pose: NDArray[np.float64]
+    bars_known: int
+    bars_inspected: int
+    frontiers: int
+    route_m: float
+    path_m: float
+    drive_s: float
+    compute_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class MissionRun:
+    """Result of :func:`simulate_mission`.
+
+    Attributes
+    ----------
+    structure : the true structure's name and seed (``"truss/1"``).
+    policy : frontier policy.
+    complete : the loop ended with nothing left to inspect and no frontier, nothing reported
+        unreachable (not stopped by ``max_frames`` or by a frame that changed nothing).
+    frames : tuple of FrameRecord.
+    executed : (N, 3) executed poses ``[x_m, y_m, yaw_rad]`` in ``map``, read-only.
+    distance_m : path length driven.
+    drive_s : trajectory time (the robot moving).
+    compute_s : wall time of perception and planning, summed over frames.
+    lower_bound_s : :func:`lower_bound_s` of the structure.
+    true_inspected : (M,) bool per true member, by the inspection rule on the truth graph.
+    true_fraction : (M,) float per true member.
+    off_steel_poses : executed poses with a foot corner off the true steel.
+    bridge : the final bridge graph; progress : its final progress.
+    unreachable : clusters reported unreachable at the end.
+    """
+
+    structure: str
+    policy: str
+    complete: bool
+    frames: tuple[FrameRecord, ...]
+    executed: NDArray[np.float64]
+    distance_m: float
+    drive_s: float
+    compute_s: float
+    lower_bound_s: float
+    true_inspected: NDArray[np.bool_]
+    true_fraction: NDArray[np.float64]
+    off_steel_poses: int
+    bridge: BridgeGraph
+    progress: Progress
+    unreachable: tuple[Unreachable, ...] = field(default=())
+
+    @property
+    def mission_s(self) -> float:
+        """Drive time plus compute time (frames are taken while stopped)."""
+        return self.drive_s + self.compute_s
+
+    @property
+    def ratio(self) -> float:
+        """Mission time over the lower bound."""
+        return self.mission_s / self.lower_bound_s
+
+
+def lower_bound_s(structure: SteelStructure, robot: RobotModel | None = None,
+                  *, end_margin_m: float = 0.3) -> float:
+    """Time to drive every bar once at the speed limit: the inspectable length of the true
+    members (centrelines less ``end_margin_m`` at each free end) over ``max_speed_mps``."""
+    robot = RobotModel() if robot is None else robot
+    bars = segments_from_graph(structure.graph)
+    length = np.hypot(*(bars.segments[:, 1] - bars.segments[:, 0]).T)
+    need = np.maximum(length - end_margin_m * bars.free_ends.sum(axis=1), 0.0)
+    return float(need.sum() / robot.max_speed_mps)
+
+
+def simulate_mission(
+    structure: SteelStructure,
+    *,
+    policy: FrontierPolicy = "cheapest",
+    start_pose: ArrayLike | None = None,
+    camera: DepthCamera | None = None,
+    robot: RobotModel | None = None,
+    resolution_m: float = 0.02,
+    planner: PlannerOptions | None = None,
+    max_frames: int = 80,
+    max_replans: int = 8,
+    frame_rate_hz: float = 1.0,
+    seed: int = 0,
+    tolerance_m: float = 0.08,
+) -> MissionRun:
+    """Run a whole-bridge mission on a simulated structure (module docstring).
+
+    Parameters
+    ----------
+    structure : SteelStructure
+        The true bridge.
+    policy : {"nearest", "cheapest", "lookahead"}
+        Frontier policy (:mod:`bridgenav.frontier`).
+    start_pose : (3,) array_like, optional
+        Default ``structure.view_pose``.
+    camera, robot : optional
+        Default camera (``mast`` mount) and robot.
+    resolution_m : float
+        Steel map cell size.
+    planner : PlannerOptions, optional
+        Default :data:`PLANNER`: a 3 cm margin inside the perceived steel (the outline of the
+        map's cells lies up to ~2 cm outside the true one at 2 cm cells), and an iteration
+        bound that ends a search before the wall-time budget does, so a run repeats for a
+        seed whatever the machine's load.
+    max_frames : int
+        Stop after this many frames (``complete`` is then False).
+    frame_rate_hz : float
+        Frames fused while driving (the camera streams; the localiser fuses every frame):
+        the views at the trajectory's poses this often join the known area. 0: only the
+        frames taken at the routes' ends.
+    max_replans : int
+        Re-plans of one frame after legs with no safe path, each without the cluster the
+        failed leg heads into (for this frame only: the next frame may show a way).
+    tolerance_m : float
+        The inspection tolerance the mission plans with: tighter than the rule's 0.1 m by
+        what perception may be off (the perceived centrelines are within ~2 cm of the true
+        ones), so that what the mission calls inspected is inspected on the true bars.
+    seed : int
+        Path planner seed (frame k plans with ``seed + k``).
+
+    Returns
+    -------
+    MissionRun
+
+    Raises
+    ------
+    InvalidInputError
+        A start pose off the steel, or bad parameters.
+    SegmentationError
+        The first frame shows no steel that can be perceived.
+    """
+    camera = DepthCamera() if camera is None else camera
+    planner = PLANNER if planner is None else planner
+    margin_m = planner.margin_m
+    robot = RobotModel() if robot is None else robot
+    if not (math.isfinite(resolution_m) and resolution_m > 0) or max_frames < 1:
+        raise InvalidInputError("resolution_m must be > 0 and max_frames >= 1")
+    pose = as_poses(structure.view_pose if start_pose is None else start_pose)[0].copy()
+    truth = prepare_steel(structure.steel)
+    if not poses_safe(truth, pose[None])[0]:
+        raise InvalidInputError(f"the start pose {pose.tolist()} is off the steel")
+    footprint = camera.footprint()
+    steel_map = SteelMap(resolution_m=resolution_m)
+    executed: list[NDArray[np.float64]] = [pose[None].copy()]
+    driven: list[NDArray[np.float64]] = [pose[None].copy()]  # path poses, rotate-translate
+    frames: list[FrameRecord] = []
+    bridge: BridgeGraph | None = None
+    progress: Progress | None = None
+    nxt: NextRoute | None = None
+    complete = False
+    distance = drive = compute = 0.0
+    for index in range(max_frames):
+        t0 = time.perf_counter()
+        frame_pose = pose.copy()
+        cells_before = steel_map.frames_fused and _known_cells(steel_map)
+        _fuse(steel_map, structure.steel, _placed(footprint, pose), resolution_m)
+        known = steel_map.known_geometry()
+        try:
+            perceived = perceive_xy(steel_cells(steel_map), view=known)
+        except SegmentationError:
+            if bridge is None:
+                raise
+            break
+        bridge = grow_bridge_graph(perceived, known, previous=bridge)
+        done_xy = np.concatenate(executed)[:, :2]
+        progress = inspection_progress(bridge, done_xy, tolerance_m=tolerance_m)
+        route_m = path_m = drive_s = 0.0
+        excluded: dict[int, str] = {}
+        for _ in range(max_replans + 1):
+            nxt = next_frame_route(bridge, progress, pose, policy=policy, excluded=excluded,
+                                   robot=robot, margin_m=margin_m,
+                                   looked_from=[f.pose for f in frames])
+            if nxt.route is None:
+                break
+            walk = [(nxt.graph.vertex(v).x_m, nxt.graph.vertex(v).y_m) for v in nxt.route.walk]
+            # the steel under the feet is known steel: the robot stands on it
+            standing = shapely.union(bridge.steel, robot.footprint(pose).buffer(margin_m + 0.005))
+            poses, failed = plan_far(standing, route_waypoints(walk), pose, robot=robot,
+                                     seed=seed + index, options=planner)
+            if failed is not None and path_length_m(poses) < 0.05:
+                excluded[_blamed(nxt, failed)] = f"{type(failed).__name__}: {failed}"
+                continue
+            if failed is None:
+                poses = _facing(poses, nxt, bridge, robot, margin_m, np.vstack(driven))
+            driven.append(poses[1:])
+            traj = time_parameterize(poses, robot)
+            samples = traj.sample(50.0)[:, 1:4]
+            executed.append(samples)
+            if frame_rate_hz > 0:
+                every = max(1, round(50.0 / frame_rate_hz))
+                for q in samples[every::every]:
+                    _fuse(steel_map, structure.steel, _placed(footprint, q), resolution_m)
+            route_m, path_m, drive_s = nxt.route.length_m, path_length_m(poses), traj.duration_s
+            pose = np.asarray(poses[-1], dtype=np.float64).copy()
+            break
+        took = time.perf_counter() - t0
+        compute += took
+        distance += path_m
+        drive += drive_s
+        frames.append(FrameRecord(index, _ro(frame_pose), progress.bars_known,
+                                  progress.bars_inspected, len(bridge.frontiers), route_m,
+                                  path_m, drive_s, took))
+        if nxt is None or nxt.route is None:
+            complete = not nxt.unreachable if nxt is not None else False
+            break
+        if path_m < 0.01 and _known_cells(steel_map) == cells_before:
+            break  # nowhere to go that a new frame could change
+    assert bridge is not None and progress is not None
+    done = np.concatenate(executed)
+    final = inspection_progress(bridge, done[:, :2])
+    cov = inspected_segments(segments_from_graph(structure.graph), done[:, :2])
+    off = int((~poses_safe(truth, done)).sum())
+    return MissionRun(
+        f"{structure.name}/{structure.seed}", policy, complete, tuple(frames), _ro(done),
+        distance, drive, compute, lower_bound_s(structure, robot), cov.inspected.copy(),
+        cov.covered_fraction.copy(), off, bridge, final,
+        () if nxt is None else nxt.unreachable,
+    )
+
+
+def plan_far(
+    steel: shapely.Geometry, waypoints_xy: NDArray[np.float64], start_pose: ArrayLike, *,
+    robot: RobotModel, seed: int, options: PlannerOptions,
+) -> tuple[NDArray[np.float64], NoPathError | None]:
+    """:func:`bridgenav.rrt.plan_path` leg by leg (:func:`~bridgenav.rrt.plan_leg`, same
+    seeds), keeping the legs planned before one that fails: the poses as far as the plan is
+    feasible, and the failure (None when every leg was planned)."""
+    region = prepare_steel(steel, margin_m=options.margin_m)
+    pose = as_poses(start_pose)[0]
+    wps = np.asarray(waypoints_xy, dtype=np.float64).reshape(-1, 2)
+    targets: list[tuple[NDArray[np.float64] | None, NDArray[np.float64]]] = [
+        (wps[k], wps[k + 1]) for k in range(len(wps) - 1)]
+    if math.hypot(*(wps[0] - pose[:2])) > 1e-9:
+        targets = [(None, wps[0]), *targets]
+    streams = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(len(targets))]
+    chunks = [pose[None]]
+    current = pose
+    for k, ((prev, wp), rng) in enumerate(zip(targets, streams, strict=True)):
+        nxt = targets[k + 1][1] if k + 1 < len(targets) else None
+        try:
+            leg = plan_leg(region, current, wp, next_xy=nxt, robot=robot, index=k,
+                           previous_xy=prev, seed=rng, options=options)
+        except NoPathError as err:
+            return np.vstack(chunks), err
+        chunks.append(leg.poses[1:])
+        current = leg.poses[-1]
+    return np.vstack(chunks), None
+
+
+def _facing(poses: NDArray[np.float64], nxt: NextRoute, bridge: BridgeGraph,
+            robot: RobotModel, margin_m: float, before: NDArray[np.float64],
+            max_back_m: float = 4.0) -> NDArray[np.float64]:
+    """The path, made to arrive facing the frontier (the camera looks forwards, and the next
+    frame must see past it) when it arrives backwards: a turn in place at the end if that is
+    safe; else back along the path (and ``before`` it: the poses of the paths driven before,
+    ending at ``poses[0]``) to the nearest pose where the half turn is safe, the half turn,
+    and forwards again along the same positions (the feet are symmetric front to back, so
+    every pose turned by pi is as safe as the pose itself). Unchanged when neither works
+    within ``max_back_m``."""
+    if nxt.frontier is None or len(poses) < 2:
+        return poses
+    f = nxt.graph.vertex(nxt.frontier)
+    anchor = next(e.u if e.v == f.id else e.v for e in nxt.graph.edges if f.id in (e.u, e.v))
+    a = nxt.graph.vertex(anchor)
+    want = math.atan2(f.y_m - a.y_m, f.x_m - a.x_m)
+    last = poses[-1]
+    off = (want - last[2] + math.pi) % (2 * math.pi) - math.pi
+    if abs(off) <= math.pi / 2:
+        return poses
+    region = prepare_steel(shapely.union(bridge.steel, robot.footprint(poses[0]).buffer(
+        margin_m + 0.005)), margin_m=margin_m)
+    turned = np.vstack([poses, [last[0], last[1], last[2] + off]])
+    if motion_safe(region, turned[-2:], robot):
+        return turned
+    track = np.vstack([before[:-1], poses]) if len(before) else poses
+    back = 0.0
+    for j in range(len(track) - 2, -1, -1):
+        back += float(np.hypot(*(track[j + 1, :2] - track[j, :2])))
+        if back > max_back_m:
+            break
+        for half in (math.pi, -math.pi):
+            spin = np.array([track[j], [track[j, 0], track[j, 1], track[j, 2] + half]])
+            if motion_safe(region, spin, robot):
+                tail = track[j:]
+                forward = tail + np.array([0.0, 0.0, half])
+                return np.vstack([poses, tail[::-1][1:], spin[1:], forward[1:]])
+    return poses
+
+
+def _ro(a: NDArray[np.float64]) -> NDArray[np.float64]:
+    a.flags.writeable = False
+    return a
+
+
+def _placed(footprint: shapely.Polygon, pose: NDArray[np.float64]) -> shapely.Polygon:
+    """The ``base_link`` footprint placed at ``pose`` in ``map``."""
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    return shapely.affinity.affine_transform(footprint, [c, -s, s, c, pose[0], pose[1]])
+
+
+def _fuse(steel_map: SteelMap, steel: shapely.Geometry, view: shapely.Polygon,
+          resolution_m: float) -> None:
+    """Fuse one ideal frame: the true steel's cell centres inside ``view``."""
+    seen = shapely.intersection(steel, view)
+    pts = np.zeros((0, 2))
+    if not seen.is_empty:
+        x0, y0, x1, y1 = seen.bounds
+        gx = (np.arange(math.floor(x0 / resolution_m), math.ceil(x1 / resolution_m)) + 0.5)
+        gy = (np.arange(math.floor(y0 / resolution_m), math.ceil(y1 / resolution_m)) + 0.5)
+        xx, yy = np.meshgrid(gx * resolution_m, gy * resolution_m)
+        pts = np.column_stack([xx.ravel(), yy.ravel()])
+        pts = pts[shapely.contains_xy(seen, pts[:, 0], pts[:, 1])]
+    steel_map.fuse(pts, np.asarray(view.exterior.coords)[:-1])
+
+
+def _known_cells(steel_map: SteelMap) -> int:
+    return int((steel_map.states().states != UNKNOWN).sum())
+
+
+def steel_cells(steel_map: SteelMap) -> NDArray[np.float64]:
+    """(N, 2) centres of the map's steel cells in ``map``: the points the bridge is
+    perceived from."""
+    grid = steel_map.states()
+    xs, ys = grid.cell_centres()
+    rows, cols = np.nonzero(grid.states == STEEL)
+    return np.column_stack([xs[cols], ys[rows]])
+
+
+def _blamed(nxt: NextRoute, err: NoPathError) -> int:
+    """The cluster a failed leg heads into: the route edge nearest the leg's waypoint, named
+    in the planner's message ``"... -> (x, y))"``."""
+    import re
+
+    found = re.findall(r"-> \((-?[\d.]+), (-?[\d.]+)\)\)", str(err))
+    g = nxt.graph
+    assert nxt.route is not None
+    edges = [e for e in g.edges if e.id in set(nxt.route.edge_walk)]
+    if not found:
+        return int(edges[-1].cluster if edges[-1].cluster is not None else -1)
+    p = np.array([float(found[0][0]), float(found[0][1])])
+
+    def gap(e: object) -> float:
+        a = np.array([g.vertex(e.u).x_m, g.vertex(e.u).y_m])  # type: ignore[attr-defined]
+        b = np.array([g.vertex(e.v).x_m, g.vertex(e.v).y_m])  # type: ignore[attr-defined]
+        ab = b - a
+        t = float(np.clip((p - a) @ ab / max(float(ab @ ab), 1e-18), 0.0, 1.0))
+        return float(np.hypot(*(a + t * ab - p)))
+
+    best = min(edges, key=gap)
+    return int(best.cluster if best.cluster is not None else -1)
