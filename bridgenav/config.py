@@ -293,7 +293,7 @@ class Planner(_Group):
         return PlannerOptions(**self.model_dump())
 
 
-Shape = Literal["L", "T", "cross", "K", "I", "truss", "grid"]
+Shape = Literal["L", "T", "cross", "K", "I", "truss", "grid", "girders"]
 
 
 class SimRobotSettings(ServiceSettings):
@@ -303,6 +303,10 @@ class SimRobotSettings(ServiceSettings):
     shape: Shape = Field("cross", description="simulated structure (bridgenav.sim.structures)")
     structure_seed: Annotated[int, Field(ge=0)] = Field(
         0, description="structure seed: 0 the nominal shape, others draw widths and angles"
+    )
+    layout: Path | None = Field(
+        None, description="a structure of the user's own instead of shape: a GeoJSON layout "
+        "file (bridgenav.layout); its start pose is the default start pose"
     )
     start_pose: tuple[float, float, float] | None = Field(
         None, description="initial pose x_m, y_m, yaw_rad in map; default the view pose"

@@ -17,8 +17,9 @@ when it is back, a new goal for the same frame is published from the current pos
 bars inspected so far.
 
 State (:class:`bridgenav.mission_store.MissionStore` in ``state_dir``, one writer): every
-executed pose, the phase and goal in flight, the frame's structure and the inspected spans
-are stored as they change, one transaction per loop tick, and a goal's id is stored before
+executed pose, the phase and goal in flight, the frame's structure, the inspected spans and
+the newest steel map (``map/steel``, kept in its wire form as the ``steel_map`` blob) are
+stored as they change, one transaction per loop tick, and a goal's id is stored before
 the goal is published. At start the store's content is handed to the executive
 (:class:`bridgenav.executive.PriorState`): the plan the previous life left in flight is
 adopted, then the stored frame is continued with what the pose record has not covered. The
@@ -53,8 +54,10 @@ from bridgenav.msgs import (
     Pose2DMsg,
     RobotPoseMsg,
     RouteMsg,
+    SteelMapMsg,
     StructureMsg,
     TrajectoryMsg,
+    encode,
     keys,
 )
 from bridgenav.services import runner
@@ -145,6 +148,9 @@ class _Mission:
         self._stored: tuple[object, ...] = ()
         self._stored_frame: tuple[int, int] | None = None
         self._stored_fraction: np.ndarray | None = None
+        self.maps = svc.subscriber(keys.steel_map(rid), SteelMapMsg, capacity=1)
+        self._map: SteelMapMsg | None = None
+        self._stored_map: SteelMapMsg | None = None
         self.poses = svc.subscriber(keys.pose(rid), RobotPoseMsg, capacity=256)
         self.inputs = [
             (svc.subscriber(keys.structure(rid), StructureMsg), StructureMsg, self._structure),
@@ -190,6 +196,8 @@ class _Mission:
             self.pose = pose.pose.as_array()
             if self.ex.on_pose(self.pose):
                 self._new_poses.append((pose.header.stamp_ns, self.pose))
+        for steel in drain(self.svc, self.maps, SteelMapMsg):
+            self._map = steel
         for back, name in self.alive.changes():
             if name == self.svc.name:
                 continue
@@ -232,9 +240,15 @@ class _Mission:
         new_spans = fraction is not None and (
             self._stored_fraction is None or fraction.shape != self._stored_fraction.shape
             or not np.array_equal(fraction, self._stored_fraction))
+        new_map = self._map is not self._stored_map
         if not self._new_poses and state == self._stored and key == self._stored_frame \
-                and not new_spans:
+                and not new_spans and not new_map:
             return
+        blobs: dict[str, bytes] = {}
+        if frame is not None and key != self._stored_frame:
+            blobs["frame"] = json.dumps(frame.to_dict()).encode()
+        if new_map and self._map is not None:
+            blobs["steel_map"] = encode(self._map)  # the wire form: SteelMapMsg, decodable
         poses = self._new_poses
         self.store.update(
             poses=np.array([p for _, p in poses]).reshape(-1, 3) if poses else None,
@@ -242,13 +256,13 @@ class _Mission:
             goal_id=None if goal is None else goal.goal_id,
             phase=ex.phase.value, message=ex.message[:2000], goal=goal,
             intervals=spans.by_edge() if new_spans and spans is not None else None,
-            blobs=({"frame": json.dumps(frame.to_dict()).encode()}
-                   if frame is not None and key != self._stored_frame else None),
+            blobs=blobs or None,
         )
         self._new_poses = []
         self._stored, self._stored_frame = state, key
         if new_spans:
             self._stored_fraction = fraction
+        self._stored_map = self._map
 
     def _publish_goal(self, goal: GoalRequest, header: Header) -> None:
         x, y, yaw = (float(v) for v in goal.start_pose)

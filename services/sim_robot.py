@@ -33,6 +33,7 @@ import numpy as np
 
 from bridgenav.config import SimRobotSettings
 from bridgenav.errors import BridgenavError
+from bridgenav.layout import load_layout
 from bridgenav.msgs import (
     MissionGoalMsg,
     PointCloudMsg,
@@ -145,7 +146,8 @@ class _SharedPose:
 
 def run(settings: SimRobotSettings) -> None:
     """Serve until SIGTERM/SIGINT."""
-    structure = make_structure(settings.shape, seed=settings.structure_seed)
+    structure = (load_layout(settings.layout) if settings.layout is not None
+                 else make_structure(settings.shape, seed=settings.structure_seed))
     robot = settings.robot.model()
     truth = prepare_steel(structure.steel)
     start = (np.asarray(settings.start_pose, dtype=np.float64) if settings.start_pose

@@ -187,3 +187,11 @@ class TestLibraryDefaultsAgree:
         assert _default(plan_frame, "options") is None  # PlannerOptions(), as the stack
         assert MotionControllerSettings().limit_fraction == TRACKING_LIMIT_FRACTION
         assert RoutePlannerSettings().method == _default(inspection_route, "method")
+
+
+def test_the_simulated_shapes_are_the_library_s() -> None:
+    from typing import get_args
+
+    from bridgenav.sim.structures import SHAPES
+
+    assert get_args(config.Shape) == SHAPES
