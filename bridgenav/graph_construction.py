@@ -78,11 +78,15 @@ def build_structure_graph(
     Returns
     -------
     StructureGraph
-        Vertex ids: cluster centres first (vertex id = cluster id, kind ``centre``), then
-        border midpoints (``border``), then bar ends (``end`` or ``frontier``). Edges:
-        centre -- border midpoint for each neighbour pair (one per side, ``cluster`` = the
-        centre's cluster) and centre -- bar end; lengths are Euclidean. A single bar gives
-        its centre and its two ends: one bar, the path end -- centre -- end.
+        A junction's centre is the least-squares meeting point of its neighbouring bars'
+        axes (given in ``axes``), where the members' centrelines meet, so routes follow
+        them on acute junctions too; its centroid when the axes are near parallel, meet
+        outside it, or none is given. Vertex ids: cluster centres first (vertex id =
+        cluster id, kind ``centre``), then border midpoints (``border``), then bar ends
+        (``end`` or ``frontier``). Edges: centre -- border midpoint for each neighbour pair
+        (one per side, ``cluster`` = the centre's cluster) and centre -- bar end; lengths
+        are Euclidean. A single bar gives its centre and its two ends: one bar, the path
+        end -- centre -- end.
 
     Raises
     ------
@@ -139,6 +143,15 @@ def build_structure_graph(
             c = p.point_on_surface()
         xy.append((c.x, c.y))
         kind_of.append("centre")
+    if axes is not None:
+        for k, kind in enumerate(kinds):
+            if kind != "junction":
+                continue
+            lines = [axes[b] for pair in pairs if k in pair
+                     for b in pair if b != k and kinds[b] == "bar" and axes[b] is not None]
+            meet = _meeting_point(lines, polygons[k])
+            if meet is not None:
+                xy[k] = meet
     borders_of: dict[int, list[tuple[float, float]]] = {}
     for a, b in pairs:
         mid = _border_midpoint(polygons[a], polygons[b], border_pair_m)
@@ -208,6 +221,39 @@ def _polygon_neighbours(
         if border_length_m(shapely.get_coordinates(border)) >= min_length_m:
             pairs.append((a, b))
     return sorted(pairs)
+
+
+#: Axes closer to parallel than this do not fix a meeting point: the junction's centroid is
+#: used (a straight bar through a junction with nothing crossing it, say).
+_PARALLEL_DEG = 15.0
+
+
+def _meeting_point(
+    lines: Sequence[tuple[ArrayLike, ArrayLike] | None], poly: Any
+) -> tuple[float, float] | None:
+    """The least-squares meeting point of bar axes ``(point, direction)``: the point with the
+    least sum of squared distances to the lines, ``sum(I - d d^T) x = sum(I - d d^T) p``.
+
+    None when the axes are near parallel (the system's smaller eigenvalue is that of two
+    lines less than :data:`_PARALLEL_DEG` apart) or the point lies more than 5 cm outside the
+    junction ``poly`` (the axes do not meet there). O(lines).
+    """
+    a = np.zeros((2, 2))
+    b = np.zeros(2)
+    for line in lines:
+        if line is None:
+            continue
+        point, direction = (np.asarray(v, dtype=np.float64) for v in line)
+        d = direction / np.hypot(*direction)
+        m = np.eye(2) - np.outer(d, d)
+        a += m
+        b += m @ point
+    if np.linalg.eigvalsh(a)[0] < 1.0 - np.cos(np.deg2rad(_PARALLEL_DEG)):
+        return None
+    x = np.linalg.solve(a, b)
+    if poly.distance(shapely.Point(x)) > 0.05:
+        return None
+    return (float(x[0]), float(x[1]))
 
 
 def _longest_line(geom: Any) -> Any | None:

@@ -59,19 +59,27 @@ class PerceptionConfig:
         Tolerance of the polygon simplification (shared borders stay shared).
     d_min_m : float
         Algorithm 2's threshold for adding a bar end (default 0.3 x the 0.58 m body).
+    edge_margin_m : float
+        The steel polygons are pulled in by the grid's edge bias (the median overshoot of
+        the outline) and by this much more, so that where the outline overshoots by more
+        than the median the robot's feet are still judged on steel. Measured: with junction
+        vertices where the axes meet, the K seed 1 frame's route turns at its acute junction
+        where the outline overshoots the true edge by 1.4 cm, and a foot corner of the plan
+        (0.01 m margin) lay 0.5 mm off the true steel at 0 m; none at 0.005 m.
     """
 
     preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
     segmentation: SegmentationConfig = field(default_factory=SegmentationConfig)
     simplify_m: float = 0.01
     d_min_m: float = D_MIN_M
+    edge_margin_m: float = 0.005
 
     def __post_init__(self) -> None:
         if not isinstance(self.preprocess, PreprocessConfig):
             raise InvalidInputError("preprocess must be a PreprocessConfig")
         if not isinstance(self.segmentation, SegmentationConfig):
             raise InvalidInputError("segmentation must be a SegmentationConfig")
-        for name in ("simplify_m", "d_min_m"):
+        for name in ("simplify_m", "d_min_m", "edge_margin_m"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
                 raise InvalidInputError(f"{name} must be >= 0, got {value!r}")
@@ -369,7 +377,7 @@ def _from_xy(
     polygons = cluster_polygons(
         seg.grid, seg.cell_labels, seg.n_clusters, simplify_m=cfg.simplify_m
     )
-    polygons = _trim(polygons, seg.edge_bias_m)
+    polygons = _trim(polygons, seg.edge_bias_m + cfg.edge_margin_m)
     t3 = time.perf_counter()
     axes = [None if a is None else (a.point_xy, a.direction_xy) for a in seg.axes]
     # A bar's exit lies on its trimmed outline, within a cell or two of where the points

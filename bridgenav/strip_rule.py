@@ -207,6 +207,10 @@ class _Strip:
     width: float
     t0: float
     t1: float
+    # The bar's axis (point, unit direction) refitted to its points' edges (step 3), when it
+    # was: finer than the strip's own line, which stays as found so that which cells lie in
+    # the strip does not depend on the refit.
+    axis: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
 
     def offsets(self, xy: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """(along, across) coordinates of points relative to the axis."""
@@ -477,12 +481,17 @@ def _pair_strips(
 def _fit_to_points(
     strips: list[_Strip], pts: NDArray[np.float64], c: float
 ) -> tuple[list[_Strip], float]:
-    """Offsets and widths of the strips from the points themselves, and the outline's bias.
+    """Directions, offsets and widths of the strips from the points themselves, and the
+    outline's bias.
 
-    The outline lies on cell edges, so it overshoots a true edge by half a cell on average
-    (more with noise). Across a strip, the points' 0.5 % and 99.5 % offset quantiles (points
-    inside other strips left out) sit 0.5 % of the width inside its edges. The bias is the
-    median over strips of how far the outline lies beyond them.
+    The outline lies on cell edges, so a side's direction is good to a cell over its length
+    and it overshoots a true edge by half a cell on average (more with noise). Along a
+    strip, the middle of its points' extent across it in bins of two cells (points inside
+    other strips left out) lies on its axis: a line fitted to the middles of the bins its
+    points fill across gives the direction (an acute junction's meeting point moves by the
+    axis error over the sine of its angle). Across it, the points' 0.5 % and 99.5 % offset
+    quantiles sit 0.5 % of the width inside its edges. The bias is the median over strips of
+    how far the outline lies beyond them.
     """
     bands = []
     for st in strips:
@@ -501,9 +510,55 @@ def _fit_to_points(
         n = np.array([-st.direction[1], st.direction[0]])
         point = st.point + n * 0.5 * float(hi + lo)
         biases.append(0.5 * (st.width - width))
-        out.append(_Strip(point=point, direction=st.direction, width=width, t0=st.t0, t1=st.t1))
+        fine = _refit_direction(st, pts[own], c)
+        _, s_f = fine.offsets(pts[own])
+        n_f = np.array([-fine.direction[1], fine.direction[0]])
+        mid_f = 0.5 * float(np.sum(np.quantile(s_f, [0.005, 0.995])))
+        axis = (fine.point + n_f * mid_f, fine.direction)
+        out.append(_Strip(point=point, direction=st.direction, width=width, t0=st.t0, t1=st.t1,
+                          axis=axis))
     bias = float(np.clip(np.median(biases), 0.0, 2 * c)) if biases else 0.5 * c
     return out, bias
+
+
+def _refit_direction(st: _Strip, pts: NDArray[np.float64], c: float) -> _Strip:
+    """The strip turned onto its points' edges (see :func:`_fit_to_points`).
+
+    In bins of two cells along the strip, a bin's least and greatest offset across it are
+    samples of its two edges where they lie within a cell and a half of where the strip
+    has them (not where another strip cuts it off); a line is fitted to each edge's samples
+    (then again without those more than a centimetre off), and the direction is the mean of
+    the edges' directions, each weighted by the length it spans. Unchanged when neither edge
+    has four samples over 0.3 m.
+    """
+    t, s = st.offsets(pts)
+    bins = np.floor((t - t.min()) / (2 * c)).astype(np.int64)
+    lo = np.full(bins.max() + 1, np.inf)
+    hi = np.full(bins.max() + 1, -np.inf)
+    np.minimum.at(lo, bins, s)
+    np.maximum.at(hi, bins, s)
+    t_bin = t.min() + (np.arange(lo.size) + 0.5) * 2 * c
+    slopes, weights = [], []
+    for edge, where in ((lo, -0.5 * st.width), (hi, 0.5 * st.width)):
+        ok = np.abs(edge - where) <= 1.5 * c
+        for _ in range(2):
+            if ok.sum() < 4 or np.ptp(t_bin[ok]) < 0.3:
+                break
+            fit = np.polyfit(t_bin[ok], edge[ok], 1)
+            ok &= np.abs(np.polyval(fit, t_bin) - edge) <= 0.01
+        if ok.sum() >= 4 and np.ptp(t_bin[ok]) >= 0.3:
+            slopes.append(np.polyfit(t_bin[ok], edge[ok], 1)[0])
+            weights.append(np.ptp(t_bin[ok]))
+    if not slopes:
+        return st
+    slope = float(np.average(slopes, weights=weights))
+    n = np.array([-st.direction[1], st.direction[0]])
+    d = st.direction + slope * n
+    d /= np.hypot(*d)
+    # Turn about the axis point at the middle of the points, so t0 and t1 still hold there.
+    t_c = float(0.5 * (t.min() + t.max()))
+    return _Strip(point=st.point + t_c * (st.direction - d), direction=d, width=st.width,
+                  t0=st.t0, t1=st.t1)
 
 
 def _unexplained_strips(
@@ -635,7 +690,7 @@ def _end_at_through_bars(strips: list[_Strip], min_piece_m: float) -> list[_Stri
             if abs(t0 - t_star) <= reach + 1e-9 and t1 > t_star:
                 t0 = max(t0, t_star)
         if (t0, t1) != (sj.t0, sj.t1):
-            out[j] = _Strip(point=sj.point, direction=sj.direction, width=sj.width, t0=t0, t1=t1)
+            out[j] = replace(sj, t0=t0, t1=t1)
     return out
 
 
@@ -763,7 +818,9 @@ def _cut_at_junctions(
         st = strips[j]
         labels[piece_of == r] = len(kinds)
         kinds.append("bar")
-        axes.append(BarAxis(st.point + origin, st.direction, st.width, np.array([ta, tb])))
+        point, direction = st.axis if st.axis is not None else (st.point, st.direction)
+        t_ab = np.sort((st.point + np.outer([ta, tb], st.direction) - point) @ direction)
+        axes.append(BarAxis(point + origin, direction, st.width, t_ab))
     present = [q for q in range(1, n_j + 1) if (jcell == q).any()]
     present.sort(key=lambda q: tuple(np.round(local[jcell == q].mean(axis=0), 3)))
     for q in present:

@@ -173,3 +173,24 @@ class TestCli:
         out = CliRunner().invoke(app, ["perceive", str(path), "--truth", str(truth)])
         assert out.exit_code == 1
         assert "--truth" in out.output
+
+
+class TestAcuteJunctions:
+    """Issue 13 item 5: a junction vertex where the bars' centrelines meet, within 3 cm of
+    the truth on a simulated frame, also when the arm leaves the main bar at 30 degrees
+    (the junction's centroid lies 0.46-0.50 m off there)."""
+
+    @pytest.mark.parametrize("angle_deg", [30.0, 45.0, 60.0])
+    def test_vertex_where_the_axes_meet(self, angle_deg: float) -> None:
+        from bridgenav.sim.structures import StructureLayout, build_structure
+
+        a = np.deg2rad(angle_deg)
+        nodes = np.array([[-1.3, 0.0], [0.0, 0.0], [1.3, 0.0], [1.4 * np.cos(a), 1.4 * np.sin(a)]])
+        layout = StructureLayout(nodes, ((0, 1, 0.55, 0), (1, 2, 0.55, 0), (1, 3, 0.5, 1)))
+        structure = build_structure(layout, name="acute", seed=1)
+        shot = DepthCamera().capture(structure, structure.view_pose, seed=1)
+        s = perceive(shot.points, transform=shot.map_from_camera)
+        (junction,) = [c for c in s.clusters if c.kind == "junction"]
+        assert np.hypot(*(junction.centroid_xy - structure.junctions[0].centre_xy)) < 0.03
+        vertex = s.graph.vertex(junction.id)
+        assert (vertex.x_m, vertex.y_m) == pytest.approx(tuple(junction.centroid_xy))

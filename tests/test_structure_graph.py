@@ -129,6 +129,40 @@ class TestBars:
         assert pytest.approx(0.3 * 0.58) == D_MIN_M
 
 
+class TestJunctionCentre:
+    """A junction vertex is where its bars' axes meet (least squares), not its centroid."""
+
+    @pytest.mark.parametrize("angle_deg", [30.0, 45.0, 60.0, 90.0])
+    def test_acute_junction_at_the_axes_meeting_point(self, angle_deg: float) -> None:
+        a = np.deg2rad(angle_deg)
+        d = np.array([np.cos(a), np.sin(a)])
+        through = shapely.box(-1.5, -0.3, 1.5, 0.3)
+        arm = shapely.LineString([(0.0, 0.0), tuple(1.6 * d)]).buffer(0.3, cap_style="flat")
+        # The cross area: where the arm overlaps the through bar, plus the arm's wedge
+        # beside it, so its centroid lies off the point where the axes meet.
+        junction = through.intersection(arm.buffer(0.3, cap_style="flat")).union(
+            arm.intersection(shapely.box(-2, -0.3, 2, 0.9)))
+        polys = [junction, *[g for g in shapely.get_parts(through.difference(junction))],
+                 arm.difference(junction)]
+        polys = [shapely.orient_polygons(max(shapely.get_parts(p), key=lambda g: g.area))
+                 for p in polys]
+        kinds = ["junction", "bar", "bar", "bar"]
+        axes = [None, ((0.0, 0.0), (1.0, 0.0)), ((0.0, 0.0), (1.0, 0.0)), ((0.0, 0.0), d)]
+        g = build_structure_graph(polys, kinds, axes=axes)
+        assert (g.vertex(0).x_m, g.vertex(0).y_m) == pytest.approx((0.0, 0.0), abs=1e-9)
+        centroid = junction.centroid
+        assert np.hypot(centroid.x, centroid.y) > 0.05  # the centroid is elsewhere: it can fail
+        # Without axes the centroid stands in, as before.
+        g0 = build_structure_graph(polys, kinds)
+        assert g0.vertex(0).x_m == pytest.approx(polys[0].centroid.x)
+
+    def test_near_parallel_axes_keep_the_centroid(self) -> None:
+        polys = [box(-0.3, -0.3, 0.3, 0.3), box(0.3, -0.3, 1.5, 0.3), box(-1.5, -0.3, -0.3, 0.3)]
+        axes = [None, ((0.0, 0.1), (1.0, 0.0)), ((0.0, -0.1), (1.0, np.tan(np.deg2rad(5))))]
+        g = build_structure_graph(polys, ["junction", "bar", "bar"], axes=axes)
+        assert (g.vertex(0).x_m, g.vertex(0).y_m) == pytest.approx((0.0, 0.0), abs=1e-9)
+
+
 class TestBadInput:
     def test_lengths_differ(self) -> None:
         with pytest.raises(InvalidInputError, match="2 polygons but 1 kinds"):
