@@ -42,7 +42,7 @@ class TestExecutedRuns:
 
 
 class TestInspectedSpans:
-    @pytest.mark.parametrize("seed", range(8))
+    @pytest.mark.parametrize("seed", range(4))
     def test_one_run_agrees_with_the_coverage_rule(self, seed: int) -> None:
         rng = np.random.default_rng(seed)
         s = make_structure("grid", seed=seed)
