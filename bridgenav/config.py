@@ -444,6 +444,8 @@ class PerceptionSettings(ServiceSettings):
         ge=0, le=1, description="polygon simplification tolerance (shared borders kept)")]
     d_min_m: Annotated[float, Field(
         ge=0, le=10, description="Algorithm 2's threshold for adding a bar end")]
+    edge_margin_m: Annotated[float, Field(
+        ge=0, le=0.1, description="steel polygons pulled in this much beyond the edge bias")]
 
     @model_validator(mode="before")
     @classmethod
@@ -451,14 +453,15 @@ class PerceptionSettings(ServiceSettings):
         if not isinstance(data, dict):
             return data
         lib = _perception_defaults()
-        return {"simplify_m": lib.simplify_m, "d_min_m": lib.d_min_m} | data
+        return {"simplify_m": lib.simplify_m, "d_min_m": lib.d_min_m,
+                "edge_margin_m": lib.edge_margin_m} | data
 
     def config(self) -> PerceptionConfig:
         """The library's :class:`~bridgenav.pipeline.PerceptionConfig`."""
         return dataclasses.replace(
             _perception_defaults(), preprocess=self.preprocess.config(),
             segmentation=self.segmentation.config(), simplify_m=self.simplify_m,
-            d_min_m=self.d_min_m)
+            d_min_m=self.d_min_m, edge_margin_m=self.edge_margin_m)
 
 
 class RoutePlannerSettings(ServiceSettings):
