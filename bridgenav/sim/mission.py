@@ -13,8 +13,9 @@ clock taken out, so that policies can be compared on whole missions in seconds:
 3. progress from the executed poses (:func:`bridgenav.bridge_graph.inspection_progress`) and
    the route to the next frame (:func:`bridgenav.frontier.next_frame_route`);
 4. the path over the known steel only (:func:`bridgenav.rrt.plan_path`: the robot never
-   drives on ground no frame has seen), its jerk-limited trajectory; the executed poses are
-   the trajectory sampled at 50 Hz (ideal tracking);
+   drives on ground no frame has seen), its jerk-limited trajectory at the motion
+   controller's share of the limits; the executed poses are the trajectory sampled at 50 Hz
+   (ideal tracking), and the camera's frames along it (``frame_rate_hz``) are fused too;
 5. repeat at the route's end until no frontier and nothing reachable is left.
 
 A leg with no footprint-safe path excludes the cluster it heads into, with the planner's
@@ -43,7 +44,7 @@ from bridgenav.rrt import PlannerOptions, path_length_m, plan_leg
 from bridgenav.sim.camera import DepthCamera
 from bridgenav.sim.structures import SteelStructure
 from bridgenav.steel_map import STEEL, UNKNOWN, SteelMap
-from bridgenav.trajectory import time_parameterize
+from bridgenav.trajectory import TRACKING_LIMIT_FRACTION, time_parameterize
 
 __all__ = ["PLANNER", "FrameRecord", "MissionRun", "lower_bound_s", "plan_far", "simulate_mission",
            "steel_cells"]
@@ -63,6 +64,8 @@ class FrameRecord:
     pose : (3,) where it was taken, ``map`` (the route to the next frame starts there).
     bars_known, bars_inspected, frontiers : after the frame (progress lines).
     route_m, path_m, drive_s : the route to the next frame, its path and trajectory time.
+    turn_s : the part of ``drive_s`` spent turning in place.
+    stops : rest-to-rest pieces of the trajectory (each starts and ends at rest).
     compute_s : perception, bridge graph, route and path planning wall time.
     """
 
@@ -74,6 +77,8 @@ class FrameRecord:
     route_m: float
     path_m: float
     drive_s: float
+    turn_s: float
+    stops: int
     compute_s: float
 
 
@@ -234,7 +239,8 @@ def simulate_mission(
         bridge = grow_bridge_graph(perceived, known, previous=bridge)
         done_xy = np.concatenate(executed)[:, :2]
         progress = inspection_progress(bridge, done_xy, tolerance_m=tolerance_m)
-        route_m = path_m = drive_s = 0.0
+        route_m = path_m = drive_s = turn_s = 0.0
+        stops = 0
         excluded: dict[int, str] = {}
         for _ in range(max_replans + 1):
             nxt = next_frame_route(bridge, progress, pose, policy=policy, excluded=excluded,
@@ -253,7 +259,9 @@ def simulate_mission(
             if failed is None:
                 poses = _facing(poses, nxt, bridge, robot, margin_m, np.vstack(driven))
             driven.append(poses[1:])
-            traj = time_parameterize(poses, robot)
+            traj = time_parameterize(poses, robot, limit_fraction=TRACKING_LIMIT_FRACTION)
+            turn_s = sum(g.duration_s for g in traj.segments if g.kind == "turn")
+            stops = len(traj.segments)
             samples = traj.sample(50.0)[:, 1:4]
             executed.append(samples)
             if frame_rate_hz > 0:
@@ -269,7 +277,7 @@ def simulate_mission(
         drive += drive_s
         frames.append(FrameRecord(index, _ro(frame_pose), progress.bars_known,
                                   progress.bars_inspected, len(bridge.frontiers), route_m,
-                                  path_m, drive_s, took))
+                                  path_m, drive_s, turn_s, stops, took))
         if nxt is None or nxt.route is None:
             complete = not nxt.unreachable if nxt is not None else False
             break
