@@ -595,6 +595,26 @@ class MissionSettings(ServiceSettings):
         _DEADLINES.adopt_s, description="after a restart, how long without any sign of the "
         "previous life's plan before it is taken as no longer in flight"
     )
+    mode: Literal["frame", "bridge"] = Field(
+        "frame", description="frame: inspect what one frame shows; bridge: frame after frame "
+        "over the localiser's steel map until no frontier is left (bridgenav.whole_bridge)"
+    )
+    frontier_policy: Literal["nearest", "cheapest", "lookahead"] = Field(
+        "cheapest", description="bridge mode: how the next frame's frontier is chosen "
+        "(bridgenav.frontier; the default from bench/mission.py)"
+    )
+    bridge_margin_m: Annotated[float, Field(ge=0, le=0.2)] = Field(
+        0.03, description="bridge mode: feet this far inside the known steel where the next "
+        "frame is taken (at least the path planner's margin)"
+    )
+    bridge_tolerance_m: Annotated[float, Field(gt=0, le=0.1)] = Field(
+        0.08, description="bridge mode: the inspection tolerance the mission plans with, "
+        "tighter than the rule's 0.1 m by what perception may be off"
+    )
+    bridge_max_replans: Annotated[int, Field(ge=0, le=100)] = Field(
+        8, description="bridge mode: re-plans of one frame after legs with no safe path"
+    )
+    robot: Robot = Robot()
     state_dir: Path | None = Field(
         default_factory=_systemd_state_directory,
         description="directory of the mission's stored state (mission.sqlite3), so a "

@@ -18,6 +18,7 @@ __all__ = [
     "DegenerateInputWarning",
     "InfeasibleError",
     "InvalidInputError",
+    "MapContradictionError",
     "NoPathError",
     "NoPlaneError",
     "NoRouteError",
@@ -33,6 +34,11 @@ class BridgenavError(Exception):
 
 class InvalidInputError(BridgenavError, ValueError):
     """An argument has the wrong shape, type, range, or holds NaN/Inf where it must not."""
+
+
+class MapContradictionError(InvalidInputError):
+    """A frame contradicts the map: steel where the map says empty, or none where it had
+    steel."""
 
 
 class CloudFormatError(InvalidInputError):

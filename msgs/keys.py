@@ -20,6 +20,9 @@ Every key lives under ``bridgenav/<robot_id>/``::
     control/progress      ControlProgressMsg motion_controller -> mission
     mission/goal          MissionGoalMsg     mission -> route_planner
     mission/status        MissionStatusMsg   mission -> anyone
+    mission/bridge        StructureMsg       mission -> route_planner, path_planner, observers
+                                             (bridge mode: the bridge graph of the route to
+                                             the next frame, stable cluster ids)
     health/<process>      liveliness token   each process
     events/<process>      ErrorEventMsg      each process
 
@@ -42,6 +45,7 @@ __all__ = [
     "DEFAULT_ROBOT_ID",
     "ROOT",
     "TOPICS",
+    "bridge",
     "cloud",
     "cmd_vel",
     "events",
@@ -86,6 +90,7 @@ TOPICS: dict[str, str] = {
     "control/progress": "control_progress",
     "mission/goal": "mission_goal",
     "mission/status": "mission_status",
+    "mission/bridge": "structure",
 }
 
 
@@ -184,6 +189,11 @@ def goal(robot_id: str = DEFAULT_ROBOT_ID) -> str:
 def status(robot_id: str = DEFAULT_ROBOT_ID) -> str:
     """Mission status (:class:`~bridgenav.msgs.MissionStatusMsg`)."""
     return _topic(robot_id, "mission/status")
+
+
+def bridge(robot_id: str = DEFAULT_ROBOT_ID) -> str:
+    """The bridge graph a whole-bridge mission plans on (:class:`~bridgenav.msgs.StructureMsg`)."""
+    return _topic(robot_id, "mission/bridge")
 
 
 def health(robot_id: str, process: str) -> str:

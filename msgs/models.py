@@ -557,6 +557,8 @@ class MissionGoalMsg(BaseMsg):
     cluster ids already inspected in earlier frames. ``request_frame`` asks the robot for a
     fresh cloud before planning (the route planner then waits for a structure stamped after
     the goal); ``frame_index`` numbers the frames of a multi-frame mission.
+    ``structure_stamp_ns`` (whole-bridge mode) names the structure to plan on: the bridge
+    graph the mission published on ``mission/bridge`` with that stamp.
     """
 
     allowed_frames: ClassVar[frozenset[str]] = frozenset({"map"})
@@ -568,6 +570,7 @@ class MissionGoalMsg(BaseMsg):
     inspected_bars: tuple[Id, ...] = ()
     request_frame: bool = True
     frame_index: NonNegInt = 0
+    structure_stamp_ns: NonNegInt | None = None
 
 
 #: The mission's phase on the wire: the executive's :class:`bridgenav.executive.Phase` itself

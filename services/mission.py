@@ -45,6 +45,7 @@ from bridgenav.executive import FrameRecord, GoalRequest, MissionExecutive, Phas
 from bridgenav.mission_store import GoalInFlight, MissionStore
 from bridgenav.msgs import (
     BarCoverageMsg,
+    ClusterMsg,
     ControlProgressMsg,
     ErrorEventMsg,
     Header,
@@ -61,8 +62,10 @@ from bridgenav.msgs import (
     keys,
 )
 from bridgenav.services import runner
-from bridgenav.services.common import drain
+from bridgenav.services.common import Latest, drain
 from bridgenav.services.runner import Service, TypedPublisher
+from bridgenav.steel_map import STEEL, StateGrid, SteelMap
+from bridgenav.whole_bridge import BridgeGoal, MapContradictionError, WholeBridge
 
 __all__ = ["run"]
 
@@ -318,7 +321,12 @@ class _Mission:
 
 def run(settings: MissionSettings) -> None:
     """Serve until SIGTERM/SIGINT, continuing the mission stored in ``settings.state_dir``
-    (a temporary directory when None: nothing then survives a restart)."""
+    (a temporary directory when None: nothing then survives a restart). With ``mode =
+    "bridge"``: the whole-bridge mission (:class:`_BridgeMission`; its state is not stored
+    yet, so a restart begins it afresh)."""
+    if settings.mode == "bridge":
+        _run_bridge(settings)
+        return
     with contextlib.ExitStack() as stack:
         state_dir = settings.state_dir
         if state_dir is None:
@@ -342,5 +350,159 @@ def run(settings: MissionSettings) -> None:
                 last, last_phase = now, mission.ex.phase
         mission.ex.stop("the mission service is stopping")
         mission.persist()
+        with contextlib.suppress(zenoh.ZError):
+            mission.publish()
+
+
+# ---------------------------------------------------------------------------------------
+# Whole-bridge mode (MissionSettings.mode = "bridge"): frame after frame over the steel map
+
+
+class _BridgeMission:
+    """Moves messages in and out of :class:`bridgenav.whole_bridge.WholeBridge`: executed
+    poses and the localiser's ``map/steel`` in; the bridge graph (``mission/bridge``), the
+    goal naming it and ``mission/status`` out; route, path, trajectory, progress and typed
+    errors followed per goal. A map that contradicts the bridge graph is a
+    ``MapContradictionError`` event."""
+
+    def __init__(self, svc: Service, settings: MissionSettings) -> None:
+        self.svc = svc
+        self.settings = settings
+        rid = svc.robot_id
+        self.wb = WholeBridge(settings.deadlines(), policy=settings.frontier_policy,
+                              robot=settings.robot.model(),
+                              margin_m=settings.bridge_margin_m,
+                              tolerance_m=settings.bridge_tolerance_m,
+                              max_replans=settings.bridge_max_replans)
+        self.poses = svc.subscriber(keys.pose(rid), RobotPoseMsg, capacity=256)
+        self.map = Latest(svc, keys.steel_map(rid), SteelMapMsg)
+        self.inputs = [
+            (svc.subscriber(keys.route(rid), RouteMsg), RouteMsg,
+             lambda m, now: self.wb.on_route(now, m.plan_id)),
+            (svc.subscriber(keys.path(rid), PathMsg), PathMsg,
+             lambda m, now: self.wb.on_path(now, m.plan_id)),
+            (svc.subscriber(keys.trajectory(rid), TrajectoryMsg), TrajectoryMsg,
+             lambda m, now: self.wb.on_trajectory(now, m.plan_id, m.duration_s)),
+            (svc.subscriber(keys.progress(rid), ControlProgressMsg), ControlProgressMsg,
+             lambda m, now: self.wb.on_progress(now, m.plan_id, m.state,
+                                                stamp_ns=m.header.stamp_ns,
+                                                message=m.message)),
+            (svc.subscriber(keys.events_all(rid), ErrorEventMsg), ErrorEventMsg, self._event),
+        ]
+        self.goal_out = svc.publisher(keys.goal(rid), MissionGoalMsg)
+        self.bridge_out = svc.publisher(keys.bridge(rid), StructureMsg)
+        self.status_out = svc.publisher(keys.status(rid), MissionStatusMsg)
+        self.alive = _Alive(svc.session, rid)
+        self.pose: np.ndarray | None = None
+        self.started_s = time.monotonic()
+        self.changed = True
+
+    def _event(self, msg: ErrorEventMsg, now: float) -> bool:
+        if msg.service == self.svc.name:
+            return False
+        before = self.wb.phase
+        goal = self.wb.on_error(now, msg.service, msg.error_type, msg.message, self.pose)
+        if goal is not None:
+            self._publish(goal)
+        return goal is not None or self.wb.phase is not before
+
+    def tick(self, now: float) -> None:
+        for pose in drain(self.svc, self.poses, RobotPoseMsg):
+            self.pose = pose.pose.as_array()
+            self.wb.on_pose(self.pose)
+        for sub, kind, handle in self.inputs:
+            key = str(sub.key_expr)
+            for msg in drain(self.svc, sub, kind):
+                with self.svc.guard(key, msg):
+                    self.changed |= bool(handle(msg, now))
+        if self.wb.phase is Phase.IDLE:
+            self._maybe_start(now)
+        steel_map = self.map.poll()
+        if steel_map is not None and self.pose is not None \
+                and self.wb.phase is Phase.WAITING_FOR_FRAME:
+            with self.svc.guard(self.map.key, steel_map):
+                self._take_map(now, steel_map)
+        self.changed |= self.wb.tick(now)
+
+    def _take_map(self, now: float, msg: SteelMapMsg) -> None:
+        assert self.pose is not None
+        grid = StateGrid(msg.states(), (msg.origin_x_m, msg.origin_y_m), msg.resolution_m)
+        known = SteelMap.from_states(grid).known_geometry()
+        xs, ys = grid.cell_centres()
+        rows, cols = np.nonzero(grid.states == STEEL)
+        goal = self.wb.on_map(now, msg.header.stamp_ns, np.column_stack([xs[cols], ys[rows]]),
+                              known, self.pose)
+        self.changed = True
+        if self.wb.contradictions:
+            self.svc.report(MapContradictionError(
+                f"frame {self.wb.frames}: clusters {list(self.wb.contradictions)} of the bridge "
+                "graph lie where the map now sees no steel"), input_key=self.map.key,
+                input_seq=msg.header.seq)
+        if goal is not None:
+            self._publish(goal)
+
+    def _publish(self, goal: BridgeGoal) -> None:
+        header = self.bridge_out.header("map")
+        clusters = tuple(ClusterMsg(id=cid, kind=goal.kinds[cid], polygon=ring)  # type: ignore[arg-type]
+                         for cid, ring in sorted(goal.polygons.items()))
+        self.bridge_out.put(StructureMsg(header=header, clusters=clusters,
+                                         **StructureMsg.graph_fields(goal.graph)))
+        x, y, yaw = (float(v) for v in goal.start_pose)
+        self.goal_out.put(MissionGoalMsg(
+            header=self.goal_out.header("map"), goal_id=goal.goal_id, start=goal.start,
+            end=goal.end, required_edges=goal.required, request_frame=False,
+            frame_index=goal.frame_index, structure_stamp_ns=header.stamp_ns,
+        ))
+        self.svc.log.info("goal %d: frame %d from (%.3f, %.3f, %.3f), %d edges required, %s",
+                          goal.goal_id, goal.frame_index, x, y, yaw, len(goal.required),
+                          self.wb.message)
+
+    def _maybe_start(self, now: float) -> None:
+        missing = self.alive.missing(self.settings.required_services)
+        waiting = (f"waiting for services: {', '.join(missing)}" if missing
+                   else "waiting for a robot pose" if self.pose is None else "")
+        if waiting and now - self.started_s > self.settings.services_timeout_s:
+            self.wb.phase, self.wb.message = Phase.FAILED, (
+                f"{waiting} (none after {self.settings.services_timeout_s:g} s)")
+            self.changed = True
+            return
+        if waiting:
+            self.changed |= waiting != self.wb.message
+            self.wb.message = waiting
+            return
+        if self.settings.autostart:
+            self.wb.start(now, stamp_ns=self.goal_out.header("map").stamp_ns)
+            self.changed = True
+
+    def publish(self) -> None:
+        wb = self.wb
+        msg = MissionStatusMsg(
+            header=self.status_out.header("map"), goal_id=wb.goal_id, state=wb.phase,
+            progress=min(1.0, max(0.0, wb.fraction)),
+            coverage=tuple(BarCoverageMsg(bar_id=b.bar_id, inspected=b.inspected,
+                                          fraction=min(1.0, max(0.0, b.fraction)))
+                           for b in wb.bars),
+            message=wb.message[:2000],
+        )
+        self.status_out.put(msg)
+        if self.changed:
+            self.svc.log.info("%s %.0f%%: %s", msg.state.value, 100 * msg.progress, msg.message)
+        self.changed = False
+
+
+def _run_bridge(settings: MissionSettings) -> None:
+    with runner.service(settings) as svc:
+        mission = _BridgeMission(svc, settings)
+        svc.ready()
+        period = 1.0 / settings.status_rate_hz
+        last = -period
+        last_phase = None
+        for _ in svc.every(_TICK_S):
+            now = time.monotonic()
+            mission.tick(now)
+            if mission.changed or now - last >= period or mission.wb.phase != last_phase:
+                mission.publish()
+                last, last_phase = now, mission.wb.phase
+        mission.wb.stop("the mission service is stopping")
         with contextlib.suppress(zenoh.ZError):
             mission.publish()

@@ -1,8 +1,9 @@
 """The path planner process: a route + the structure it was planned on -> a footprint-safe path.
 
-Inputs: ``plan/route`` (every route counts), ``perception/structure`` (the last few kept, so
-a route finds the structure it names by ``structure_stamp_ns`` whatever order the two
-arrive in) and ``state/pose`` (the newest). The waypoints are the route walk's vertex
+Inputs: ``plan/route`` (every route counts), ``perception/structure`` and ``mission/bridge``
+(a whole-bridge mission's bridge graph; the last few kept, so a route finds the structure it
+names by ``structure_stamp_ns`` whatever order the two arrive in) and ``state/pose`` (the
+newest). The waypoints are the route walk's vertex
 positions without the ones it passes straight through
 (:func:`bridgenav.planning.route_waypoints`); :func:`bridgenav.rrt.plan_path` plans from the
 robot's current pose over the perceived steel shrunk by ``planner.margin_m`` (the options
@@ -44,6 +45,7 @@ def run(settings: PathPlannerSettings) -> None:
         rid = svc.robot_id
         routes = svc.subscriber(keys.route(rid), RouteMsg)
         structures = svc.subscriber(keys.structure(rid), StructureMsg)
+        bridges = svc.subscriber(keys.bridge(rid), StructureMsg)
         pose = Latest(svc, keys.pose(rid), RobotPoseMsg)
         out = svc.publisher(keys.path(rid), PathMsg)
         recent: deque[StructureMsg] = deque(maxlen=_KEEP_STRUCTURES)
@@ -73,6 +75,7 @@ def run(settings: PathPlannerSettings) -> None:
         svc.ready()
         for _ in svc.every(_POLL_S):
             recent.extend(drain(svc, structures, StructureMsg))
+            recent.extend(drain(svc, bridges, StructureMsg))
             pose.poll()
             waiting.add(drain(svc, routes, RouteMsg))
             waiting.serve(answer)

@@ -1,8 +1,10 @@
 """The route planner process: a mission goal + its structure -> the inspection route.
 
-Inputs: ``mission/goal`` (every goal counts) and ``perception/structure`` (the last few are
-kept). A goal that asks for a fresh frame (``request_frame``) is answered with the first
-structure stamped at or after the goal; otherwise with the newest structure. The route
+Inputs: ``mission/goal`` (every goal counts) and ``perception/structure`` and
+``mission/bridge`` (the last few are kept). A goal that names a structure by its stamp
+(``structure_stamp_ns``: a whole-bridge mission's bridge graph) is answered on that one; a
+goal that asks for a fresh frame (``request_frame``) with the first structure stamped at or
+after the goal; otherwise with the newest structure. The route
 starts at the vertex nearest the goal's start and ends per the goal's ``end`` (a vertex,
 a position, ``"farthest"`` or ``"start"``); edges of bars already inspected are not required:
 :func:`bridgenav.goal.resolve_goal`, as in ``bridgenav plan``. The route is
@@ -54,6 +56,7 @@ def run(settings: RoutePlannerSettings) -> None:
         rid = svc.robot_id
         goals = svc.subscriber(keys.goal(rid), MissionGoalMsg)
         structures = svc.subscriber(keys.structure(rid), StructureMsg)
+        bridges = svc.subscriber(keys.bridge(rid), StructureMsg)
         out = svc.publisher(keys.route(rid), RouteMsg)
         structure_key = str(structures.key_expr)
         recent: deque[StructureMsg] = deque(maxlen=_KEEP_STRUCTURES)
@@ -80,11 +83,14 @@ def run(settings: RoutePlannerSettings) -> None:
         svc.ready()
         for _ in svc.every(_POLL_S):
             recent.extend(drain(svc, structures, StructureMsg))
+            recent.extend(drain(svc, bridges, StructureMsg))
             waiting.add(drain(svc, goals, MissionGoalMsg))
             waiting.serve(answer)
 
 
 def _structure_for(goal: MissionGoalMsg, recent: deque[StructureMsg]) -> StructureMsg | None:
+    if goal.structure_stamp_ns is not None:  # a bridge graph, named by its stamp
+        return next((s for s in recent if s.header.stamp_ns == goal.structure_stamp_ns), None)
     if goal.request_frame:
         fresh = [s for s in recent if s.header.stamp_ns >= goal.header.stamp_ns]
         return fresh[0] if fresh else None

@@ -175,3 +175,13 @@ def test_a_shape_larger_than_its_first_view_is_inspected_frame_by_frame() -> Non
     assert run.true_inspected.all(), run.true_fraction
     assert run.off_steel_poses == 0
     assert run.progress.bars_inspected == run.progress.bars_known
+
+
+def test_the_missions_setting_offers_every_policy() -> None:
+    from typing import get_args
+
+    from bridgenav.config import MissionSettings
+
+    annotation = MissionSettings.model_fields["frontier_policy"].annotation
+    assert set(get_args(annotation)) == set(POLICIES)
+    assert MissionSettings().frontier_policy in POLICIES

@@ -13,7 +13,7 @@ TOPIC_FUNCS = {
     "perception/structure": keys.structure, "plan/route": keys.route, "plan/path": keys.path,
     "control/trajectory": keys.trajectory, "control/cmd_vel": keys.cmd_vel,
     "control/progress": keys.progress,
-    "mission/goal": keys.goal, "mission/status": keys.status,
+    "mission/goal": keys.goal, "mission/status": keys.status, "mission/bridge": keys.bridge,
     "state/odom": keys.odom, "state/localization": keys.localization,
     "map/steel": keys.steel_map, "sim/truth_pose": keys.truth_pose,
 }

@@ -1,0 +1,369 @@
+"""The whole-bridge mission: frame after frame until no frontier is left and every reachable
+bar is inspected.
+
+:class:`WholeBridge` is the state machine the ``mission`` service runs in bridge mode
+(``MissionSettings.mode = "bridge"``), pure like :class:`bridgenav.executive.MissionExecutive`
+(no transport, no clock of its own). One frame::
+
+    WAITING_FOR_FRAME --map stamped after the robot stopped--> (bridge graph, progress,
+        route to the next frame) --> PLANNING_ROUTE --route--> PLANNING_PATH --path-->
+        EXECUTING --controller done--> WAITING_FOR_FRAME ... --nothing left--> DONE
+
+Each map (``map/steel``, fused by the localiser from every frame the camera streams) is
+perceived as one structure (:func:`bridgenav.pipeline.perceive_xy` on its steel cells, its
+known area as the view) and grown into the bridge graph with stable ids
+(:func:`bridgenav.bridge_graph.grow_bridge_graph`); progress comes from the executed poses
+(:func:`bridgenav.bridge_graph.inspection_progress`), and the route to the next frame from
+:func:`bridgenav.frontier.next_frame_route`. What the planners are asked for is a
+:class:`BridgeGoal`: the route graph (the bridge graph split where progress ends, with the
+start and the frontier's approach as vertices) to publish as a structure, and the goal's start
+and end vertex and required edges on it. The path is planned over that structure's steel, the
+known steel only: the robot never drives where no frame has looked.
+
+A leg with no footprint-safe path (``NoPathError``, ``TurnImpossibleError`` from the path
+planner) excludes the cluster it heads into for this frame, with the planner's message as the
+reason, and the frame is re-planned on the same map (at most ``max_replans`` times). A map
+that contradicts the bridge graph (a cluster where the map now sees no steel) is reported by
+:attr:`WholeBridge.contradictions`, for the service to publish as an event.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass, field
+
+import numpy as np
+import shapely
+from numpy.typing import ArrayLike, NDArray
+
+from bridgenav.bridge_graph import BridgeGraph, Progress, grow_bridge_graph, inspection_progress
+from bridgenav.errors import InvalidInputError, MapContradictionError, SegmentationError
+from bridgenav.executive import Deadlines, Phase
+from bridgenav.frontier import FrontierPolicy, NextRoute, Unreachable, next_frame_route
+from bridgenav.pipeline import perceive_xy
+from bridgenav.robot import RobotModel, as_poses
+from bridgenav.structure_graph import StructureGraph
+
+__all__ = ["BarReport", "BridgeGoal", "MapContradictionError", "WholeBridge"]
+
+
+@dataclass(frozen=True, slots=True)
+class BridgeGoal:
+    """What to publish for one route to the next frame.
+
+    Attributes
+    ----------
+    goal_id : the goal's id (the route's and path's ``plan_id``).
+    frame_index : frames planned so far in this mission.
+    graph : the route graph (``map``); edge ``cluster`` = stable cluster id.
+    polygons : stable cluster id -> (K, 2) outline in ``map`` (the known steel; the one the
+        robot stands on includes its feet).
+    kinds : stable cluster id -> ``"bar"`` or ``"junction"``.
+    start, end : vertex ids of the walk's ends (``end``: the frontier's approach, or where
+        covering the rest is shortest when no frontier is left).
+    required : edge ids of ``graph`` to travel.
+    start_pose : (3,) the robot's pose the goal was planned from.
+    """
+
+    goal_id: int
+    frame_index: int
+    graph: StructureGraph
+    polygons: dict[int, NDArray[np.float64]]
+    kinds: dict[int, str]
+    start: int
+    end: int
+    required: tuple[int, ...]
+    start_pose: NDArray[np.float64]
+
+
+@dataclass(frozen=True, slots=True)
+class BarReport:
+    """One bar's progress for ``mission/status``: stable id, inspected, fraction."""
+
+    bar_id: int
+    inspected: bool
+    fraction: float
+
+
+@dataclass(slots=True)
+class _Plan:
+    bridge: BridgeGraph
+    progress: Progress
+    route: NextRoute
+    goal: BridgeGoal | None = None
+
+
+@dataclass(slots=True)
+class WholeBridge:
+    """The whole-bridge mission's state machine (module docstring).
+
+    Parameters
+    ----------
+    deadlines : Deadlines
+        ``frame_s`` bounds the wait for a map after the robot stopped; the others as in
+        :class:`bridgenav.executive.MissionExecutive`.
+    policy : frontier policy (:mod:`bridgenav.frontier`).
+    robot : feet and limits.
+    margin_m : the path planner's margin (frontier approaches keep it).
+    tolerance_m : the inspection tolerance the mission plans with (tighter than the rule's
+        0.1 m by what perception may be off).
+    max_replans : re-plans of one frame after legs with no safe path.
+    next_id : the first stable cluster id (the store's counter).
+    """
+
+    deadlines: Deadlines = field(default_factory=Deadlines)
+    policy: FrontierPolicy = "cheapest"
+    robot: RobotModel = field(default_factory=RobotModel)
+    margin_m: float = 0.03
+    tolerance_m: float = 0.08
+    max_replans: int = 8
+    next_id: int = 0
+    next_goal: int = 0
+    phase: Phase = Phase.IDLE
+    message: str = "idle"
+    frames: int = 0
+    bridge: BridgeGraph | None = None
+    progress: Progress | None = None
+    unreachable: tuple[Unreachable, ...] = ()
+    contradictions: tuple[int, ...] = ()
+    _poses: list[NDArray[np.float64]] = field(default_factory=list)
+    _looked: list[NDArray[np.float64]] = field(default_factory=list)
+    _since_ns: int = 0
+    _deadline_s: float = math.inf
+    _plan: _Plan | None = None
+    _excluded: dict[int, str] = field(default_factory=dict)
+    _replans: int = 0
+
+    # -- inputs ------------------------------------------------------------------------
+    def start(self, now_s: float, *, stamp_ns: int) -> None:
+        """Begin: wait for a map stamped at or after ``stamp_ns``."""
+        if self.phase is not Phase.IDLE:
+            raise InvalidInputError(f"cannot start while {self.phase.value}")
+        self._wait_for_frame(now_s, stamp_ns, "waiting for the first map")
+
+    def on_pose(self, pose: ArrayLike) -> None:
+        """An executed pose (``map``), recorded in every phase: the record of progress."""
+        self._poses.append(as_poses(pose, name="pose")[0].copy())
+
+    @property
+    def executed(self) -> NDArray[np.float64]:
+        """(N, 3) executed poses so far."""
+        return np.array(self._poses).reshape(-1, 3)
+
+    def on_map(self, now_s: float, stamp_ns: int, steel_xy: ArrayLike, known: shapely.Geometry,
+               pose: ArrayLike) -> BridgeGoal | None:
+        """A map: when waiting for one stamped at or after the robot stopped, plan the next
+        frame from ``pose``. Returns the goal to publish (None: ignored, or the mission ended;
+        see :attr:`phase`)."""
+        if self.phase is not Phase.WAITING_FOR_FRAME or stamp_ns < self._since_ns:
+            return None
+        pts = np.asarray(steel_xy, dtype=np.float64).reshape(-1, 2)
+        try:
+            perceived = perceive_xy(pts, view=known)
+        except SegmentationError as err:
+            self._fail(f"frame {self.frames}: the map's steel cannot be perceived: {err}")
+            return None
+        bridge = grow_bridge_graph(perceived, known, previous=self.bridge, next_id=self.next_id)
+        self.contradictions = bridge.vanished
+        self.bridge, self.next_id = bridge, bridge.next_id
+        self._looked.append(as_poses(pose, name="pose")[0].copy())
+        self._excluded, self._replans = {}, 0
+        self.frames += 1
+        return self._replan(now_s, pose)
+
+    def on_route(self, now_s: float, plan_id: int) -> bool:
+        """The route of ``plan_id`` arrived."""
+        if self.phase is not Phase.PLANNING_ROUTE or not self._current(plan_id):
+            return False
+        return self._enter(Phase.PLANNING_PATH, now_s, self.deadlines.path_s,
+                           f"{self._line()}: route planned, waiting for the path")
+
+    def on_path(self, now_s: float, plan_id: int) -> bool:
+        """The path of ``plan_id`` arrived."""
+        if self.phase is not Phase.PLANNING_PATH or not self._current(plan_id):
+            return False
+        return self._enter(Phase.EXECUTING, now_s, self.deadlines.trajectory_s,
+                           f"{self._line()}: path planned, waiting for the trajectory")
+
+    def on_trajectory(self, now_s: float, plan_id: int, duration_s: float) -> bool:
+        """The controller's trajectory of ``plan_id``: sets the execution deadline."""
+        if self.phase is not Phase.EXECUTING or not self._current(plan_id):
+            return False
+        d = self.deadlines
+        self._deadline_s = now_s + duration_s * d.execution_factor + d.execution_slack_s
+        self.message = f"{self._line()}: executing a {duration_s:.1f} s trajectory"
+        return True
+
+    def on_progress(self, now_s: float, plan_id: int, state: str, *, stamp_ns: int,
+                    message: str = "") -> bool:
+        """The controller's progress: ``done`` (or ``aborted``) ends the route; the next map
+        stamped after ``stamp_ns`` plans the next frame (an aborted route is re-planned from
+        where the robot stopped, progress kept)."""
+        if self.phase is not Phase.EXECUTING or not self._current(plan_id):
+            return False
+        if state not in ("done", "aborted"):
+            return False
+        why = "route done" if state == "done" else f"route aborted ({message})"
+        self._wait_for_frame(now_s, stamp_ns, f"{self._line()}: {why}, waiting for the map")
+        return True
+
+    def on_error(self, now_s: float, service: str, error_type: str, message: str,
+                 pose: ArrayLike | None) -> BridgeGoal | None:
+        """A typed error event. The feet off the steel fail the mission; a path planner's
+        ``NoPathError`` / ``TurnImpossibleError`` on the current goal excludes the cluster the
+        failed leg heads into and re-plans the frame (the goal returned, to publish)."""
+        if self.phase in (Phase.IDLE, Phase.DONE, Phase.FAILED, Phase.STOPPED):
+            return None
+        if error_type == "OffSteelError":
+            self._fail(f"{service} reported {error_type}: {message}")
+            return None
+        plan = self._plan
+        if (service != "path_planner" or self.phase is not Phase.PLANNING_PATH
+                or error_type not in ("NoPathError", "TurnImpossibleError") or plan is None
+                or plan.goal is None or pose is None):
+            return None
+        self._excluded[_blamed(plan, message)] = f"{error_type}: {message}"
+        if self._replans >= self.max_replans:
+            self._fail(f"{self._line()}: no safe path after {self._replans} re-plans: {message}")
+            return None
+        self._replans += 1
+        return self._replan(now_s, pose)
+
+    def tick(self, now_s: float) -> bool:
+        """Check the deadline: True when the phase changed."""
+        if self.phase in (Phase.IDLE, Phase.DONE, Phase.FAILED, Phase.STOPPED):
+            return False
+        if now_s <= self._deadline_s:
+            return False
+        waited = {Phase.WAITING_FOR_FRAME: "no map", Phase.PLANNING_ROUTE: "no route",
+                  Phase.PLANNING_PATH: "no path", Phase.EXECUTING: "execution not finished"}
+        self._fail(f"{self._line()}: {waited.get(self.phase, 'timeout')} before the deadline")
+        return True
+
+    def stop(self, reason: str = "stopped") -> None:
+        """End as STOPPED (the service is shutting down)."""
+        if self.phase not in (Phase.DONE, Phase.FAILED):
+            self.phase, self.message = Phase.STOPPED, reason
+
+    # -- reports -----------------------------------------------------------------------
+    @property
+    def goal_id(self) -> int | None:
+        plan = self._plan
+        return None if plan is None or plan.goal is None else plan.goal.goal_id
+
+    @property
+    def bars(self) -> tuple[BarReport, ...]:
+        """Every known bar's progress, by stable id."""
+        p = self.progress
+        if p is None:
+            return ()
+        return tuple(BarReport(b.cluster_id, b.inspected, b.fraction) for b in p.clusters
+                     if b.kind == "bar")
+
+    @property
+    def fraction(self) -> float:
+        """Bars inspected / bars known (0 before the first map)."""
+        p = self.progress
+        return 0.0 if p is None or not p.bars_known else p.bars_inspected / p.bars_known
+
+    # -- internals ---------------------------------------------------------------------
+    def _line(self) -> str:
+        p, b = self.progress, self.bridge
+        if p is None or b is None:
+            return f"frame {self.frames}"
+        return (f"frame {self.frames}: {p.bars_inspected}/{p.bars_known} bars inspected, "
+                f"{len(b.frontiers)} frontiers left")
+
+    def _current(self, plan_id: int) -> bool:
+        return self.goal_id == plan_id
+
+    def _enter(self, phase: Phase, now_s: float, wait_s: float, message: str) -> bool:
+        self.phase, self.message, self._deadline_s = phase, message, now_s + wait_s
+        return True
+
+    def _fail(self, message: str) -> None:
+        self.phase, self.message, self._deadline_s = Phase.FAILED, message, math.inf
+
+    def _wait_for_frame(self, now_s: float, stamp_ns: int, message: str) -> None:
+        self._since_ns = int(stamp_ns)
+        self._enter(Phase.WAITING_FOR_FRAME, now_s, self.deadlines.frame_s, message)
+
+    def _replan(self, now_s: float, pose: ArrayLike) -> BridgeGoal | None:
+        bridge = self.bridge
+        assert bridge is not None
+        p = as_poses(pose, name="pose")[0]
+        progress = inspection_progress(bridge, self.executed[:, :2],
+                                       tolerance_m=self.tolerance_m)
+        route = next_frame_route(bridge, progress, p, policy=self.policy,
+                                 excluded=self._excluded, robot=self.robot,
+                                 margin_m=self.margin_m, looked_from=self._looked)
+        self.progress, self.unreachable = progress, route.unreachable
+        plan = _Plan(bridge, progress, route)
+        self._plan = plan
+        if route.route is None:
+            left = "; ".join(f"cluster {u.cluster_id}: {u.reason}" for u in route.unreachable)
+            if route.unreachable:
+                self._fail(f"{self._line()}: nothing reachable is left; unreachable: {left}")
+            else:
+                self.phase, self._deadline_s = Phase.DONE, math.inf
+                self.message = f"{self._line()}: complete, every known bar inspected"
+            return None
+        assert route.start is not None
+        polygons = {c.id: np.asarray(c.polygon.exterior.coords)[:-1] for c in bridge.clusters}
+        standing = _standing(bridge, self.robot, p, self.margin_m)
+        if standing is not None:
+            polygons[standing[0]] = standing[1]
+        plan.goal = BridgeGoal(
+            self.next_goal, self.frames - 1, route.graph, polygons,
+            {c.id: c.kind for c in bridge.clusters}, route.start, route.route.end,
+            route.required, p.copy())
+        self.next_goal += 1
+        where = ("the frontier" if route.frontier is not None else "the last bars")
+        self._enter(Phase.PLANNING_ROUTE, now_s, self.deadlines.route_s,
+                    f"{self._line()}: goal {plan.goal.goal_id} to {where}, "
+                    f"{route.route.length_m:.1f} m, waiting for the route")
+        return plan.goal
+
+
+def _standing(bridge: BridgeGraph, robot: RobotModel, pose: NDArray[np.float64],
+              margin_m: float) -> tuple[int, NDArray[np.float64]] | None:
+    """The cluster the robot stands on, its outline grown by the feet: the steel under the
+    feet is known steel (the magnets hold on it), though the map's outline may pass a cell
+    inside them."""
+    feet = robot.footprint(pose).buffer(margin_m + 0.005, join_style="mitre")
+    best = max(bridge.clusters, key=lambda c: c.polygon.intersection(feet).area, default=None)
+    if best is None or best.polygon.intersection(feet).area <= 0:
+        return None
+    grown = shapely.union(best.polygon, feet)
+    if not isinstance(grown, shapely.Polygon):
+        return None
+    return best.id, np.asarray(shapely.Polygon(grown.exterior).exterior.coords)[:-1]
+
+
+def _blamed(plan: _Plan, message: str) -> int:
+    """The cluster a failed leg heads into: the route edge nearest the leg's waypoint, named
+    in the planner's message ``"... -> (x, y))"`` (the last edge of the route without one)."""
+    goal = plan.goal
+    assert goal is not None
+    g = goal.graph
+    route = plan.route.route
+    assert route is not None
+    walked = set(route.edge_walk)
+    edges = [e for e in g.edges if e.id in walked and e.cluster is not None]
+    found = re.findall(r"-> \((-?[\d.]+), (-?[\d.]+)\)\)", message)
+    if not found or not edges:
+        last = g.edges[[e.id for e in g.edges].index(route.edge_walk[-1])]
+        return int(last.cluster if last.cluster is not None else -1)
+    p = np.array([float(found[0][0]), float(found[0][1])])
+
+    def gap(u: int, v: int) -> float:
+        a = np.array([g.vertex(u).x_m, g.vertex(u).y_m])
+        b = np.array([g.vertex(v).x_m, g.vertex(v).y_m])
+        ab = b - a
+        t = float(np.clip((p - a) @ ab / max(float(ab @ ab), 1e-18), 0.0, 1.0))
+        return float(np.hypot(*(a + t * ab - p)))
+
+    best = min(edges, key=lambda e: gap(e.u, e.v))
+    assert best.cluster is not None
+    return int(best.cluster)

@@ -1,0 +1,124 @@
+"""Tests for bridgenav.whole_bridge: the whole-bridge mission's state machine (pure)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import shapely
+
+from bridgenav.errors import InvalidInputError
+from bridgenav.executive import Deadlines, Phase
+from bridgenav.sim.mission import steel_cells
+from bridgenav.sim.structures import make_structure
+from bridgenav.steel_map import SteelMap
+from bridgenav.whole_bridge import WholeBridge
+
+I_SHAPE = make_structure("I", seed=1)
+START = np.array([1.06, -0.45, -np.pi / 2])
+
+
+def _map(window: shapely.Polygon) -> tuple[np.ndarray, shapely.Geometry]:
+    """The steel cells and known area of an ideal map of the I seen through ``window``."""
+    m = SteelMap()
+    seen = shapely.intersection(I_SHAPE.steel, window)
+    x0, y0, x1, y1 = seen.bounds
+    xx, yy = np.meshgrid(np.arange(np.floor(x0 / 0.02), np.ceil(x1 / 0.02)) * 0.02 + 0.01,
+                         np.arange(np.floor(y0 / 0.02), np.ceil(y1 / 0.02)) * 0.02 + 0.01)
+    pts = np.column_stack([xx.ravel(), yy.ravel()])
+    m.fuse(pts[shapely.contains_xy(seen, pts[:, 0], pts[:, 1])],
+           np.asarray(window.exterior.coords)[:-1])
+    return steel_cells(m), m.known_geometry()
+
+
+HALF = shapely.box(-1.0, -2.0, 2.0, 0.4)  # the I up to just past its web: frontiers above
+WHOLE = shapely.box(-1.0, -2.0, 2.0, 2.0)
+
+
+def _along(graph, walk) -> np.ndarray:
+    """Poses every 1 cm along a walk's vertices (an ideal execution of its route)."""
+    xy = np.array([[graph.vertex(v).x_m, graph.vertex(v).y_m] for v in walk])
+    pts = [xy[0][None]]
+    for a, b in zip(xy[:-1], xy[1:], strict=True):
+        n = max(2, int(np.hypot(*(b - a)) / 0.01) + 1)
+        pts.append(a + np.linspace(0.0, 1.0, n)[1:, None] * (b - a))
+    p = np.vstack(pts)
+    return np.column_stack([p, np.zeros(len(p))])
+
+
+class TestOneFrameAfterAnother:
+    def test_frames_until_nothing_is_left(self) -> None:
+        wb = WholeBridge()
+        wb.on_pose(START)
+        wb.start(0.0, stamp_ns=100)
+        assert wb.phase is Phase.WAITING_FOR_FRAME
+        steel, known = _map(HALF)
+        assert wb.on_map(1.0, 50, steel, known, START) is None  # older than the start: ignored
+        goal = wb.on_map(1.0, 150, steel, known, START)
+        assert goal is not None and wb.phase is Phase.PLANNING_ROUTE
+        assert goal.graph.vertex(goal.end).kind == "frontier"
+        assert {e.id for e in goal.graph.edges} >= set(goal.required)
+        assert {e.cluster for e in goal.graph.edges} <= set(goal.polygons)
+        assert "frontiers left" in wb.message and wb.bridge is not None
+        first_ids = set(wb.bridge.bar_ids)
+        # the route, path and trajectory of that goal, then the robot drives it
+        assert not wb.on_route(2.0, goal.goal_id + 1)  # another goal's route: ignored
+        assert wb.on_route(2.0, goal.goal_id) and wb.phase is Phase.PLANNING_PATH
+        assert wb.on_path(3.0, goal.goal_id) and wb.phase is Phase.EXECUTING
+        assert wb.on_trajectory(3.0, goal.goal_id, 60.0)
+        route = wb._plan.route.route  # the walk the route planner finds is this one
+        for p in _along(goal.graph, route.walk):
+            wb.on_pose(p)
+        assert wb.on_progress(60.0, goal.goal_id, "done", stamp_ns=1_000)
+        assert wb.phase is Phase.WAITING_FOR_FRAME
+        # the next map shows the whole I: plan again until nothing is left
+        steel, known = _map(WHOLE)
+        end = wb.executed[-1]
+        for k in range(6):
+            nxt = wb.on_map(61.0 + k, 2_000 + k, steel, known, end)
+            if nxt is None:
+                break
+            assert nxt.goal_id > goal.goal_id
+            wb.on_route(62.0 + k, nxt.goal_id)
+            wb.on_path(62.0 + k, nxt.goal_id)
+            for p in _along(nxt.graph, wb._plan.route.route.walk):
+                wb.on_pose(p)
+            end = wb.executed[-1]
+            wb.on_progress(63.0 + k, nxt.goal_id, "done", stamp_ns=2_000 + k)
+        assert wb.phase is Phase.DONE, wb.message
+        assert wb.fraction == 1.0 and all(b.inspected for b in wb.bars)
+        assert len(wb.bars) == 5  # the I's five bar pieces, each once
+        assert first_ids & set(wb.bridge.bar_ids), "bars seen in the first map keep their ids"
+
+    def test_a_leg_with_no_path_excludes_its_cluster_and_replans(self) -> None:
+        wb = WholeBridge(max_replans=1)
+        wb.start(0.0, stamp_ns=0)
+        steel, known = _map(HALF)
+        goal = wb.on_map(1.0, 1, steel, known, START)
+        assert wb.on_route(2.0, goal.goal_id)
+        v = goal.graph.vertex(goal.end)
+        msg = (f"leg 2 (waypoint 2 -> 3: (0.000, 0.000) -> ({v.x_m:.3f}, {v.y_m:.3f})): the "
+               "steel is wide enough to drive along, but no mobile-mode turn keeps both feet")
+        again = wb.on_error(3.0, "path_planner", "TurnImpossibleError", msg, START)
+        assert again is not None and again.goal_id == goal.goal_id + 1
+        assert any("TurnImpossibleError" in u.reason for u in wb.unreachable)
+        assert wb.on_route(4.0, again.goal_id)
+        assert wb.on_error(5.0, "path_planner", "NoPathError", msg, START) is None
+        assert wb.phase is Phase.FAILED and "re-plans" in wb.message
+
+    def test_feet_off_the_steel_fail_the_mission(self) -> None:
+        wb = WholeBridge()
+        wb.start(0.0, stamp_ns=0)
+        wb.on_error(1.0, "sim_robot", "OffSteelError", "rear foot off", START)
+        assert wb.phase is Phase.FAILED and "OffSteelError" in wb.message
+
+    def test_no_map_in_time_fails_with_the_reason(self) -> None:
+        wb = WholeBridge(Deadlines(frame_s=5.0))
+        wb.start(0.0, stamp_ns=0)
+        assert not wb.tick(4.0)
+        assert wb.tick(6.0) and wb.phase is Phase.FAILED and "no map" in wb.message
+
+    def test_start_twice(self) -> None:
+        wb = WholeBridge()
+        wb.start(0.0, stamp_ns=0)
+        with pytest.raises(InvalidInputError, match="cannot start"):
+            wb.start(1.0, stamp_ns=0)
