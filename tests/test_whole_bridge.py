@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 import shapely
@@ -38,7 +40,7 @@ def _along(graph, walk) -> np.ndarray:
     """Poses every 1 cm along a walk's vertices (an ideal execution of its route)."""
     xy = np.array([[graph.vertex(v).x_m, graph.vertex(v).y_m] for v in walk])
     pts = [xy[0][None]]
-    for a, b in zip(xy[:-1], xy[1:], strict=True):
+    for a, b in itertools.pairwise(xy):
         n = max(2, int(np.hypot(*(b - a)) / 0.01) + 1)
         pts.append(a + np.linspace(0.0, 1.0, n)[1:, None] * (b - a))
     p = np.vstack(pts)
