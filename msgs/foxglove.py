@@ -21,6 +21,8 @@ topic               Foxglove schema          from
 ``/r/executed``     ``foxglove.PosesInFrame````state/pose`` accumulated (the executed path)
 ``/r/structure``    ``foxglove.SceneUpdate`` ``perception/structure``: outlines, graph,
                                              frontier vertices
+``/r/bridge``       ``foxglove.SceneUpdate`` ``mission/bridge``: the bridge graph a whole-
+                                             bridge mission plans on (as ``/r/structure``)
 ``/r/route``        ``foxglove.SceneUpdate`` ``plan/route`` drawn on its structure
 ``/r/steel_map``    ``foxglove.Grid``        ``map/steel``: uint8 field ``state`` (0 unknown,
                                              1 steel, 2 not steel)
@@ -103,6 +105,7 @@ CHANNELS: dict[str, type] = {
     "trajectory": fg.PosesInFrame,
     "executed": fg.PosesInFrame,
     "structure": fg.SceneUpdate,
+    "bridge": fg.SceneUpdate,
     "route": fg.SceneUpdate,
     "view": fg.SceneUpdate,
     "steel_map": fg.Grid,
@@ -256,12 +259,12 @@ def _sphere(x_m: float, y_m: float, colour: str, size_m: float = _VERTEX_M) -> f
                               color=_colour(colour))
 
 
-def structure_scene(msg: StructureMsg) -> fg.SceneUpdate:
+def structure_scene(msg: StructureMsg, *, entity_id: str = "structure") -> fg.SceneUpdate:
     """The structure as a ``foxglove.SceneUpdate`` in ``map`` (z = 0, the steel top):
-    entity ``structure`` with each cluster's outline (a line loop coloured by bar or
+    entity ``entity_id`` with each cluster's outline (a line loop coloured by bar or
     junction), the graph's edges (a line list), its vertices (spheres coloured by kind:
     centre, border, end, junction, frontier) and their ids (text). Replaces the previous
-    structure (same entity id). O(vertices + edges + polygon points)."""
+    one (same entity id). O(vertices + edges + polygon points)."""
     stamp = timestamp(msg.header.stamp_ns)
     loop = fg.LinePrimitiveLineType.LineLoop
     lines = [fg.LinePrimitive(type=loop, thickness=_LINE_M, color=_colour(c.kind),
@@ -276,7 +279,7 @@ def structure_scene(msg: StructureMsg) -> fg.SceneUpdate:
     texts = [fg.TextPrimitive(pose=_pose2d(v.x_m, v.y_m, 0.0, 0.06), billboard=True,
                               font_size=12.0, scale_invariant=True, color=_colour("centre"),
                               text=str(v.id)) for v in msg.vertices]
-    entity = fg.SceneEntity(timestamp=stamp, frame_id=msg.header.frame_id, id="structure",
+    entity = fg.SceneEntity(timestamp=stamp, frame_id=msg.header.frame_id, id=entity_id,
                             lines=lines, spheres=spheres, texts=texts,
                             metadata=[fg.KeyValuePair(key="kinds", value=" ".join(
                                 sorted({v.kind for v in msg.vertices})))])
@@ -426,7 +429,8 @@ class FoxgloveConverter:
                                                 omega_radps=msg.omega_radps))
         elif isinstance(msg, StructureMsg):
             self._structures.append(msg)
-            put(self.topic("structure"), structure_scene(msg))
+            which = "bridge" if suffix == "mission/bridge" else "structure"
+            put(self.topic(which), structure_scene(msg, entity_id=which))
         elif isinstance(msg, RouteMsg):
             put(self.topic("route"), route_scene(msg, self._structure_of(msg)))
         elif isinstance(msg, PathMsg):

@@ -113,7 +113,8 @@ class FoxgloveBridge:
 
 def layout(robot_id: str = "ara1") -> fl.Layout:
     """The Foxglove layout of one robot's channels (``deploy/foxglove/bridgenav-layout.json``
-    is ``layout("ara1")``): a 3-D panel of the steel map, the structure, the route, the path,
+    is ``layout("ara1")``): a 3-D panel of the steel map, the structure (and a whole-bridge
+    mission's bridge graph), the route, the path,
     the executed path, the cloud and the robot (following ``base_link``, fixed ``map``); a
     plot of executed and commanded v and omega; the event log."""
     t = FoxgloveConverter(robot_id).topic
@@ -124,6 +125,7 @@ def layout(robot_id: str = "ara1") -> fl.Layout:
                 visible=True, color_mode="colormap", color_field="state", color_map="turbo",
                 min_value=0, max_value=2, explicit_alpha=0.5, draw_behind=True),
             t("structure"): fl.BaseRendererSceneUpdateTopicSettings(visible=True),
+            t("bridge"): fl.BaseRendererSceneUpdateTopicSettings(visible=True),
             t("route"): fl.BaseRendererSceneUpdateTopicSettings(visible=True),
             t("view"): fl.BaseRendererSceneUpdateTopicSettings(visible=True),
             t("path"): fl.BaseRendererPosesTopicSettings(visible=True, type="line",

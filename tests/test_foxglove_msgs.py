@@ -198,6 +198,17 @@ class TestConversions:
         colours = [(s.color.r, s.color.g, s.color.b) for s in m.entities[0].spheres]
         assert colours[0] != colours[1] and "frontier" in m.entities[0].metadata[0].value
 
+    def test_the_bridge_graph_has_its_own_topic_and_carries_routes(self) -> None:
+        s = _structure()
+        conv = fx.FoxgloveConverter(RID)
+        (out,) = conv.convert(keys.bridge(RID), s)
+        assert out.topic == "/ara1/bridge" and decoded(out).entities[0].id == "bridge"
+        route = RouteMsg(header=_h("map"), plan_id=1, walk=(0, 1), edge_walk=(0,),
+                         length_m=2.0, deadhead_m=0.0, method="exact",
+                         structure_stamp_ns=s.header.stamp_ns)
+        (drawn,) = conv.convert(keys.route(RID), route)
+        assert decoded(drawn).entities[0].id == "route"
+
     def test_route_is_drawn_on_its_structure(self) -> None:
         s = _structure()
         route = RouteMsg(header=_h("map"), plan_id=1, walk=(0, 1, 2), edge_walk=(0, 1),
