@@ -41,6 +41,7 @@ from bridgenav.executive import MAX_REPLANS, Deadlines, Stages
 from bridgenav.goal import EndPolicy
 from bridgenav.robot import RobotModel
 from bridgenav.rrt import PlannerOptions
+from bridgenav.sim.odometry import OdometryErrors
 from bridgenav.trajectory import TRACKING_LIMIT_FRACTION
 
 if TYPE_CHECKING:
@@ -294,6 +295,7 @@ class Planner(_Group):
 
 
 Shape = Literal["L", "T", "cross", "K", "I", "truss", "grid", "girders"]
+_ODOMETRY = OdometryErrors()
 
 
 class SimRobotSettings(ServiceSettings):
@@ -333,6 +335,23 @@ class SimRobotSettings(ServiceSettings):
     )
     seed: Annotated[int, Field(ge=0, description="seed of the simulated sensor noise")] = 0
     robot: Robot = Robot()
+    odometry_drift: bool = Field(
+        True, description="odometry drifts (scale error, heading drift, noise); False: "
+        "state/odom is the true motion"
+    )
+    odometry_scale_error: Annotated[float, Field(ge=0, lt=0.5)] = Field(
+        _ODOMETRY.scale_error, description="relative distance error of the wheel odometry"
+    )
+    odometry_heading_drift_deg_per_m: Annotated[float, Field(ge=0, le=30)] = Field(
+        _ODOMETRY.heading_drift_deg_per_m, description="odometry heading error per metre"
+    )
+
+    def odometry_errors(self) -> OdometryErrors:
+        """The odometry error model these settings describe."""
+        if not self.odometry_drift:
+            return OdometryErrors.none()
+        return OdometryErrors(scale_error=self.odometry_scale_error,
+                              heading_drift_deg_per_m=self.odometry_heading_drift_deg_per_m)
 
 
 @functools.cache

@@ -5,9 +5,15 @@ It stands in for the robot's driver, with the same keys:
 - ``control/cmd_vel`` in: the newest command is applied while it is fresh. Expiry is checked
   at every kinematics step (``step_rate_hz``), so the robot stops within one step of the
   last command's ``expires_ns`` when commands stop coming (a lost link, a dead controller).
-- ``state/pose`` out at ``pose_rate_hz`` (the executed velocities with it).
-- ``sensor/cloud`` out: a frame of :class:`bridgenav.sim.camera.DepthCamera` from the current
-  pose, with the pose and the camera extrinsic, every ``1 / cloud_rate_hz`` and whenever a
+- ``state/odom`` out at ``pose_rate_hz`` (the executed velocities with it): the wheel
+  odometry pose in ``odom`` (:class:`bridgenav.sim.odometry.WheelOdometry`: 2 % scale error
+  and 0.5 deg/m heading drift by default, none with ``odometry_drift = false``).
+- ``sim/truth_pose`` out at the same rate: the true pose in ``map``, for tests and outside
+  observers only (no service reads it).
+- ``state/pose`` out at the same rate: the true pose, until the localizer publishes it.
+- ``sensor/cloud`` out: a frame of :class:`bridgenav.sim.camera.DepthCamera` from the true
+  pose, carrying the odometry pose at capture, the camera extrinsic and the camera's view
+  footprint on the steel plane (``view_xy``), every ``1 / cloud_rate_hz`` and whenever a
   ``mission/goal`` asks for a frame (``request_frame``). Frames are ray-cast in a thread of
   their own, so the kinematics never wait for the camera.
 
@@ -56,6 +62,7 @@ from bridgenav.services.common import Latest
 from bridgenav.services.known_steel import KnownSteel
 from bridgenav.services.runner import Service, TypedPublisher
 from bridgenav.sim.camera import CameraConfig, DepthCamera, mount
+from bridgenav.sim.odometry import WheelOdometry
 from bridgenav.sim.robot import SimRobot
 from bridgenav.sim.structures import SteelStructure, make_structure
 
@@ -80,6 +87,7 @@ class _Camera:
         self.pose = pose
         self.camera = DepthCamera(CameraConfig(extrinsic=mount(settings.camera_mount)))
         self.extrinsic = RigidTransformMsg.from_transform(self.camera.config.extrinsic)
+        self.view_xy = self.camera.view_xy()
         self.period_s = 1.0 / settings.cloud_rate_hz if settings.cloud_rate_hz > 0 else None
         self.seed = settings.seed
         self.requested = threading.Event()
@@ -100,16 +108,17 @@ class _Camera:
 
     def _capture(self, frame: int) -> None:
         stamp = time.time_ns()
-        pose = self.pose.get()
+        pose, odom = self.pose.get()
         shot = self.camera.capture(self.structure, pose, seed=self.seed + frame)
         self.out.put(PointCloudMsg(
             header=self.out.header("camera", stamp_ns=stamp),
             points=np.ascontiguousarray(shot.points),
-            robot_pose=Pose2DMsg(x_m=float(pose[0]), y_m=float(pose[1]), yaw_rad=float(pose[2])),
+            robot_pose=Pose2DMsg(x_m=float(odom[0]), y_m=float(odom[1]), yaw_rad=float(odom[2])),
             base_z_m=self.structure.top_z_m, camera_extrinsic=self.extrinsic,
+            view_xy=self.view_xy,
         ))
-        self.svc.log.info("frame %d: %d points from (%.3f, %.3f, %.3f)", frame,
-                          len(shot.points), *pose)
+        self.svc.log.info("frame %d: %d points from (%.3f, %.3f, %.3f), odometry "
+                          "(%.3f, %.3f, %.3f)", frame, len(shot.points), *pose, *odom)
 
 
 def _admit(svc: Service, key: str, c: VelocityCommandMsg, now_ns: int, robot: RobotModel,
@@ -129,19 +138,21 @@ def _admit(svc: Service, key: str, c: VelocityCommandMsg, now_ns: int, robot: Ro
 
 
 class _SharedPose:
-    """The current pose, written by the kinematics loop, read by the camera thread."""
+    """The true and the odometry pose of one instant, written by the kinematics loop, read
+    by the camera thread (together, so a frame's two poses belong to the same step)."""
 
     def __init__(self, pose: np.ndarray) -> None:
         self._lock = threading.Lock()
-        self._pose = np.array(pose, dtype=np.float64)
+        self._poses = (np.array(pose, dtype=np.float64), np.array(pose, dtype=np.float64))
 
-    def set(self, pose: np.ndarray) -> None:
+    def set(self, pose: np.ndarray, odom: np.ndarray) -> None:
         with self._lock:
-            self._pose = np.array(pose, dtype=np.float64)
+            self._poses = (np.array(pose, dtype=np.float64), np.array(odom, dtype=np.float64))
 
-    def get(self) -> np.ndarray:
+    def get(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(true pose in map, odometry pose in odom)``."""
         with self._lock:
-            return self._pose.copy()
+            return self._poses[0].copy(), self._poses[1].copy()
 
 
 def run(settings: SimRobotSettings) -> None:
@@ -155,12 +166,15 @@ def run(settings: SimRobotSettings) -> None:
     sim = SimRobot(start, rate_hz=settings.step_rate_hz, slip_v=settings.slip_v,
                    slip_omega=settings.slip_omega, noise_v_mps=settings.noise_v_mps,
                    noise_omega_radps=settings.noise_omega_radps, seed=settings.seed)
+    odometry = WheelOdometry(start, errors=settings.odometry_errors(), seed=settings.seed)
     shared = _SharedPose(start)
     with runner.service(settings) as svc:
         rid = svc.robot_id
         cmd = Latest(svc, keys.cmd_vel(rid), VelocityCommandMsg)
         goals = svc.subscriber(keys.goal(rid), MissionGoalMsg)
         poses = svc.publisher(keys.pose(rid), RobotPoseMsg)
+        odoms = svc.publisher(keys.odom(rid), RobotPoseMsg)
+        truths = svc.publisher(keys.truth_pose(rid), RobotPoseMsg)
         camera = _Camera(svc, settings, structure, svc.publisher(keys.cloud(rid), PointCloudMsg),
                          shared)
 
@@ -196,7 +210,7 @@ def run(settings: SimRobotSettings) -> None:
                 v, omega = admitted.v_mps, admitted.omega_radps
                 here = np.asarray(sim.pose, dtype=np.float64)
                 if step_keeps_feet_on(steel, here, v, omega, dt, robot):
-                    sim.step(v, omega, dt)
+                    odometry.update(here, sim.step(v, omega, dt))
                     step_refused = False
                 else:
                     if not step_refused:
@@ -208,7 +222,8 @@ def run(settings: SimRobotSettings) -> None:
                     v, omega = 0.0, 0.0
             # else: no fresh command, the robot stands still (brakes on, no velocity noise)
             pose = np.asarray(sim.pose, dtype=np.float64)
-            shared.set(pose)
+            odom = odometry.pose
+            shared.set(pose, odom)
             safe = bool(poses_safe(truth, pose[None], robot)[0])
             if not safe:
                 off_steel += 1
@@ -219,9 +234,11 @@ def run(settings: SimRobotSettings) -> None:
                     ), input_key=cmd.key)
             was_safe = safe
             if tick % pose_every == 0:
-                poses.put(RobotPoseMsg(
-                    header=poses.header("map", stamp_ns=now_ns),
-                    x_m=float(pose[0]), y_m=float(pose[1]), yaw_rad=float(pose[2]),
-                    v_mps=float(v), omega_radps=float(omega),
-                ))
+                for pub, frame, p in ((odoms, "odom", odom), (truths, "map", pose),
+                                      (poses, "map", pose)):
+                    pub.put(RobotPoseMsg(
+                        header=pub.header(frame, stamp_ns=now_ns),
+                        x_m=float(p[0]), y_m=float(p[1]), yaw_rad=float(p[2]),
+                        v_mps=float(v), omega_radps=float(omega),
+                    ))
         svc.log.info("stopped after %d off-steel steps", off_steel)

@@ -345,6 +345,27 @@ class DepthCamera:
                 return shapely.Polygon()
         return shapely.Polygon(poly)
 
+    def view_xy(self, *, plane_z_m: float = 0.0) -> NDArray[np.float64]:
+        """The view footprint (frustum within the depth window) on the plane ``z =
+        plane_z_m`` of ``base_link``: (K, 2) float64 polygon vertices, not closed, counter-
+        clockwise, as :class:`~bridgenav.msgs.PointCloudMsg` ``view_xy`` carries it.
+
+        Raises
+        ------
+        InvalidInputError
+            The camera sees none of the plane.
+
+        Examples
+        --------
+        >>> xy = DepthCamera().view_xy()
+        >>> round(float(xy[:, 0].min()), 2), round(float(xy[:, 0].max()), 2)
+        (-0.4, 1.66)
+        """
+        poly = self.footprint(plane_z_m=plane_z_m)
+        if poly.is_empty:
+            raise InvalidInputError("the camera sees none of the steel plane")
+        return np.asarray(shapely.orient_polygons(poly).exterior.coords, dtype=np.float64)[:-1]
+
     def capture(self, structure: Scene, pose_xyyaw: ArrayLike, *,
                 seed: int | np.random.Generator = 0, allow_empty: bool = False) -> Frame:
         """Take one frame of ``structure`` from the robot at ``pose_xyyaw``.
