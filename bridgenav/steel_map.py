@@ -164,7 +164,12 @@ class StateGrid:
 
 def _pose_apply(xy: NDArray[np.float64], pose: NDArray[np.float64]) -> NDArray[np.float64]:
     c, s = math.cos(pose[2]), math.sin(pose[2])
-    return xy @ np.array([[c, s], [-s, c]]) + pose[:2]
+    out = np.empty_like(xy)
+    # Column by column: (N, 2) @ (2, 2) is several times slower than four scaled adds.
+    x, y = xy[:, 0], xy[:, 1]
+    out[:, 0] = c * x - s * y + pose[0]
+    out[:, 1] = s * x + c * y + pose[1]
+    return out
 
 
 def _as_xy(value: ArrayLike, name: str, *, min_rows: int = 0) -> NDArray[np.float64]:
@@ -289,8 +294,9 @@ class SteelMap:
         parts = [a for a in (pts, view) if a is not None and len(a)]
         if not parts:
             return FusionResult(0, 0, 0, 0)
-        allxy = np.concatenate(parts)
-        lo, hi = allxy.min(axis=0), allxy.max(axis=0)
+        # Per column: a reduction down the rows of an (N, 2) array is strided and slow.
+        lo = np.array([min(float(a[:, k].min()) for a in parts) for k in (0, 1)])
+        hi = np.array([max(float(a[:, k].max()) for a in parts) for k in (0, 1)])
         if (hi - lo).max() > _MAX_WINDOW_M:
             raise InvalidInputError(
                 f"the frame spans {(hi - lo).max():.1f} m; expected at most {_MAX_WINDOW_M} m")
@@ -311,8 +317,9 @@ class SteelMap:
             inview = shapely.contains_xy(poly, gx, gy)
             delta[inview] = self.model.miss_logodds
         if len(pts):
-            ij = np.floor(pts / res).astype(np.int64) - i0
-            count = np.bincount(ij[:, 1] * w + ij[:, 0], minlength=h * w)
+            ix = np.floor(pts[:, 0] * (1.0 / res)).astype(np.int64) - i0[0]
+            iy = np.floor(pts[:, 1] * (1.0 / res)).astype(np.int64) - i0[1]
+            count = np.bincount(iy * w + ix, minlength=h * w)
             hit = (count >= min_points).reshape(h, w)
         else:
             hit = np.zeros((h, w), dtype=bool)
