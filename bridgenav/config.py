@@ -53,6 +53,7 @@ __all__ = [
     "DOOR",
     "HubSettings",
     "HubZenoh",
+    "LocalizerSettings",
     "MissionSettings",
     "MotionControllerSettings",
     "PathPlannerSettings",
@@ -450,6 +451,40 @@ class Segmentation(_LibraryDefaults):
     def config(self) -> SegmentationConfig:
         """The library's :class:`~bridgenav.segmentation.SegmentationConfig`."""
         return dataclasses.replace(self._library(), **self.model_dump())
+
+
+class LocalizerSettings(ServiceSettings):
+    """The localizer: odometry + frames -> the pose in map and the steel map.
+
+    The registration and map options left at None take the library's defaults
+    (:class:`bridgenav.localization.LocalizerConfig`), which keeps this module light.
+    """
+
+    service_name: ClassVar[str] = "localizer"
+    resolution_m: Annotated[float, Field(ge=0.005, le=0.2)] | None = Field(
+        None, description="steel-map cell size (None: the library's, 2 cm)"
+    )
+    method: Literal["field", "icp"] | None = Field(
+        None, description="registration: distance field (None: the default) or the ICP "
+        "baseline"
+    )
+    min_information: Annotated[float, Field(ge=0)] | None = Field(
+        None, description="a direction pinned by fewer outline points' worth keeps odometry "
+        "(None: the library's)"
+    )
+    map_period_s: Annotated[float, Field(ge=0, le=600)] = Field(
+        1.0, description="map/steel is published on change at most this often"
+    )
+    dead_reckoning_after_s: Annotated[float, Field(gt=0, le=600)] = Field(
+        5.0, description="with no frame for this long the status says dead_reckoning"
+    )
+    status_rate_hz: Annotated[float, Field(gt=0, le=50)] = Field(
+        1.0, description="state/localization messages per second besides one per frame"
+    )
+    blend_s: Annotated[float, Field(ge=0, le=10)] = Field(
+        0.5, description="a frame's correction of T_map_odom is blended in over this long "
+        "(0: at once)"
+    )
 
 
 class PerceptionSettings(ServiceSettings):

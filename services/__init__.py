@@ -36,4 +36,6 @@ SERVICES: dict[str, ServiceEntry] = {
                              "bridgenav.config:RecorderSettings"),
     "replay": ServiceEntry("bridgenav.services.replay:run", "bridgenav.config:ReplaySettings"),
     "view": ServiceEntry("bridgenav.services.view:run", "bridgenav.config:ViewSettings"),
+    "localizer": ServiceEntry("bridgenav.services.localizer:run",
+                              "bridgenav.config:LocalizerSettings"),
 }

@@ -76,8 +76,8 @@ __all__ = [
 
 #: The processes of the demo, in start order (the hub first: it is the door).
 DEMO_SERVICES: tuple[str, ...] = (
-    "hub", "sim_robot", "perception", "route_planner", "path_planner", "motion_controller",
-    "mission",
+    "hub", "sim_robot", "localizer", "perception", "route_planner", "path_planner",
+    "motion_controller", "mission",
 )
 #: The demo's default structure: a T drawn with seed 1 (flanges 0.50-0.70 m, rotated). Among
 #: the paper shapes it is one that plans, tracks and covers every true bar reliably in about
@@ -385,7 +385,8 @@ class Observer:
     """
 
     _DECODED: Mapping[str, type] = {
-        "state/pose": RobotPoseMsg, "perception/structure": StructureMsg, "plan/route": RouteMsg,
+        "state/pose": RobotPoseMsg, "sim/truth_pose": RobotPoseMsg,
+        "perception/structure": StructureMsg, "plan/route": RouteMsg,
         "plan/path": PathMsg, "control/trajectory": TrajectoryMsg,
         "control/progress": ControlProgressMsg, "mission/goal": MissionGoalMsg,
         "mission/status": MissionStatusMsg,
@@ -507,8 +508,11 @@ def demo_settings(shape: str, seed: int) -> dict[str, dict[str, Any]]:
     """The settings of each demo service (beyond robot id, door and logging)."""
     return {
         "hub": {},
+        # Frames at 1 Hz while the robot drives: the localizer registers them against its map
+        # to correct the odometry's drift (2 %, 0.5 deg/m by default).
         "sim_robot": {"shape": shape, "structure_seed": seed, "seed": seed,
-                      "cloud_rate_hz": 0.0},
+                      "cloud_rate_hz": 1.0},
+        "localizer": {},
         "perception": {},
         "route_planner": {},
         "path_planner": {"seed": seed},

@@ -11,11 +11,12 @@ a stage's latency is the time between its input and its output reaching the obse
 - ``cloud_to_first_cmd_vel_s``: the whole chain from the cloud to the first command.
 
 Off-steel poses are counted here, independently of the simulator: every received
-``state/pose`` (50 Hz) is checked against the true steel with PIBC (margin 0), with the feet
-the simulated robot was configured with (its settings' ``robot`` group; the report lists
-them under ``robot``). Coverage is
-reported twice: the mission's (over the perceived bars, from ``mission/status``) and the
-ground truth's (over the true members, from the received poses).
+``sim/truth_pose`` (50 Hz, the simulator's true pose) is checked against the true steel with
+PIBC (margin 0), with the feet the simulated robot was configured with (its settings' ``robot``
+group; the report lists them under ``robot``). Coverage is reported twice: the mission's
+(over the perceived bars, from ``mission/status``) and the ground truth's (over the true
+members, from the true poses). ``localisation`` compares each ``state/pose`` (the
+localizer's, in ``map``) with the true pose of the same instant (the same stamp).
 """
 
 from __future__ import annotations
@@ -90,7 +91,7 @@ def build_report(obs: Observer, *, shape: str, seed: int, door: str, t0_s: float
     def t_of(r: Any) -> float | None:
         return None if r is None else r.t_s
 
-    poses_rx = obs.received("state/pose")
+    poses_rx = obs.received("sim/truth_pose")
     t_end = final.t_s if final is not None else np.inf
     executed = np.array([[r.msg.x_m, r.msg.y_m, r.msg.yaw_rad] for r in poses_rx
                          if t_goal <= r.t_s <= t_end]).reshape(-1, 3)
@@ -130,6 +131,7 @@ def build_report(obs: Observer, *, shape: str, seed: int, door: str, t0_s: float
         "off_steel_poses": off,
         "poses_checked": len(executed),
         "robot": {f: getattr(robot, f) for f in _FEET},
+        "localisation": _localisation_error(obs.received("state/pose"), poses_rx),
         "route": None if route is None else {
             "length_m": round(route.msg.length_m, 4), "deadhead_m": round(route.msg.deadhead_m, 4),
             "edges": len(route.msg.edge_walk), "method": route.msg.method,
@@ -177,6 +179,21 @@ def build_report(obs: Observer, *, shape: str, seed: int, door: str, t0_s: float
 def _route_xy(structure: Any, walk: tuple[int, ...]) -> list[list[float]]:
     xy = {v.id: [round(v.x_m, 4), round(v.y_m, 4)] for v in structure.vertices}
     return [xy[v] for v in walk if v in xy]
+
+
+def _localisation_error(estimated: list[Any], true: list[Any]) -> dict[str, Any]:
+    """Position and yaw error of the localised poses against the true pose of each stamp."""
+    truth = {r.msg.header.stamp_ns: r.msg for r in true}
+    pairs = [(r.msg, truth[r.msg.header.stamp_ns]) for r in estimated
+             if r.msg.header.stamp_ns in truth]
+    if not pairs:
+        return {"poses_compared": 0}
+    e = np.array([[a.x_m - b.x_m, a.y_m - b.y_m, a.yaw_rad - b.yaw_rad] for a, b in pairs])
+    pos = np.hypot(e[:, 0], e[:, 1])
+    yaw = np.abs((e[:, 2] + np.pi) % (2 * np.pi) - np.pi)
+    return {"poses_compared": len(pairs), "max_position_error_m": round(float(pos.max()), 4),
+            "median_position_error_m": round(float(np.median(pos)), 4),
+            "max_yaw_error_deg": round(float(np.degrees(yaw.max())), 3)}
 
 
 def _truth_coverage(truth: Any, poses: np.ndarray) -> list[dict[str, Any]]:

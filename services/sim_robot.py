@@ -10,7 +10,6 @@ It stands in for the robot's driver, with the same keys:
   and 0.5 deg/m heading drift by default, none with ``odometry_drift = false``).
 - ``sim/truth_pose`` out at the same rate: the true pose in ``map``, for tests and outside
   observers only (no service reads it).
-- ``state/pose`` out at the same rate: the true pose, until the localizer publishes it.
 - ``sensor/cloud`` out: a frame of :class:`bridgenav.sim.camera.DepthCamera` from the true
   pose, carrying the odometry pose at capture, the camera extrinsic and the camera's view
   footprint on the steel plane (``view_xy``), every ``1 / cloud_rate_hz`` and whenever a
@@ -172,7 +171,6 @@ def run(settings: SimRobotSettings) -> None:
         rid = svc.robot_id
         cmd = Latest(svc, keys.cmd_vel(rid), VelocityCommandMsg)
         goals = svc.subscriber(keys.goal(rid), MissionGoalMsg)
-        poses = svc.publisher(keys.pose(rid), RobotPoseMsg)
         odoms = svc.publisher(keys.odom(rid), RobotPoseMsg)
         truths = svc.publisher(keys.truth_pose(rid), RobotPoseMsg)
         camera = _Camera(svc, settings, structure, svc.publisher(keys.cloud(rid), PointCloudMsg),
@@ -234,8 +232,7 @@ def run(settings: SimRobotSettings) -> None:
                     ), input_key=cmd.key)
             was_safe = safe
             if tick % pose_every == 0:
-                for pub, frame, p in ((odoms, "odom", odom), (truths, "map", pose),
-                                      (poses, "map", pose)):
+                for pub, frame, p in ((odoms, "odom", odom), (truths, "map", pose)):
                     pub.put(RobotPoseMsg(
                         header=pub.header(frame, stamp_ns=now_ns),
                         x_m=float(p[0]), y_m=float(p[1]), yaw_rad=float(p[2]),

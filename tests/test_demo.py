@@ -46,6 +46,10 @@ def test_full_mission(tmp_path: Path, shape: str, seed: int) -> None:
     assert c["truth_bars_total"] == c["truth_bars_inspected"] == n_bars, c
     assert c["perceived_bars_total"] == c["perceived_bars_inspected"] == n_bars, c
     assert report["off_steel_poses"] == 0
+    # with the odometry drifting (2 %, 0.5 deg/m), the localised pose stays near the truth
+    loc = report["localisation"]
+    assert loc["poses_compared"] > 50 * report["trajectory_duration_s"] * 0.5, loc
+    assert loc["max_position_error_m"] < 0.05 and loc["max_yaw_error_deg"] < 3.0, loc
     assert report["poses_checked"] > 50 * report["trajectory_duration_s"] * 0.5  # ~50 Hz
     assert report["success"] is True
     # the figures of the report are measured, and consistent with each other
@@ -59,8 +63,9 @@ def test_full_mission(tmp_path: Path, shape: str, seed: int) -> None:
     on_disk = json.loads((out / "demo.json").read_text())
     assert on_disk["coverage"] == c
     assert (out / "demo.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert set(report["exit_codes"]) == {"hub", "sim_robot", "perception", "route_planner",
-                                         "path_planner", "motion_controller", "mission"}
+    assert set(report["exit_codes"]) == {"hub", "sim_robot", "localizer", "perception",
+                                         "route_planner", "path_planner", "motion_controller",
+                                         "mission"}
     assert all(code == 0 for code in report["exit_codes"].values()), report["exit_codes"]
     assert all(_gone(pid) for pid in report["pids"].values())
     assert "executing" in progress and "done" in progress

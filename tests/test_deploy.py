@@ -31,6 +31,7 @@ EXEC = "/opt/bridgenav/bin/bridgenav"
 EXPECTED = {
     "bridgenav-hub.service": ("hub", "robot", "robot-hub.json5", None),
     "bridgenav-sim-robot.service": ("sim_robot", "robot", "robot-service.json5", None),
+    "bridgenav-localizer.service": ("localizer", "robot", "robot-service.json5", None),
     "bridgenav-perception.service": ("perception", "robot", "robot-service.json5", None),
     "bridgenav-motion-controller.service": ("motion_controller", "robot", "robot-service.json5",
                                             None),
@@ -105,7 +106,8 @@ class TestUnits:
             assert not {d for ds in deps.values() for d in ds} & {HUB_UNIT["robot"]}
 
     @pytest.mark.parametrize(("target", "members"), [
-        ("robot", {"hub", "sim-robot", "perception", "motion-controller", "mission"}),
+        ("robot", {"hub", "sim-robot", "localizer", "perception", "motion-controller",
+                   "mission"}),
         ("base", {"base-hub", "route-planner", "path-planner"}),
     ])
     def test_targets(self, target: str, members: set[str]) -> None:

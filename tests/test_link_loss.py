@@ -54,7 +54,8 @@ from _netns import NetnsPair, idle_service_argv, require_netns
 
 pytestmark = [pytest.mark.integration, pytest.mark.netns]
 
-LINK_LOSS = {"hub": "robot", "sim_robot": "robot", "perception": "robot", "mission": "robot",
+LINK_LOSS = {"hub": "robot", "sim_robot": "robot", "localizer": "robot", "perception": "robot",
+             "mission": "robot",
              "hub_base": "base", "route_planner": "base", "path_planner": "base",
              "motion_controller": "base"}
 BASE_SERVICES = ("route_planner", "path_planner", "motion_controller")

@@ -123,7 +123,7 @@ class TestLink:
 #: Issue 6, test 2: what runs where. The robot carries the robot (simulated), perception,
 #: the controller and the executive, and is the door; the base station plans, behind its
 #: own hub (as deployed: bridgenav-base.target).
-SPLIT = {"hub": "robot", "sim_robot": "robot", "perception": "robot",
+SPLIT = {"hub": "robot", "sim_robot": "robot", "localizer": "robot", "perception": "robot",
          "motion_controller": "robot", "mission": "robot",
          "hub_base": "base", "route_planner": "base", "path_planner": "base"}
 SHAPE, SEED = "cross", 0

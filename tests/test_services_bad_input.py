@@ -419,7 +419,7 @@ class TestSimRobot:
     def test_bad_commands_and_goals_then_it_drives_and_stops_at_expiry(self, bench: Bench
                                                                         ) -> None:
         cmd_key, goal_key = keys.cmd_vel(SIM), keys.goal(SIM)
-        bench.record(keys.pose(SIM))
+        bench.record(keys.truth_pose(SIM))
         bench.record(keys.cloud(SIM))
         bench.put(cmd_key, MALFORMED)
         bench.wait_event(SIM, "sim_robot", cmd_key, "CodecError")
@@ -429,14 +429,14 @@ class TestSimRobot:
         # thread and left the robot deaf to the next goal (issue 11)
         bench.put(goal_key, _deep_goal())
         bench.wait_event(SIM, "sim_robot", goal_key, "CodecError", "recursion limit")
-        n0 = len(bench.got[keys.pose(SIM)])
-        start = bench.wait_message(keys.pose(SIM), RobotPoseMsg, since=n0)
+        n0 = len(bench.got[keys.truth_pose(SIM)])
+        start = bench.wait_message(keys.truth_pose(SIM), RobotPoseMsg, since=n0)
         now = time.time_ns()
         expires = now + int(0.4e9)
         bench.put(cmd_key, VelocityCommandMsg(header=Header(stamp_ns=now, frame_id="base_link"),
                                            v_mps=0.1, omega_radps=0.0, expires_ns=expires))
         time.sleep(1.0)
-        after = [decode(d, RobotPoseMsg) for _, d in bench.got[keys.pose(SIM)][n0:]]
+        after = [decode(d, RobotPoseMsg) for _, d in bench.got[keys.truth_pose(SIM)][n0:]]
         moving = [p for p in after if p.v_mps > 0]
         stopped = [p for p in after if p.header.stamp_ns > expires]
         assert moving and stopped
@@ -449,13 +449,13 @@ class TestSimRobot:
         assert 0.005 < travelled < 0.042  # 0.1 m/s x 0.97 slip for at most 0.4 s
         # issue 11: v=1.5 m/s "valid until 2**62 ns" once drove the robot 5.8 m in 4 s. The
         # gate clamps it to 0.2 m/s and applies it 0.25 s from receipt at most.
-        n1 = len(bench.got[keys.pose(SIM)])
+        n1 = len(bench.got[keys.truth_pose(SIM)])
         now = time.time_ns()
         bench.put(cmd_key, VelocityCommandMsg(header=Header(stamp_ns=now, frame_id="base_link"),
                                               v_mps=1.5, omega_radps=0.0, expires_ns=2**62))
         bench.wait_event(SIM, "sim_robot", cmd_key, "CommandRefusedError", "command clamped")
         time.sleep(1.0)
-        after = [decode(d, RobotPoseMsg) for _, d in bench.got[keys.pose(SIM)][n1:]]
+        after = [decode(d, RobotPoseMsg) for _, d in bench.got[keys.truth_pose(SIM)][n1:]]
         assert max(p.v_mps for p in after) == pytest.approx(0.2)
         assert max(p.header.stamp_ns for p in after if p.v_mps > 0) <= now + int(0.35e9)
         gone = np.hypot(after[-1].x_m - stopped[-1].x_m, after[-1].y_m - stopped[-1].y_m)
@@ -478,7 +478,7 @@ class TestSimRobot:
                 expires_ns=now + int(0.2e9)))
             assert time.monotonic() < deadline, "no step was refused"
         time.sleep(0.5)
-        last = decode(bench.got[keys.pose(SIM)][-1][1], RobotPoseMsg)
+        last = decode(bench.got[keys.truth_pose(SIM)][-1][1], RobotPoseMsg)
         ahead = (last.x_m - x) * c + (last.y_m - y) * s_
         assert -0.001 < ahead <= 0.005 + 1e-6  # up to the edge, never over it
         bench.put(goal_key, MissionGoalMsg(header=_h("map"), goal_id=0, start=0))

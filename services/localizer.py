@@ -1,0 +1,255 @@
+"""The localizer process: odometry and frames in; the pose in ``map`` and the steel map out.
+
+- ``state/odom`` in (``odom``): each odometry pose is published at once on ``state/pose`` as
+  ``T_map_odom o odom`` (``map``), a new ``T_map_odom`` blended in over ``blend_s``. Frames
+  are registered in a *worker process* of the service, so registration never holds this
+  process's interpreter lock: the pose keeps the odometry rate whatever a frame costs (with
+  frames in a thread of the same process, a loaded machine saw 0.5 s without a pose, and
+  the motion controller aborted).
+- ``sensor/cloud`` in (a ring of one: a frame arriving while the last is registered replaces
+  any older one waiting), its bytes handed to the worker: decode,
+  :func:`bridgenav.localization.plane_frame`, then
+  :meth:`bridgenav.localization.Localizer.process` (register to the map from the odometry
+  guess, update ``T_map_odom`` along the constrained directions, fuse the frame). The
+  worker answers with the new ``T_map_odom``, the status, the map when it changed and the
+  error, if any.
+- ``state/localization`` out (:class:`~bridgenav.msgs.LocalizationStatusMsg`) after each
+  frame and every second: ``registered``, or ``dead_reckoning`` (no frame for
+  ``dead_reckoning_after_s``, or the last frame did not register), with ``T_map_odom``.
+- ``map/steel`` out (:class:`~bridgenav.msgs.SteelMapMsg`) when a frame changed it, at most
+  every ``map_period_s``; latched, so a query on the same key gets the newest map
+  (:meth:`~bridgenav.services.runner.Service.fetch`).
+
+Frames that cannot be used are typed error events on ``events/localizer``: ``NoPlaneError``
+(no dominant plane), ``RegistrationError`` (too little outline), ``FarFromMapError`` (the
+view does not overlap the known map), ``ImplausibleCorrectionError`` (a correction larger
+than the drift explains: refused, the frame not fused), ``InvalidInputError`` (a cloud
+without ``view_xy``), ``CodecError``. The pose is then odometry propagated from the last good
+``T_map_odom``.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import threading
+import time
+from dataclasses import dataclass
+from multiprocessing.connection import Connection
+from typing import Any, Literal
+
+import numpy as np
+
+from bridgenav.config import LocalizerSettings
+from bridgenav.errors import BridgenavError, InvalidInputError
+from bridgenav.localization import Localizer, LocalizerConfig, PlaneFrame, compose, plane_frame
+from bridgenav.msgs import (
+    CodecError,
+    Header,
+    LocalizationStatusMsg,
+    PointCloudMsg,
+    Pose2DMsg,
+    RobotPoseMsg,
+    SteelMapMsg,
+    decode,
+    keys,
+)
+from bridgenav.services import runner
+from bridgenav.steel_map import SteelMap
+
+__all__ = ["run", "steel_map_message"]
+
+
+def steel_map_message(steel_map: SteelMap, *, header: Header) -> SteelMapMsg:
+    """The wire message of a steel map (its states over every allocated tile)."""
+    grid = steel_map.states()
+    rows, cols = grid.states.shape
+    return SteelMapMsg(
+        header=header, resolution_m=grid.resolution_m, origin_x_m=grid.origin_xy_m[0],
+        origin_y_m=grid.origin_xy_m[1], rows=rows, cols=cols,
+        cells_zlib=SteelMapMsg.compress(grid.states), frames_fused=steel_map.frames_fused,
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class _Report:
+    """What the worker answers for one frame (pickled across the pipe)."""
+
+    seq: int
+    map_from_odom: tuple[float, float, float]
+    mode: Literal["registered", "dead_reckoning"]
+    stamp_ns: int | None
+    frames_fused: int
+    information: tuple[float, float, float] | None
+    constrained: int
+    message: str
+    error: BridgenavError | None         # exceptions pickle: the type travels too
+    steel_map: SteelMapMsg | None        # when the frame changed the map and it is due
+    log: str
+
+
+def _frame_report(loc: Localizer, data: bytes, map_due: bool) -> _Report:
+    """Decode one cloud, process it, and say what happened."""
+    try:
+        cloud = decode(data, PointCloudMsg)
+    except CodecError as err:
+        return _Report(0, tuple(loc.map_from_odom), "dead_reckoning", None,
+                       loc.map.frames_fused, None, 0, f"CodecError: {err}",
+                       err, None, f"undecodable cloud: {err}")
+    o = cloud.robot_pose
+    frame: PlaneFrame | BridgenavError
+    if cloud.view_xy is None:
+        frame = InvalidInputError(
+            "the cloud has no view_xy (the camera's view footprint); it cannot be registered")
+        view = np.zeros((0, 2))
+    else:
+        view = cloud.view_xy
+        try:
+            frame = plane_frame(cloud.points, cloud.camera_extrinsic.to_transform())
+        except BridgenavError as err:
+            frame = err
+    out = loc.process(frame, view, [o.x_m, o.y_m, o.yaw_rad], stamp_ns=cloud.header.stamp_ns)
+    reg = out.registration
+    changed = out.fusion is not None and out.fusion.n_changed > 0
+    message = (f"{type(out.error).__name__}: {out.error}" if out.error is not None
+               else reg.message if reg is not None else "")
+    steel = (steel_map_message(loc.map, header=Header.now("map"))
+             if changed and map_due else None)
+    log = (f"frame {cloud.header.seq}: {out.mode}; pose ({out.pose[0]:.3f}, {out.pose[1]:.3f}, "
+           f"{out.pose[2]:.3f})"
+           + ("" if reg is None else
+              f", {reg.n_constrained}/3 constrained, rms {reg.rms_m:.4f} m")
+           + "; " + ", ".join(f"{k} {1e3 * v:.0f} ms" for k, v in out.timings_s.items()))
+    return _Report(
+        cloud.header.seq, tuple(float(v) for v in out.map_from_odom), out.mode, out.stamp_ns,
+        loc.map.frames_fused,
+        None if reg is None else tuple(float(max(v, 0.0)) for v in reg.eigenvalues),
+        0 if reg is None else reg.n_constrained, message[:2000],
+        out.error, steel, log)
+
+
+def _worker(conn: Connection, config: dict[str, Any]) -> None:
+    """The worker process: frames in, reports out, until the pipe closes."""
+    loc = Localizer(LocalizerConfig(**config))
+    while True:
+        try:
+            data, map_due = conn.recv()
+        except EOFError:
+            return
+        conn.send(_frame_report(loc, data, map_due))
+
+
+class _State:
+    """What the frame thread shares with the odometry loop and the status thread.
+
+    A new ``T_map_odom`` is blended in over ``blend_s`` (linearly in x, y, yaw) rather than
+    jumped to: a frame's correction of a few millimetres then reaches the motion controller
+    as a smooth drift, not as a step it would chase.
+    """
+
+    def __init__(self, blend_s: float) -> None:
+        self.lock = threading.Lock()
+        self.blend_s = blend_s
+        self.map_from_odom = np.zeros(3)      # the newest, from the worker
+        self._from = np.zeros(3)              # what was in use when it arrived
+        self._since_s = -np.inf
+        self.last: _Report | None = None
+        self.last_frame_s: float | None = None
+
+    def update(self, map_from_odom: np.ndarray, report: _Report) -> None:
+        now = time.monotonic()
+        with self.lock:
+            self._from = self._blended(now)
+            self.map_from_odom = map_from_odom
+            self._since_s = now
+            self.last = report
+            self.last_frame_s = now
+
+    def in_use(self) -> np.ndarray:
+        """``T_map_odom`` for a pose published now."""
+        with self.lock:
+            return self._blended(time.monotonic())
+
+    def _blended(self, now: float) -> np.ndarray:
+        f = 1.0 if self.blend_s <= 0 else min(1.0, (now - self._since_s) / self.blend_s)
+        d = self.map_from_odom - self._from
+        d[2] = (d[2] + np.pi) % (2 * np.pi) - np.pi
+        return self._from + f * d
+
+
+def _status_msg(state: _State, header: Header, settings: LocalizerSettings
+                ) -> LocalizationStatusMsg:
+    with state.lock:
+        last, seen_s, t = state.last, state.last_frame_s, state.map_from_odom
+    age = None if seen_s is None else time.monotonic() - seen_s
+    fresh = age is not None and age <= settings.dead_reckoning_after_s
+    message = "" if last is None else last.message
+    if not fresh:
+        message = ("no frame yet" if age is None else f"no frame for {age:.1f} s") + (
+            f"; {message}" if message else "")
+    return LocalizationStatusMsg(
+        header=header, mode=last.mode if fresh and last is not None else "dead_reckoning",
+        map_from_odom=Pose2DMsg(x_m=float(t[0]), y_m=float(t[1]), yaw_rad=float(t[2])),
+        frames_fused=0 if last is None else last.frames_fused,
+        last_registration_ns=None if last is None else last.stamp_ns,
+        information=None if last is None else last.information,
+        constrained=0 if last is None else last.constrained, message=message[:2000])
+
+
+def run(settings: LocalizerSettings) -> None:
+    """Serve until SIGTERM/SIGINT."""
+    config = {k: getattr(settings, k) for k in ("resolution_m", "method", "min_information")
+              if getattr(settings, k) is not None}
+    ours, theirs = multiprocessing.get_context("spawn").Pipe()
+    worker = multiprocessing.get_context("spawn").Process(
+        target=_worker, args=(theirs, config), name="localizer-worker", daemon=True)
+    worker.start()
+    theirs.close()
+    state = _State(settings.blend_s)
+    try:
+        with runner.service(settings) as svc:
+            rid = svc.robot_id
+            odoms = svc.subscriber(keys.odom(rid), RobotPoseMsg)
+            clouds = svc.subscriber(keys.cloud(rid), PointCloudMsg)
+            poses = svc.publisher(keys.pose(rid), RobotPoseMsg)
+            status = svc.publisher(keys.localization(rid), LocalizationStatusMsg)
+            maps = svc.publisher(keys.steel_map(rid), SteelMapMsg, latch=True)
+            cloud_key = keys.cloud(rid)
+
+            def frames() -> None:
+                last_map = -np.inf
+                for sample in clouds:
+                    if svc.stopping:
+                        return
+                    due = time.monotonic() - last_map >= settings.map_period_s
+                    ours.send((sample.payload.to_bytes(), due))
+                    report: _Report = ours.recv()
+                    state.update(np.array(report.map_from_odom), report)
+                    svc.log.info("%s", report.log)
+                    if report.error is not None:
+                        svc.report(report.error, input_key=cloud_key, input_seq=report.seq)
+                    status.put(_status_msg(state, status.header("map"), settings))
+                    if report.steel_map is not None:
+                        maps.put(report.steel_map.model_copy(
+                            update={"header": maps.header("map")}))
+                        last_map = time.monotonic()
+
+            def heartbeat() -> None:
+                while not svc.wait(1.0 / settings.status_rate_hz):
+                    status.put(_status_msg(state, status.header("map"), settings))
+
+            svc.thread(frames, "localizer-frames")
+            svc.thread(heartbeat, "localizer-status")
+            svc.ready()
+            for odom in svc.messages(odoms, RobotPoseMsg):
+                with svc.guard(odoms.key_expr, odom):
+                    p = compose(state.in_use(), [odom.x_m, odom.y_m, odom.yaw_rad])
+                    poses.put(RobotPoseMsg(
+                        header=poses.header("map", stamp_ns=odom.header.stamp_ns),
+                        x_m=float(p[0]), y_m=float(p[1]), yaw_rad=float(p[2]),
+                        v_mps=odom.v_mps, omega_radps=odom.omega_radps,
+                    ))
+    finally:
+        ours.close()
+        worker.join(timeout=5.0)
+        if worker.is_alive():
+            worker.kill()
