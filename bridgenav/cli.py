@@ -711,6 +711,144 @@ def certs(
         typer.echo(str(made.directory / name))
 
 
+map_app = typer.Typer(no_args_is_help=True, add_completion=False,
+                      help="Build steel maps from recorded frames and draw them.")
+app.add_typer(map_app, name="map")
+
+
+def _truth_camera(truth: Path) -> tuple[Any, Any, Any]:
+    """(pose, ``base_link <- camera`` extrinsic, view footprint in base_link) of a frame
+    recorded by ``bridgenav synth``."""
+    import numpy as np
+
+    from bridgenav.sim.camera import CameraConfig, DepthCamera
+    from bridgenav.transform import Transform
+
+    try:
+        frame = json.loads(truth.read_text())["frame"]
+        matrix = np.asarray(frame["extrinsic"]["matrix"], dtype=np.float64)
+        pose = np.asarray(frame["pose"], dtype=np.float64).reshape(3)
+        extrinsic = Transform(matrix[:3, :3], matrix[:3, 3])
+        cam = frame["camera"]
+        config = CameraConfig(
+            width_px=int(cam["width_px"]), height_px=int(cam["height_px"]),
+            hfov_deg=float(cam["hfov_deg"]), vfov_deg=float(cam["vfov_deg"]),
+            min_depth_m=float(cam["min_depth_m"]), max_depth_m=float(cam["max_depth_m"]),
+            extrinsic=extrinsic)
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise InvalidInputError(f"--truth {truth}: no usable frame pose, extrinsic and camera "
+                                f"({err})") from err
+    return pose, extrinsic, DepthCamera(config).view_xy()
+
+
+@map_app.command("build")
+@_exit_codes
+def map_build(
+    clouds: Annotated[list[Path], typer.Argument(metavar="CLOUDS...",
+                                                 help="frames (.pcd, .ply, .npy), camera frame")],
+    truth: Annotated[list[Path], typer.Option(
+        help="per cloud, in the same order: the JSON of `bridgenav synth` with its pose "
+        "(taken as the odometry pose), extrinsic and camera")],
+    out: Annotated[Path, typer.Option(help="the steel map to write (.npz format)")],
+    register: Annotated[bool, typer.Option(
+        help="register each frame to the map so far (--no-register: fuse at the given "
+        "poses)")] = True,
+    trajectory: Annotated[Path | None, typer.Option(
+        help="write each frame's map pose and mode (JSON)")] = None,
+    resolution_m: Annotated[float, typer.Option(min=0.005, max=0.2, help="cell size")] = 0.02,
+) -> None:
+    """Build a steel map offline from recorded frames and their odometry poses."""
+    from bridgenav import cloud
+    from bridgenav.errors import BridgenavError
+    from bridgenav.localization import Localizer, LocalizerConfig, plane_frame
+
+    if len(clouds) != len(truth):
+        raise InvalidInputError(f"{len(clouds)} clouds but {len(truth)} --truth files; give "
+                                "one --truth per cloud")
+    loc = Localizer(LocalizerConfig(resolution_m=resolution_m))
+    rows = []
+    for path, t in zip(clouds, truth, strict=True):
+        pose, extrinsic, view = _truth_camera(t)
+        try:
+            frame: Any = plane_frame(cloud.read(path), extrinsic)
+        except BridgenavError as err:
+            frame = err
+        if register:
+            outcome = loc.process(frame, view, pose)
+            used, mode, error = outcome.pose, outcome.mode, outcome.error
+        else:
+            used, mode = pose, "given"
+            error = frame if isinstance(frame, BridgenavError) else None
+            if error is None:
+                loc.map.fuse(frame.xy, view, pose=pose, min_points=loc.config.min_points)
+        rows.append({"cloud": str(path), "pose": [float(v) for v in used],
+                     "odometry_pose": [float(v) for v in pose], "mode": mode,
+                     "error": None if error is None else f"{type(error).__name__}: {error}"})
+        if error is not None:
+            typer.echo(f"{path}: {type(error).__name__}: {error}", err=True)
+    try:
+        loc.map.save(out)
+        if trajectory is not None:
+            trajectory.write_text(json.dumps({"frame_id": "map", "frames": rows}, indent=1)
+                                  + "\n")
+    except OSError as err:
+        raise InvalidInputError(f"cannot write {err.filename}: {err}") from err
+    good = sum(r["error"] is None for r in rows)
+    typer.echo(f"{good} of {len(rows)} frames {'registered' if register else 'fused'}; "
+               f"{loc.map.n_tiles} tiles, {loc.map.memory_bytes / 1e6:.2f} MB -> {out}")
+
+
+@map_app.command("show")
+@_exit_codes
+def map_show(
+    map_path: Annotated[Path, typer.Argument(metavar="MAP", help="a steel map (map build)")],
+    out: Annotated[Path, typer.Option("--out", help="picture to write (.png, .pdf, .svg)")],
+    trajectory: Annotated[Path | None, typer.Option(
+        help="frames' poses to draw (the JSON of `map build --trajectory`)")] = None,
+) -> None:
+    """Draw a steel map: steel, not steel and unknown in three colours, and the trajectory."""
+    import numpy as np
+    from matplotlib.colors import ListedColormap
+    from matplotlib.figure import Figure  # a bare Figure renders with Agg: no GUI, no pyplot
+    from matplotlib.patches import Patch
+
+    from bridgenav.steel_map import NOT_STEEL, STEEL, UNKNOWN, SteelMap
+
+    m = SteelMap.load(map_path)
+    grid = m.states()
+    if grid.states.size == 0:
+        raise InvalidInputError(f"{map_path} is an empty map: nothing to draw")
+    colours = {UNKNOWN: "#d9d9d9", STEEL: "#2f5d8a", NOT_STEEL: "#f4efe1"}
+    names = {UNKNOWN: "unknown", STEEL: "steel", NOT_STEEL: "not steel"}
+    x0, y0 = grid.origin_xy_m
+    rows, cols = grid.states.shape
+    fig = Figure(figsize=(9.0, 6.0), layout="constrained")
+    ax = fig.subplots()
+    ax.imshow(grid.states, origin="lower", interpolation="nearest", vmin=0, vmax=2,
+              cmap=ListedColormap([colours[k] for k in (0, 1, 2)]),
+              extent=(x0, x0 + cols * grid.resolution_m, y0, y0 + rows * grid.resolution_m))
+    handles = [Patch(color=colours[k], label=names[k]) for k in (STEEL, NOT_STEEL, UNKNOWN)]
+    if trajectory is not None:
+        try:
+            frames = json.loads(trajectory.read_text())["frames"]
+            xy = np.array([f["pose"][:2] for f in frames], dtype=np.float64).reshape(-1, 2)
+        except (OSError, ValueError, KeyError, TypeError, IndexError) as err:
+            raise InvalidInputError(f"--trajectory {trajectory}: no frame poses ({err})") \
+                from err
+        (line,) = ax.plot(xy[:, 0], xy[:, 1], ".-", color="tab:red", lw=1.0, ms=3,
+                          label="trajectory")
+        handles.append(line)
+    ax.legend(handles=handles, loc="best")
+    ax.set(xlabel="x (m, map)", ylabel="y (m, map)",
+           title=f"{map_path.name}: {m.frames_fused} frames, {grid.resolution_m * 100:g} cm cells")
+    try:
+        fig.savefig(out, dpi=150)
+    except (OSError, ValueError) as err:
+        raise InvalidInputError(f"cannot write {out}: {err}") from err
+    counts = {names[k]: int((grid.states == k).sum()) for k in (STEEL, NOT_STEEL, UNKNOWN)}
+    typer.echo(f"wrote {out}: {counts}")
+
+
 def main() -> None:
     logging.basicConfig(
         level=logging.INFO, stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s"
