@@ -267,6 +267,10 @@ def demo(
     free_port: Annotated[
         bool, typer.Option(help="if the door's port is taken, use a free one instead")
     ] = False,
+    chaos: Annotated[int, typer.Option(
+        min=0, help="SIGKILL a random process this many times during the mission, each "
+        "restarted ~1 s later; the report lists the kills")] = 0,
+    chaos_seed: Annotated[int, typer.Option(min=0, help="seed of the chaos")] = 0,
 ) -> None:
     """Run one inspection mission: hub + six services as processes on loopback, a simulated
     robot on a built-in structure; progress on stderr, report JSON and figure.
@@ -285,7 +289,7 @@ def demo(
     try:
         result = demo_mod.run_demo(shape=shape, seed=seed, door=door, free_port=free_port,
                                    timeout_s=timeout_s, json_path=json_out,
-                                   figure_path=figure)
+                                   figure_path=figure, chaos=chaos, chaos_seed=chaos_seed)
     except KeyboardInterrupt:
         typer.echo("demo interrupted; every process stopped", err=True)
         raise typer.Exit(130) from None

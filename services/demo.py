@@ -536,6 +536,8 @@ def run_demo(
     workdir: Path | None = None,
     progress: TextIO | None = None,
     overrides: Mapping[str, Mapping[str, Any]] | None = None,
+    chaos: int = 0,
+    chaos_seed: int = 0,
 ) -> dict[str, Any]:
     """Run one demo mission end to end; the report (see :mod:`bridgenav.services.report`).
 
@@ -550,6 +552,10 @@ def run_demo(
     workdir : where settings files and logs go (default: a new temporary directory, kept).
     progress : where progress lines go (default stderr).
     overrides : per service, settings that replace the demo's (e.g. faster limits in tests).
+    chaos : SIGKILL a random process this many times during the mission, each restarted
+        about a second later (:class:`bridgenav.services.chaos.Chaos`); the report lists
+        the kills under ``chaos``.
+    chaos_seed : the seed of the victims and times.
 
     Raises
     ------
@@ -578,9 +584,12 @@ def run_demo(
 
     say(f"demo: shape {shape}, seed {seed}, door {door}, logs in {wd}")
     settings = demo_settings(shape, seed)
+    # the mission's store in the workdir: a restarted mission continues the same mission
+    settings["mission"] = {"state_dir": str(wd / "mission-state"), **settings["mission"]}
     for name, values in (overrides or {}).items():
         settings[name] = {**settings[name], **values}
     status: MissionStatusMsg | None = None
+    monkey = None
     with Stack(wd, door=door) as stack:
         stack.start("hub")
         obs = stack.observer()
@@ -588,10 +597,15 @@ def run_demo(
             stack.start(name, **settings[name])
         stack.wait_live(DEMO_SERVICES, timeout_s=min(60.0, timeout_s))
         say(f"all {len(DEMO_SERVICES)} processes live")
+        if chaos > 0:
+            from bridgenav.services.chaos import Chaos
+
+            monkey = Chaos(stack, obs, settings, n=chaos, seed=chaos_seed,
+                           targets=DEMO_SERVICES, t0_s=t0, say=say).start()
         last_line, last_print = "", 0.0
         deadline = t0 + timeout_s
         while time.monotonic() < deadline:
-            dead = stack.dead()
+            dead = [p for p in stack.dead() if monkey is None or not monkey.is_down(p.name)]
             if dead:
                 p = dead[0]
                 say(f"{p.name} exited with code {p.popen.returncode}; its log ends:\n"
@@ -610,6 +624,8 @@ def run_demo(
             obs.wait_for(lambda o, n=seen: len(o.received("mission/status")) > n, 0.5)
         else:
             say(f"timed out after {timeout_s:g} s")
+        if monkey is not None:
+            monkey.stop()
         result = reporting.build_report(
             obs, shape=shape, seed=seed, door=door, t0_s=t0, timed_out=time.monotonic()
             >= deadline, dead=[p.name for p in stack.dead()],
@@ -619,6 +635,9 @@ def run_demo(
         pids = {n: p.pid for n, p in stack.procs.items()}
     result["exit_codes"] = codes
     result["pids"] = pids
+    if monkey is not None:
+        result["chaos"] = {"requested": chaos, "seed": chaos_seed,
+                           "kills": [k.as_dict() for k in monkey.kills]}
     result["workdir"] = str(wd)
     if json_path is not None:
         json_path.parent.mkdir(parents=True, exist_ok=True)
@@ -627,6 +646,9 @@ def run_demo(
         figure_path.parent.mkdir(parents=True, exist_ok=True)
         reporting.write_figure(result, figure_path)
     say(reporting.summary(result))
+    for k in result.get("chaos", {}).get("kills", []):
+        say(f"chaos: {k['service']} SIGKILLed at {k['killed_s']:.1f} s (pid {k['pid']}, "
+            f"while {k['mission_state']}), restarted at {k['restarted_s']:.1f} s")
     return result
 
 
