@@ -72,6 +72,9 @@ def run(settings: PathPlannerSettings) -> None:
                          methods.count("rrt-connect"), took)
             return None
 
+        # a restarted planner takes up the current structure (perception's is latched)
+        latched = svc.fetch(keys.structure(rid), StructureMsg)
+        recent.extend([latched] if latched is not None else [])
         svc.ready()
         for _ in svc.every(_POLL_S):
             recent.extend(drain(svc, structures, StructureMsg))

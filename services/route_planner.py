@@ -80,6 +80,8 @@ def run(settings: RoutePlannerSettings) -> None:
                          route.length_m, route.deadhead_m, 1e3 * took_s)
             return None
 
+        # a restarted planner takes up the current structure (perception's is latched)
+        recent.extend(s for s in [svc.fetch(structure_key, StructureMsg)] if s is not None)
         svc.ready()
         for _ in svc.every(_POLL_S):
             recent.extend(drain(svc, structures, StructureMsg))

@@ -245,8 +245,10 @@ class TestZenohConfigs:
         assert keys_for("ingress", "liveliness_token") == produced
         assert keys_for("egress", "put") == {f"bridgenav/*/{k}" for k in (
             "perception/structure", "mission/goal", "plan/route", "state/pose")}
-        assert not keys_for("ingress", "delete") | keys_for("ingress", "query")
-        assert not keys_for("ingress", "declare_queryable") | keys_for("egress", "query")
+        assert keys_for("ingress", "query") == keys_for("egress", "reply") == keys_for(
+            "egress", "put")  # a restarted planner fetches what it reads, nothing else
+        assert not keys_for("ingress", "delete") | keys_for("ingress", "declare_queryable")
+        assert not keys_for("egress", "query") | keys_for("ingress", "reply")
 
     @pytest.mark.parametrize("path", sorted(ZENOH.glob("*hub*.json5")), ids=lambda p: p.name)
     def test_no_hub_opens_an_unauthenticated_door(self, path: Path) -> None:
