@@ -319,24 +319,31 @@ class _Mission:
         self.changed = False
 
 
+def _open(stack: contextlib.ExitStack, settings: MissionSettings
+          ) -> tuple[MissionStore, Service]:
+    """The mission's store (in ``state_dir``, else a temporary directory) and its service."""
+    state_dir = settings.state_dir
+    if state_dir is None:
+        state_dir = Path(stack.enter_context(
+            tempfile.TemporaryDirectory(prefix="bridgenav-mission-")))
+    store = stack.enter_context(MissionStore(state_dir))
+    svc = stack.enter_context(runner.service(settings))
+    if settings.state_dir is None:
+        svc.log.warning("no state_dir: the mission's state is kept in %s and removed at "
+                        "exit, so a restarted mission starts afresh", state_dir)
+    return store, svc
+
+
 def run(settings: MissionSettings) -> None:
     """Serve until SIGTERM/SIGINT, continuing the mission stored in ``settings.state_dir``
     (a temporary directory when None: nothing then survives a restart). With ``mode =
-    "bridge"``: the whole-bridge mission (:class:`_BridgeMission`; its state is not stored
-    yet, so a restart begins it afresh)."""
+    "bridge"``: the whole-bridge mission (:class:`_BridgeMission`), continued the same way
+    from the stored pose record and id counters."""
     if settings.mode == "bridge":
         _run_bridge(settings)
         return
     with contextlib.ExitStack() as stack:
-        state_dir = settings.state_dir
-        if state_dir is None:
-            state_dir = Path(stack.enter_context(
-                tempfile.TemporaryDirectory(prefix="bridgenav-mission-")))
-        store = stack.enter_context(MissionStore(state_dir))
-        svc = stack.enter_context(runner.service(settings))
-        if settings.state_dir is None:
-            svc.log.warning("no state_dir: the mission's state is kept in %s and removed at "
-                            "exit, so a restarted mission starts afresh", state_dir)
+        store, svc = _open(stack, settings)
         mission = _Mission(svc, settings, store)
         svc.ready()
         period = 1.0 / settings.status_rate_hz
@@ -363,17 +370,28 @@ class _BridgeMission:
     poses and the localiser's ``map/steel`` in; the bridge graph (``mission/bridge``), the
     goal naming it and ``mission/status`` out; route, path, trajectory, progress and typed
     errors followed per goal. A map that contradicts the bridge graph is a
-    ``MapContradictionError`` event."""
+    ``MapContradictionError`` event.
 
-    def __init__(self, svc: Service, settings: MissionSettings) -> None:
+    State (the store): every executed pose, the phase and goal in flight, the inspected
+    intervals per cluster, the bridge graph as published (``bridge_graph``, a StructureMsg)
+    and the goal, cluster and frame counters. A restarted process continues from them: the
+    record of poses is the progress (the next map's bridge graph gets it back, whatever its
+    ids), ids never repeat, and the plan the previous life left was aborted by the
+    controller when the mission's token went."""
+
+    def __init__(self, svc: Service, settings: MissionSettings, store: MissionStore) -> None:
         self.svc = svc
         self.settings = settings
+        self.store = store
         rid = svc.robot_id
+        ids = store.next_ids()
         self.wb = WholeBridge(settings.deadlines(), policy=settings.frontier_policy,
                               robot=settings.robot.model(),
                               margin_m=settings.bridge_margin_m,
                               tolerance_m=settings.bridge_tolerance_m,
-                              max_replans=settings.bridge_max_replans)
+                              max_replans=settings.bridge_max_replans,
+                              next_id=ids.get("cluster", 0), next_goal=ids.get("goal", 0),
+                              frames=ids.get("frame", 0))
         self.poses = svc.subscriber(keys.pose(rid), RobotPoseMsg, capacity=256)
         self.map = Latest(svc, keys.steel_map(rid), SteelMapMsg)
         self.inputs = [
@@ -396,6 +414,39 @@ class _BridgeMission:
         self.pose: np.ndarray | None = None
         self.started_s = time.monotonic()
         self.changed = True
+        prior = store.poses()
+        for p in prior:  # the record of earlier lives: their progress
+            self.wb.on_pose(p)
+        if len(prior):
+            svc.log.info("continuing mission %s: %d poses, next goal %d, frame %d",
+                         store.record().mission_id, len(prior), self.wb.next_goal,
+                         self.wb.frames)
+        self._new_poses: list[tuple[int, np.ndarray]] = []
+        self._stored: tuple[object, ...] = ()
+        self._stored_progress: object = None
+
+    def persist(self) -> None:
+        """Store what changed since the last call, in one transaction."""
+        wb = self.wb
+        goal = (None if wb.goal_id is None or wb.phase is Phase.DONE
+                else GoalInFlight(wb.goal_id, wb.phase.value, max(wb.frames - 1, 0)))
+        state = (wb.phase, wb.message, goal, wb.next_id, wb.frames)
+        progress = wb.progress
+        if not self._new_poses and state == self._stored and progress is self._stored_progress:
+            return
+        poses = self._new_poses
+        used = {k: v - 1 for k, v in (("cluster", wb.next_id), ("frame", wb.frames)) if v > 0}
+        self.store.update(
+            poses=np.array([p for _, p in poses]).reshape(-1, 3) if poses else None,
+            stamps_ns=[t for t, _ in poses] if poses else None,
+            goal_id=None if goal is None else goal.goal_id, phase=wb.phase.value,
+            message=wb.message[:2000], goal=goal, ids_used=used,
+            intervals=(None if progress is None or progress is self._stored_progress
+                       else {c.cluster_id: c.inspected_m or np.empty((0, 2))
+                             for c in progress.clusters}),
+        )
+        self._new_poses = []
+        self._stored, self._stored_progress = state, progress
 
     def _event(self, msg: ErrorEventMsg, now: float) -> bool:
         if msg.service == self.svc.name:
@@ -410,6 +461,7 @@ class _BridgeMission:
         for pose in drain(self.svc, self.poses, RobotPoseMsg):
             self.pose = pose.pose.as_array()
             self.wb.on_pose(self.pose)
+            self._new_poses.append((pose.header.stamp_ns, self.pose))
         for sub, kind, handle in self.inputs:
             key = str(sub.key_expr)
             for msg in drain(self.svc, sub, kind):
@@ -423,6 +475,7 @@ class _BridgeMission:
             with self.svc.guard(self.map.key, steel_map):
                 self._take_map(now, steel_map)
         self.changed |= self.wb.tick(now)
+        self.persist()
 
     def _take_map(self, now: float, msg: SteelMapMsg) -> None:
         assert self.pose is not None
@@ -445,8 +498,13 @@ class _BridgeMission:
         header = self.bridge_out.header("map")
         clusters = tuple(ClusterMsg(id=cid, kind=goal.kinds[cid], polygon=ring)  # type: ignore[arg-type]
                          for cid, ring in sorted(goal.polygons.items()))
-        self.bridge_out.put(StructureMsg(header=header, clusters=clusters,
-                                         **StructureMsg.graph_fields(goal.graph)))
+        bridge = StructureMsg(header=header, clusters=clusters,
+                              **StructureMsg.graph_fields(goal.graph))
+        # The id is stored before it is published: a restarted mission never reuses it.
+        self.store.update(ids_used={"goal": goal.goal_id}, blobs={"bridge_graph": encode(bridge)},
+                          goal=GoalInFlight(goal.goal_id, self.wb.phase.value,
+                                            goal.frame_index))
+        self.bridge_out.put(bridge)
         x, y, yaw = (float(v) for v in goal.start_pose)
         self.goal_out.put(MissionGoalMsg(
             header=self.goal_out.header("map"), goal_id=goal.goal_id, start=goal.start,
@@ -491,8 +549,9 @@ class _BridgeMission:
 
 
 def _run_bridge(settings: MissionSettings) -> None:
-    with runner.service(settings) as svc:
-        mission = _BridgeMission(svc, settings)
+    with contextlib.ExitStack() as stack:
+        store, svc = _open(stack, settings)
+        mission = _BridgeMission(svc, settings, store)
         svc.ready()
         period = 1.0 / settings.status_rate_hz
         last = -period
@@ -504,5 +563,6 @@ def _run_bridge(settings: MissionSettings) -> None:
                 mission.publish()
                 last, last_phase = now, mission.wb.phase
         mission.wb.stop("the mission service is stopping")
+        mission.persist()
         with contextlib.suppress(zenoh.ZError):
             mission.publish()

@@ -1,9 +1,11 @@
 """The mission service and its state directory (real processes on loopback): it keeps the
-newest steel map, the state is readable while it runs, a reset is refused while it runs, and
-a second mission on the same directory is refused."""
+newest steel map, the state is readable while it runs, a reset is refused while it runs, a
+second mission on the same directory is refused, and a whole-bridge (``mode = "bridge"``)
+mission SIGKILLed and restarted keeps its pose record and never repeats a goal id."""
 
 from __future__ import annotations
 
+import signal
 import subprocess
 import sys
 import time
@@ -18,7 +20,15 @@ import zenoh
 
 from bridgenav.config import ZenohSettings
 from bridgenav.mission_store import MissionStore, StoreError
-from bridgenav.msgs import Header, SteelMapMsg, decode, encode, keys
+from bridgenav.msgs import (
+    Header,
+    MissionGoalMsg,
+    RobotPoseMsg,
+    SteelMapMsg,
+    decode,
+    encode,
+    keys,
+)
 from bridgenav.services.demo import Stack, free_door
 from bridgenav.services.runner import zenoh_config
 
@@ -86,3 +96,89 @@ def test_the_running_mission_keeps_the_map_and_holds_its_state(
         assert second.popen.wait(timeout=60) != 0
         assert "in use by process" in second.log_tail(40)
         assert stack.procs["mission"].alive()
+
+
+def _bar_map() -> SteelMapMsg:
+    """A 3 m x 0.6 m bar along x from the origin, seen with not-steel around it."""
+    res, x0, y0 = 0.02, -0.5, -1.0
+    xs = x0 + (np.arange(200) + 0.5) * res
+    ys = y0 + (np.arange(100) + 0.5) * res
+    steel = (np.abs(ys)[:, None] <= 0.3) & (xs[None, :] >= 0.0) & (xs[None, :] <= 3.0)
+    cells = np.where(steel, 1, 2).astype(np.uint8)
+    return SteelMapMsg(header=Header(stamp_ns=time.time_ns(), frame_id="map"),
+                       resolution_m=res, origin_x_m=x0, origin_y_m=y0, rows=100, cols=200,
+                       cells_zlib=np.frombuffer(zlib.compress(cells.tobytes()), np.uint8),
+                       frames_fused=1)
+
+
+def _pose(x: float) -> RobotPoseMsg:
+    return RobotPoseMsg(header=Header(stamp_ns=time.time_ns(), frame_id="map"),
+                        x_m=x, y_m=0.0, yaw_rad=0.0)
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(180)
+def test_a_bridge_mode_mission_continues_its_record_and_ids_after_sigkill(
+        tmp_path: Path, wait_until: Callable[..., Any]) -> None:
+    state = tmp_path / "state"
+    door = free_door()
+    settings = {"mode": "bridge", "services": [], "state_dir": str(state),
+                "frame_timeout_s": 600.0, "route_timeout_s": 600.0}
+    goals: list[MissionGoalMsg] = []
+    with Stack(tmp_path, door=door) as stack:
+        stack.start("hub")
+        stack.start("mission", **settings)
+        stack.wait_live(["hub", "mission"], timeout_s=60)
+        session = zenoh.open(zenoh_config(ZenohSettings(mode="client", connect=(door,))))
+        try:
+            sub = session.declare_subscriber(
+                keys.goal(), lambda s: goals.append(decode(s.payload.to_bytes(),
+                                                           MissionGoalMsg)))
+            poses = session.declare_publisher(keys.pose())
+            maps = session.declare_publisher(keys.steel_map())
+
+            def drive(x0: float, n: int) -> None:
+                for k in range(n):
+                    poses.put(encode(_pose(x0 + 0.01 * k)))
+
+            def stored_poses() -> int:
+                with MissionStore(state, readonly=True) as store:
+                    return store.record().n_poses
+
+            def goal_after(n_before: int) -> Callable[[], bool]:
+                def seen() -> bool:
+                    drive(1.0, 1)  # a pose first: the mission plans from where it stands
+                    maps.put(encode(_bar_map()))
+                    return len(goals) > n_before
+                return seen
+
+            assert wait_until(goal_after(0), 60.0, 0.3), stack.procs["mission"].log_tail()
+            first = goals[-1]
+            drive(0.5, 50)
+            assert wait_until(lambda: stored_poses() >= 50, 30.0, 0.1)
+            n_first = stored_poses()
+
+            stack.procs["mission"].signal(signal.SIGKILL)
+            stack.procs["mission"].popen.wait(timeout=10)
+            with MissionStore(state, readonly=True) as store:
+                killed = store.record()
+                kept = store.poses()
+            assert killed.n_poses >= n_first and killed.next_ids["goal"] > first.goal_id
+
+            n_goals = len(goals)
+            stack.start("mission", **settings)
+            stack.wait_live(["mission"], timeout_s=60)
+            assert wait_until(goal_after(n_goals), 60.0, 0.3), stack.procs["mission"].log_tail()
+            again = goals[-1]
+            assert again.goal_id > first.goal_id  # ids never repeat across lives
+            assert "continuing mission" in stack.procs["mission"].log_tail(200)
+            drive(2.0, 30)
+            assert wait_until(lambda: stored_poses() >= killed.n_poses + 30, 30.0, 0.1)
+            with MissionStore(state, readonly=True) as store:
+                after = store.record()
+                np.testing.assert_array_equal(store.poses()[:len(kept)], kept)  # nothing lost
+            assert after.mission_id == killed.mission_id
+            assert after.blobs.get("bridge_graph", 0) > 0
+            del sub
+        finally:
+            session.close()
