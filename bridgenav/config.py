@@ -41,6 +41,7 @@ from bridgenav.executive import MAX_REPLANS, Deadlines, Stages
 from bridgenav.goal import EndPolicy
 from bridgenav.robot import RobotModel
 from bridgenav.rrt import PlannerOptions
+from bridgenav.safety import DEFAULT_LIFETIME_S, DEFAULT_TRAJECTORY_BUDGET_S, PathBounds
 from bridgenav.sim.odometry import OdometryErrors
 from bridgenav.trajectory import TRACKING_LIMIT_FRACTION
 
@@ -336,6 +337,10 @@ class SimRobotSettings(ServiceSettings):
     )
     seed: Annotated[int, Field(ge=0, description="seed of the simulated sensor noise")] = 0
     robot: Robot = Robot()
+    command_lifetime_s: Annotated[float, Field(gt=0, le=5)] = Field(
+        DEFAULT_LIFETIME_S, description="the driver's gate applies a command at most this "
+        "long after receipt, whatever its expiry says (bridgenav.safety)"
+    )
     odometry_drift: bool = Field(
         True, description="odometry drifts (scale error, heading drift, noise); False: "
         "state/odom is the true motion"
@@ -540,6 +545,25 @@ class PathPlannerSettings(ServiceSettings):
     robot: Robot = Robot()
 
 
+_BOUNDS = PathBounds()
+
+
+class PathBoundsGroup(_Group):
+    """The controller's bounds on a path (:class:`bridgenav.safety.PathBounds`, whose
+    defaults these are)."""
+
+    max_poses: Annotated[int, Field(ge=2, le=200_000)] = _BOUNDS.max_poses
+    max_segment_m: Annotated[float, Field(gt=0, le=1000)] = _BOUNDS.max_segment_m
+    max_length_m: Annotated[float, Field(gt=0, le=10_000)] = _BOUNDS.max_length_m
+    max_abs_yaw_rad: Annotated[float, Field(gt=0, le=10_000)] = _BOUNDS.max_abs_yaw_rad
+    max_turning_rad: Annotated[float, Field(gt=0, le=10_000)] = _BOUNDS.max_turning_rad
+    max_duration_s: Annotated[float, Field(gt=0, le=86_400)] = _BOUNDS.max_duration_s
+    start_tolerance_m: Annotated[float, Field(gt=0, le=10)] = _BOUNDS.start_tolerance_m
+
+    def bounds(self) -> PathBounds:
+        return PathBounds(**self.model_dump())
+
+
 class MotionControllerSettings(ServiceSettings):
     """Motion controller: path + pose -> trajectory and velocity commands."""
 
@@ -568,6 +592,11 @@ class MotionControllerSettings(ServiceSettings):
         "so the tracker keeps authority to catch up (wheel slip)"
     )
     robot: Robot = Robot()
+    trajectory_budget_s: Annotated[float, Field(gt=0, le=60)] = Field(
+        DEFAULT_TRAJECTORY_BUDGET_S, description="a path whose trajectory takes longer to "
+        "compute (off the control loop) is refused"
+    )
+    path_bounds: PathBoundsGroup = PathBoundsGroup()
 
 
 class StagesGroup(_Group):

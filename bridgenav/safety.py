@@ -41,6 +41,8 @@ from bridgenav.pibc import SteelRegion, densify_poses, prepare_steel
 from bridgenav.robot import RobotModel, as_poses
 
 __all__ = [
+    "DEFAULT_LIFETIME_S",
+    "DEFAULT_TRAJECTORY_BUDGET_S",
     "AdmittedCommand",
     "CommandRefusedError",
     "PathBounds",
@@ -53,6 +55,8 @@ __all__ = [
 
 #: Default command lifetime at the driver, counted from receipt [s].
 DEFAULT_LIFETIME_S = 0.25
+#: Default time budget of a trajectory computation in the controller [s].
+DEFAULT_TRAJECTORY_BUDGET_S = 2.0
 
 
 class CommandRefusedError(InvalidInputError):

@@ -13,7 +13,8 @@ A path is executed only when
    microseconds), a first pose near the robot, and every pose densified to 1 cm / 2 degrees
    on the robot's steel (PIBC);
 3. its jerk-limited trajectory (:func:`bridgenav.trajectory.time_parameterize`) is computed
-   within ``trajectory_budget_s``, in a worker thread, never in the control loop.
+   within ``trajectory_budget_s`` (2 s), in a worker thread, never in the control loop. The
+   bounds are ``path_bounds`` (:class:`bridgenav.safety.PathBounds`).
 
 Otherwise it is refused with a typed event (``UnsafePathError``) and the plan in flight, if
 any, goes on. An accepted path preempts the plan in flight. The trajectory is published on
@@ -55,7 +56,7 @@ from bridgenav.msgs import (
     keys,
 )
 from bridgenav.robot import RobotModel
-from bridgenav.safety import PathBounds, UnsafePathError, check_path
+from bridgenav.safety import UnsafePathError, check_path
 from bridgenav.services import runner
 from bridgenav.services.common import Latest, drain
 from bridgenav.services.known_steel import KnownSteel
@@ -67,8 +68,6 @@ __all__ = ["run"]
 #: A trajectory starts this long after it is published, so the first reference is not
 #: already behind when the first command goes out.
 _LEAD_S = 0.05
-#: The longest a trajectory may take to compute; beyond it the path is refused.
-_TRAJECTORY_BUDGET_S = 2.0
 #: Mission states in which a plan may not run.
 _HALTED = frozenset({MissionState.FAILED, MissionState.STOPPED, MissionState.DONE})
 
@@ -142,7 +141,7 @@ class _Controller:
         self.limits = SupervisionLimits(pose_timeout_s=settings.pose_timeout_s,
                                         goal_tolerance_m=settings.goal_tolerance_m,
                                         settle_s=settings.settle_s)
-        self.bounds = PathBounds()
+        self.bounds = settings.path_bounds.bounds()
         rid = svc.robot_id
         self.cmd = svc.publisher(keys.cmd_vel(rid), VelocityCommandMsg)
         self.traj_out: TypedPublisher[TrajectoryMsg] = svc.publisher(
@@ -217,11 +216,11 @@ class _Controller:
         if p is None:
             return
         if not p.future.done():
-            if now_s - p.since_s > _TRAJECTORY_BUDGET_S:
+            if now_s - p.since_s > self.settings.trajectory_budget_s:
                 self.pending = None  # the worker finishes in vain; its result is dropped
                 raise UnsafePathError(
                     f"plan {p.path.plan_id} refused: its trajectory took more than "
-                    f"{_TRAJECTORY_BUDGET_S:g} s to compute")
+                    f"{self.settings.trajectory_budget_s:g} s to compute")
             return
         self.pending = None
         trajectory = p.future.result()  # InvalidInputError: reported by the caller's guard

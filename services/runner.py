@@ -446,8 +446,9 @@ class Service:
             try:
                 target()
             except BaseException as err:
-                if self.stopping and isinstance(err, zenoh.ZError):
-                    return  # the session closed under it: a normal stop
+                if self.stopping:  # the session (or a pipe) closed under it: a normal stop
+                    self.log.debug("worker thread %r ended while stopping: %r", name, err)
+                    return
                 self.log.exception("worker thread %r died", name)
                 self._worker_died(f"worker thread {name!r} died: {type(err).__name__}: {err}")
                 return

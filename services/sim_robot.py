@@ -121,12 +121,13 @@ class _Camera:
 
 
 def _admit(svc: Service, key: str, c: VelocityCommandMsg, now_ns: int, robot: RobotModel,
-           previous: AdmittedCommand | None) -> AdmittedCommand | None:
+           previous: AdmittedCommand | None, lifetime_s: float) -> AdmittedCommand | None:
     """The gate's verdict on a new command (reported when clamped or refused); a refused
     command replaces the previous one by nothing, so the robot stops."""
     try:
         a = admit_command(c.v_mps, c.omega_radps, stamp_ns=c.header.stamp_ns,
-                          expires_ns=c.expires_ns, received_ns=now_ns, robot=robot)
+                          expires_ns=c.expires_ns, received_ns=now_ns, robot=robot,
+                          lifetime_s=lifetime_s)
     except CommandRefusedError as err:
         svc.report(err, input_key=key, input_seq=c.header.seq)
         return None
@@ -202,7 +203,8 @@ def run(settings: SimRobotSettings) -> None:
             c = cmd.poll()
             now_ns = time.time_ns()  # the step's time: receipt, freshness, the pose's stamp
             if c is not None:
-                admitted = _admit(svc, cmd.key, c, now_ns, robot, admitted)
+                admitted = _admit(svc, cmd.key, c, now_ns, robot, admitted,
+                                  settings.command_lifetime_s)
             v, omega = 0.0, 0.0
             if admitted is not None and admitted.is_fresh(now_ns):
                 v, omega = admitted.v_mps, admitted.omega_radps

@@ -21,6 +21,7 @@ from bridgenav import config
 from bridgenav.config import (
     MissionSettings,
     MotionControllerSettings,
+    PathBoundsGroup,
     PathPlannerSettings,
     PerceptionSettings,
     Planner,
@@ -42,6 +43,7 @@ from bridgenav.postman import inspection_route
 from bridgenav.progress import InspectionProgress, inspected_spans
 from bridgenav.robot import RobotModel
 from bridgenav.rrt import PlannerOptions
+from bridgenav.safety import PathBounds
 from bridgenav.services import SERVICES
 from bridgenav.services.runner import _resolve
 from bridgenav.trajectory import TRACKING_LIMIT_FRACTION
@@ -93,6 +95,7 @@ _BUILDS: dict[type[BaseModel], tuple[str, Any]] = {
     StagesGroup: ("model", Stages()),
     Preprocess: ("config", PerceptionConfig().preprocess),
     Segmentation: ("config", PerceptionConfig().segmentation),
+    PathBoundsGroup: ("bounds", PathBounds()),
 }
 
 
@@ -126,6 +129,7 @@ class TestGroupsMirrorTheLibrary:
         (Robot, RobotModel), (Planner, PlannerOptions), (StagesGroup, Stages),
         (Preprocess, type(PerceptionConfig().preprocess)),
         (Segmentation, type(PerceptionConfig().segmentation)),
+        (PathBoundsGroup, PathBounds),
     ], ids=lambda x: x.__name__)
     def test_same_fields(self, group: type[BaseModel], library: type) -> None:
         assert set(group.model_fields) == {f.name for f in dataclasses.fields(library)}
