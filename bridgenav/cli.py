@@ -784,7 +784,8 @@ def map_build(
             used, mode = pose, "given"
             error = frame if isinstance(frame, BridgenavError) else None
             if error is None:
-                loc.map.fuse(frame.xy, view, pose=pose, min_points=loc.config.min_points)
+                loc.map.fuse(frame.xy, view, pose=pose, min_points=loc.config.min_points,
+                             min_fraction=loc.config.min_fraction)
         rows.append({"cloud": str(path), "pose": [float(v) for v in used],
                      "odometry_pose": [float(v) for v in pose], "mode": mode,
                      "error": None if error is None else f"{type(error).__name__}: {error}"})

@@ -187,6 +187,10 @@ class LocalizerConfig:
     min_points : cells holding fewer raw points are not steel in a frame (1: the raw cloud
         has several points per steel cell; 2 made far edges ragged and measured worse on the
         truss drive).
+    min_fraction : nor are cells holding less than this share of their neighbourhood's
+        typical count (:func:`bridgenav.steel_map.steel_cells`): 0.5 puts the map's outline
+        within 0.15 cm of the truth on average at 2 cm cells, against 1.15 cm outside it
+        with any point counting (``bench/localisation.py``, table 4).
     """
 
     resolution_m: float = 0.02
@@ -198,10 +202,12 @@ class LocalizerConfig:
     correction_deg_per_m: float = 2.0
     correction_turn_fraction: float = 0.10
     min_points: int = 1
+    min_fraction: float = 0.5
 
     def __post_init__(self) -> None:
         for name in ("resolution_m", "min_information", "correction_base_m", "correction_per_m",
-                     "correction_base_deg", "correction_deg_per_m", "correction_turn_fraction"):
+                     "correction_base_deg", "correction_deg_per_m", "correction_turn_fraction",
+                     "min_fraction"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
                 raise InvalidInputError(f"LocalizerConfig.{name} = {v!r}; expected >= 0")
@@ -330,7 +336,8 @@ class Localizer:
             t0 = time.perf_counter()
             try:
                 edges = scan_edges(frame.xy, view, resolution_m=self.map.resolution_m,
-                                   min_points=self.config.min_points)
+                                   min_points=self.config.min_points,
+                                   min_fraction=self.config.min_fraction)
                 timings["edges"] = time.perf_counter() - t0
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore", ImplausibleCorrectionWarning)
@@ -349,7 +356,8 @@ class Localizer:
         fusion = None
         if fuse:
             t0 = time.perf_counter()
-            fusion = self.map.fuse(frame.xy, view, pose=pose, min_points=self.config.min_points)
+            fusion = self.map.fuse(frame.xy, view, pose=pose, min_points=self.config.min_points,
+                                   min_fraction=self.config.min_fraction)
             timings["fuse"] = time.perf_counter() - t0
         if error is None:
             self.map_from_odom = compose(pose, invert(odom))

@@ -41,7 +41,7 @@ from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from bridgenav.errors import InfeasibleError, InvalidInputError
-from bridgenav.steel_map import NOT_STEEL, STEEL, UNKNOWN, SteelMap
+from bridgenav.steel_map import NOT_STEEL, STEEL, UNKNOWN, SteelMap, steel_cells
 
 __all__ = [
     "FarFromMapError",
@@ -124,7 +124,7 @@ _SIDES = ((0, 1), (0, -1), (1, 0), (-1, 0))  # (drow, dcol): +y, -y, +x, -x neig
 
 
 def scan_edges(steel_xy: ArrayLike, view_xy: ArrayLike, *, resolution_m: float = 0.02,
-               min_points: int = 1) -> NDArray[np.float64]:
+               min_points: int = 1, min_fraction: float = 0.0) -> NDArray[np.float64]:
     """The outline points of one frame: steel meeting observed-empty plate.
 
     Parameters
@@ -135,8 +135,8 @@ def scan_edges(steel_xy: ArrayLike, view_xy: ArrayLike, *, resolution_m: float =
         The camera's view footprint on the plane, ``base_link``.
     resolution_m : float
         Raster cell size (the map's).
-    min_points : int
-        Points a cell needs to count as steel.
+    min_points, min_fraction : int, float
+        Which cells are steel (:func:`bridgenav.steel_map.steel_cells`); use the map's.
 
     Returns
     -------
@@ -172,7 +172,7 @@ def scan_edges(steel_xy: ArrayLike, view_xy: ArrayLike, *, resolution_m: float =
     iy = np.floor(pts[:, 1] * (1.0 / res)).astype(np.int64) - iy0
     ok = (ix >= 0) & (ix < w) & (iy >= 0) & (iy < h)
     count = np.bincount(iy[ok] * w + ix[ok], minlength=w * h).reshape(h, w)
-    steel = count >= min_points
+    steel = steel_cells(count, min_points=min_points, min_fraction=min_fraction)
     # A cell is observed empty only well inside the view: a cell the view's border crosses
     # is partly unseen.
     inner = poly.buffer(-res)

@@ -48,6 +48,7 @@ import contourpy
 import numpy as np
 import shapely
 from numpy.typing import ArrayLike, NDArray
+from scipy import ndimage
 
 from bridgenav.errors import InvalidInputError
 
@@ -187,6 +188,33 @@ def _as_xy(value: ArrayLike, name: str, *, min_rows: int = 0) -> NDArray[np.floa
     return arr
 
 
+def steel_cells(count: NDArray[np.integer], *, min_points: int = 1,
+                min_fraction: float = 0.0) -> NDArray[np.bool_]:
+    """Which cells of one frame are steel, from the points each holds.
+
+    Parameters
+    ----------
+    count : (rows, cols) int, points per cell.
+    min_points : a steel cell holds at least this many points.
+    min_fraction : and at least this share of the typical count of its 5 x 5 neighbourhood
+        (the mean over the cells holding any). A cell the edge cuts holds fewer points than
+        its full neighbours, so 0.5 puts the outline where half a cell is covered; 0 keeps
+        every cell holding a point, and the outline then grows by the partly covered cells
+        (+1.15 cm at 2 cm cells on the truss, against +0.15 cm with 0.5:
+        ``bench/localisation.py``).
+
+    Returns
+    -------
+    (rows, cols) bool
+    """
+    hit = count >= min_points
+    if min_fraction > 0:
+        occupied = ndimage.uniform_filter((count > 0).astype(np.float64), 5, mode="constant")
+        typical = ndimage.uniform_filter(count.astype(np.float64), 5, mode="constant")
+        hit &= count >= min_fraction * typical / np.maximum(occupied, 1e-9)
+    return hit
+
+
 class SteelMap:
     """A sparse, tiled log-odds grid of steel in ``map`` (see the module docstring).
 
@@ -247,7 +275,8 @@ class SteelMap:
 
     # -- fusion ----------------------------------------------------------------------
     def fuse(self, steel_xy: ArrayLike, view_xy: ArrayLike | None, *,
-             pose: ArrayLike | None = None, min_points: int = 1) -> FusionResult:
+             pose: ArrayLike | None = None, min_points: int = 1,
+             min_fraction: float = 0.0) -> FusionResult:
         """Fuse one frame: its steel points and the polygon its camera saw.
 
         Parameters
@@ -260,10 +289,10 @@ class SteelMap:
         pose : (3,) real, optional
             ``[x_m, y_m, yaw_rad]`` of that frame in ``map`` (``map <- base_link``); None:
             the inputs are already in ``map``.
-        min_points : int, default 1
-            A cell counts as steel in this frame when it holds at least this many points;
-            2 ignores a lone stray return in a cell when the points are a raw cloud's
-            (several per cell on steel).
+        min_points, min_fraction : int, float
+            A cell counts as steel in this frame when it holds at least ``min_points``
+            points and ``min_fraction`` of its neighbourhood's typical count
+            (:func:`steel_cells`; defaults 1 and 0: any point).
 
         Returns
         -------
@@ -319,8 +348,8 @@ class SteelMap:
         if len(pts):
             ix = np.floor(pts[:, 0] * (1.0 / res)).astype(np.int64) - i0[0]
             iy = np.floor(pts[:, 1] * (1.0 / res)).astype(np.int64) - i0[1]
-            count = np.bincount(iy * w + ix, minlength=h * w)
-            hit = (count >= min_points).reshape(h, w)
+            count = np.bincount(iy * w + ix, minlength=h * w).reshape(h, w)
+            hit = steel_cells(count, min_points=min_points, min_fraction=min_fraction)
         else:
             hit = np.zeros((h, w), dtype=bool)
         delta[hit] = self.model.hit_logodds
