@@ -12,8 +12,9 @@ A path is executed only when
    length, yaw, turning and implied duration (a 1e15 m segment or a 1e9 rad yaw is refused in
    microseconds), a first pose near the robot, and every pose densified to 1 cm / 2 degrees
    on the robot's steel (PIBC);
-3. its jerk-limited trajectory (:func:`bridgenav.trajectory.time_parameterize`) is computed
-   within ``trajectory_budget_s`` (2 s), in a worker thread, never in the control loop. The
+3. its jerk-limited trajectory (:func:`bridgenav.trajectory.time_parameterize`) and the
+   samples published on ``control/trajectory`` are computed within ``trajectory_budget_s``
+   (2 s), in a worker thread, never in the control loop. The
    bounds are ``path_bounds`` (:class:`bridgenav.safety.PathBounds`).
 
 Otherwise it is refused with a typed event (``UnsafePathError``) and the plan in flight, if
@@ -86,8 +87,17 @@ class _Tracking:
 @dataclass(slots=True)
 class _Pending:
     path: PathMsg
-    future: Future[Trajectory]
+    future: Future[tuple[Trajectory, np.ndarray]]
     since_s: float
+
+
+def _compute(poses: np.ndarray, robot: RobotModel, limit_fraction: float,
+             rate_hz: float) -> tuple[Trajectory, np.ndarray]:
+    """The trajectory and its samples for ``control/trajectory``, in the worker: sampling a
+    long trajectory costs more than computing it (a 900 s one: 25 ms, then 11 s for 45 000
+    samples under load), so neither may run in the control loop."""
+    trajectory = time_parameterize(poses, robot, limit_fraction=limit_fraction)
+    return trajectory, np.ascontiguousarray(trajectory.sample(rate_hz=rate_hz))
 
 
 class _Mission:
@@ -206,8 +216,8 @@ class _Controller:
                        current_pose=pose.value.pose.as_array())
         except UnsafePathError as err:
             raise UnsafePathError(f"plan {path.plan_id} refused: {err}") from err
-        future = self.pool.submit(time_parameterize, path.poses, self.robot,
-                                  limit_fraction=self.settings.limit_fraction)
+        future = self.pool.submit(_compute, path.poses, self.robot,
+                                  self.settings.limit_fraction, self.settings.control_rate_hz)
         self.pending = _Pending(path, future, now_s)
 
     def collect(self, now_s: float) -> None:
@@ -223,19 +233,20 @@ class _Controller:
                     f"{self.settings.trajectory_budget_s:g} s to compute")
             return
         self.pending = None
-        trajectory = p.future.result()  # InvalidInputError: reported by the caller's guard
+        trajectory, samples = p.future.result()  # InvalidInputError: reported by the guard
         if trajectory.duration_s > self.bounds.max_duration_s:
             raise UnsafePathError(f"plan {p.path.plan_id} refused: a {trajectory.duration_s:.0f}"
                                   f" s trajectory (at most {self.bounds.max_duration_s:g} s)")
-        self.begin(p.path, trajectory, now_s)
+        self.begin(p.path, trajectory, samples, now_s)
 
-    def begin(self, path: PathMsg, trajectory: Trajectory, now_s: float) -> None:
+    def begin(self, path: PathMsg, trajectory: Trajectory, samples: np.ndarray,
+              now_s: float) -> None:
         if self.current is not None:
             self.finish("aborted", now_s, 0.0, f"preempted by plan {path.plan_id}")
         start_ns = time.time_ns() + int(_LEAD_S * 1e9)
         self.traj_out.put(TrajectoryMsg(
             header=self.traj_out.header("map"), plan_id=path.plan_id, start_ns=start_ns,
-            samples=np.ascontiguousarray(trajectory.sample(rate_hz=self.settings.control_rate_hz)),
+            samples=samples,
         ))
         self.current = _Tracking(
             plan_id=path.plan_id, trajectory=trajectory,
