@@ -206,7 +206,10 @@ class GoalRequest:
     end : the end policy.
     inspected_bars : cluster ids already inspected (see :class:`InspectionProgress`).
     request_frame : ask the robot for a fresh frame (False: plan on the frame's structure,
-        after a pause).
+        after a pause or a restart).
+    structure_stamp_ns : the stamp of the structure to plan on (the frame's, when
+        ``request_frame`` is False: the planners then use that one, not the newest; the
+        service republishes it on ``mission/bridge`` for planners that no longer hold it).
     """
 
     goal_id: int
@@ -215,6 +218,7 @@ class GoalRequest:
     end: EndPolicy
     inspected_bars: tuple[int, ...] = ()
     request_frame: bool = True
+    structure_stamp_ns: int | None = None
 
     def __post_init__(self) -> None:
         self.start_pose.flags.writeable = False
@@ -539,7 +543,8 @@ class MissionExecutive:
         self._update_coverage()
         done = tuple(b.bar_id for b in f.bars if b.inspected)
         f.goal = GoalRequest(self._next_goal, frame.frame_index, pose, self.end, done,
-                             request_frame=False)
+                             request_frame=False,
+                             structure_stamp_ns=frame.structure_stamp_ns)
         self._next_goal += 1
         gid = f.goal.goal_id
         if len(done) == len(f.bar_ids):
@@ -807,7 +812,8 @@ class MissionExecutive:
         self._update_coverage()
         done = tuple(b.bar_id for b in f.bars if b.inspected) if not fresh else ()
         goal = GoalRequest(self._next_goal, f.goal.frame_index, p, self.end, done,
-                           request_frame=fresh)
+                           request_frame=fresh,
+                           structure_stamp_ns=None if fresh else f.structure_stamp_ns)
         self._next_goal += 1
         f.goal, f.replans, f.paused_in, f.duration_s = goal, f.replans + 1, None, None
         if fresh:

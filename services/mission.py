@@ -46,6 +46,7 @@ from bridgenav.mission_store import GoalInFlight, MissionStore
 from bridgenav.msgs import (
     BarCoverageMsg,
     ClusterMsg,
+    CodecError,
     ControlProgressMsg,
     ErrorEventMsg,
     Header,
@@ -58,6 +59,7 @@ from bridgenav.msgs import (
     SteelMapMsg,
     StructureMsg,
     TrajectoryMsg,
+    decode,
     encode,
     keys,
 )
@@ -166,15 +168,26 @@ class _Mission:
         ]
         self.goal_out = svc.publisher(keys.goal(rid), MissionGoalMsg)
         self.status_out = svc.publisher(keys.status(rid), MissionStatusMsg)
+        self.frame_out = svc.publisher(keys.bridge(rid), StructureMsg)
         self.alive = _Alive(svc.session, rid)
         self.pose: np.ndarray | None = None
         self.started_s = time.monotonic()
         self.changed = True
+        raw = store.blob("frame_structure")
+        self.frame_msg: StructureMsg | None = None
+        if raw is not None:
+            try:
+                self.frame_msg = decode(raw, StructureMsg)
+            except CodecError as err:
+                svc.log.error("stored frame structure unreadable: %s", err)
 
     # -- inputs ------------------------------------------------------------------------
     def _structure(self, msg: StructureMsg, now: float) -> bool:
         bars = [c.id for c in msg.clusters if c.kind == "bar"]
-        return self.ex.on_structure(now, msg.header.stamp_ns, msg.to_graph(), bars)
+        taken = self.ex.on_structure(now, msg.header.stamp_ns, msg.to_graph(), bars)
+        if taken and self.ex.frame_record is not None:
+            self.frame_msg = msg
+        return taken
 
     def _route(self, msg: RouteMsg, now: float) -> bool:
         return self.ex.on_route(now, msg.plan_id, msg.length_m, msg.structure_stamp_ns)
@@ -250,6 +263,9 @@ class _Mission:
         blobs: dict[str, bytes] = {}
         if frame is not None and key != self._stored_frame:
             blobs["frame"] = json.dumps(frame.to_dict()).encode()
+            if self.frame_msg is not None \
+                    and self.frame_msg.header.stamp_ns == frame.structure_stamp_ns:
+                blobs["frame_structure"] = encode(self.frame_msg)
         if new_map and self._map is not None:
             blobs["steel_map"] = encode(self._map)  # the wire form: SteelMapMsg, decodable
         poses = self._new_poses
@@ -273,10 +289,20 @@ class _Mission:
         self.store.update(ids_used={"goal": goal.goal_id},
                           goal=GoalInFlight(goal.goal_id, self.ex.phase.value,
                                             goal.frame_index))
+        if goal.structure_stamp_ns is not None:
+            # The planners keep only the last few structures (frames stream at ~1 Hz): give
+            # them the frame's again, under its own stamp, which the goal names.
+            msg = self.frame_msg
+            if msg is None or msg.header.stamp_ns != goal.structure_stamp_ns:
+                self.ex.fail(f"goal {goal.goal_id}: the frame's structure (stamped "
+                             f"{goal.structure_stamp_ns}) is not kept, nothing to plan on")
+                return
+            self.frame_out.put(msg)
         self.goal_out.put(MissionGoalMsg(
             header=header, goal_id=goal.goal_id, start=Pose2DMsg(x_m=x, y_m=y, yaw_rad=yaw),
             end=goal.end, inspected_bars=goal.inspected_bars,
             request_frame=goal.request_frame, frame_index=goal.frame_index,
+            structure_stamp_ns=goal.structure_stamp_ns,
         ))
         self.svc.log.info("goal %d: frame %d %s from (%.3f, %.3f, %.3f), bars %s inspected",
                           goal.goal_id, goal.frame_index,
@@ -308,7 +334,8 @@ class _Mission:
             return
         header = self.goal_out.header("map")
         goal = self.ex.start(now, self.pose, goal_stamp_ns=header.stamp_ns)
-        self._publish_goal(goal, header)
+        if not self.ex.finished:  # a continued frame may be done already
+            self._publish_goal(goal, header)
         self.changed = True
 
     def publish(self) -> None:

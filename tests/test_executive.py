@@ -208,6 +208,7 @@ class TestLostServices:
         assert goal.goal_id == gid + 1 and goal.frame_index == 0
         assert goal.start_pose.tolist() == [2.0, 0.1, 0.5]
         assert goal.inspected_bars == (0,) and goal.request_frame is False
+        assert goal.structure_stamp_ns == 150  # named: the planners may hold newer frames
         assert ex.phase is Phase.PLANNING_ROUTE and ex.report.goal_id == goal.goal_id
         # the new goal's plan runs to DONE; the poses before the pause still count
         assert not ex.on_route(12.5, gid, 2.0)  # the old plan id is not the goal
@@ -340,6 +341,7 @@ class TestRestart:
         goal = ex.start(100.0, [2.0, 0.0, np.pi / 2], goal_stamp_ns=10_000)
         assert goal.goal_id == gid + 1  # never a previous life's id
         assert (goal.request_frame, goal.inspected_bars) == (False, (0,))
+        assert goal.structure_stamp_ns == 150  # the planners plan on the stored frame
         assert ex.phase is Phase.PLANNING_ROUTE
         assert [b.inspected for b in ex.report.bars] == [True, False]
         assert ex.on_route(101.0, goal.goal_id, 2.0, structure_stamp_ns=150)
