@@ -854,6 +854,30 @@ def map_show(
     typer.echo(f"wrote {out}: {counts}")
 
 
+@app.command()
+@_exit_codes
+def stack(
+    role: Annotated[str, typer.Argument(help="robot | base | all")],
+    secure: Annotated[Path | None, typer.Option(
+        help="a directory from `bridgenav certs`: use the deployed *.secure.json5 configs "
+        "with its certificates and passwords")] = None,
+    door: Annotated[str, typer.Option(help="this machine's hub endpoint (loopback)")
+                    ] = "tcp/127.0.0.1:7447",
+    link: Annotated[str | None, typer.Option(
+        help="robot: the endpoint the base station joins (tls/HOST:7448 with --secure); "
+        "base: the robot's endpoint to join")] = None,
+    insecure: Annotated[bool, typer.Option(
+        help="let the robot's hub listen on --link with neither TLS nor a login")] = False,
+) -> None:
+    """Run one machine's hub and services in the foreground, as its systemd target would
+    (each restarted 1 s after a failure), until SIGTERM; no mission is started."""
+    from bridgenav.services.stack import run_stack  # lazy: starts processes
+
+    raise typer.Exit(run_stack(role, door=door, link=link, secure_dir=secure,  # type: ignore[arg-type]
+                               insecure=insecure,
+                               say=lambda text: typer.echo(text, err=True)))
+
+
 def main() -> None:
     logging.basicConfig(
         level=logging.INFO, stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s"
