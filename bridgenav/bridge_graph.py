@@ -215,7 +215,7 @@ def grow_bridge_graph(
         raise InvalidInputError(f"previous must be a BridgeGraph, got {type(previous).__name__}")
 
     cut = _frontier_cut(structure, known, frontier_min_m)
-    graph = _with_frontiers(structure, _junction_centres(structure), cut, frontier_tol_m)
+    graph = _with_frontiers(structure, structure.graph, cut, frontier_tol_m)
     lines = _centrelines(graph, structure)
     counter = max(int(next_id), previous.next_id if previous is not None else 0)
     ids, counter, new = _stable_ids(structure, lines, previous, counter, match_tol_m, min_overlap)
@@ -248,53 +248,6 @@ def _frontier_cut(structure: Structure, known: Any, min_m: float) -> Any:
     parts = [g for g in shapely.get_parts(merged)
              if g.geom_type == "LineString" and g.length >= min_m]
     return shapely.MultiLineString(parts)
-
-
-def _junction_centres(structure: Structure) -> StructureGraph:
-    """The structure's graph with each junction's centre vertex moved to where the axes of its
-    bars meet (least squares), when that lies inside the junction.
-
-    A junction polygon's centroid is not the node the members' centrelines meet at (an acute
-    truss node is lopsided); the route passes through the vertex, and the inspection rule
-    measures the path against the true centrelines, which run through the node.
-    """
-    graph = structure.graph
-    kinds = {c.id: c.kind for c in structure.clusters}
-    polygon = {c.id: c.polygon for c in structure.clusters}
-    xy = {v.id: np.array([v.x_m, v.y_m]) for v in graph.vertices}
-    bar_at: dict[int, int] = {}  # border vertex -> bar centre vertex
-    for e in graph.edges:
-        if e.cluster is not None and kinds.get(e.cluster) == "bar":
-            for centre, other in ((e.u, e.v), (e.v, e.u)):
-                if centre == e.cluster and graph.vertex(other).kind == "border":
-                    bar_at[other] = centre
-    moved: dict[int, NDArray[np.float64]] = {}
-    for j in (c.id for c in structure.clusters if c.kind == "junction"):
-        borders = [e.v if e.u == j else e.u for e in graph.edges
-                   if e.cluster == j and j in (e.u, e.v)]
-        lines = [(xy[b], xy[b] - xy[bar_at[b]]) for b in borders if b in bar_at]
-        lines = [(p, d / np.hypot(*d)) for p, d in lines if np.hypot(*d) > 1e-6]
-        if len(lines) < 2:
-            continue
-        m = np.zeros((2, 2))
-        rhs = np.zeros(2)
-        for p, d in lines:
-            proj = np.eye(2) - np.outer(d, d)
-            m += proj
-            rhs += proj @ p
-        if np.linalg.cond(m) > 1e3:  # all axes (nearly) parallel: no crossing point
-            continue
-        q = np.linalg.solve(m, rhs)
-        if polygon[j].buffer(0.02).contains(shapely.Point(q)):
-            moved[j] = q
-    if not moved:
-        return graph
-    xy.update(moved)
-    vertices = tuple(Vertex(v.id, float(xy[v.id][0]), float(xy[v.id][1]), v.kind)
-                     for v in graph.vertices)
-    edges = tuple(Edge(e.id, e.u, e.v, float(np.hypot(*(xy[e.u] - xy[e.v]))), e.cluster)
-                  if e.u in moved or e.v in moved else e for e in graph.edges)
-    return StructureGraph(vertices, edges)
 
 
 def _with_frontiers(structure: Structure, graph: StructureGraph, cut: Any,
@@ -512,6 +465,7 @@ def inspection_progress(
     spacing_m: float = 0.01,
     min_piece_m: float = 0.05,
     max_step_m: float = 0.25,
+    inspect_partial: bool = False,
 ) -> Progress:
     """What the executed path has inspected of the bridge graph, and what is left.
 
@@ -533,6 +487,10 @@ def inspection_progress(
     max_step_m : float
         Consecutive poses farther apart are a gap in the record, never inspected
         (:func:`bridgenav.progress.executed_runs`).
+    inspect_partial : bool
+        False: a cluster reaching the frontier is only travelled until the next frames show
+        all of it. True: its known part is required too (only the edges to frontier vertices
+        are travel), so the robot inspects as it goes and comes back less.
 
     Returns
     -------
@@ -586,9 +544,15 @@ def inspection_progress(
     spans = inspected_spans(segments_from_graph(g), path, tolerance_m=tolerance_m,
                             end_margin_m=end_margin_m, spacing_m=spacing_m,
                             max_step_m=max_step_m)
+    frontier = set(bridge.frontiers)
     unsettled = {c.id for c in bridge.clusters if c.frontier}
-    todo = [() if e.cluster in unsettled else _left(spans.inspectable[i], spans.spans[i],
-                                                     min_piece_m)
+
+    def travel_only(e: Edge) -> bool:
+        if inspect_partial:
+            return e.u in frontier or e.v in frontier
+        return e.cluster in unsettled
+
+    todo = [() if travel_only(e) else _left(spans.inspectable[i], spans.spans[i], min_piece_m)
             for i, e in enumerate(g.edges)]
     route_graph, required = _split(g, xy, todo, min_piece_m)
     clusters = tuple(_cluster_progress(c, g, xy, spans) for c in bridge.clusters)

@@ -697,6 +697,10 @@ class MissionSettings(ServiceSettings):
     bridge_max_replans: Annotated[int, Field(ge=0, le=100)] = Field(
         8, description="bridge mode: re-plans of one frame after legs with no safe path"
     )
+    bridge_settle_s: Annotated[float, Field(ge=0, le=60)] = Field(
+        1.5, description="bridge mode: the next frame is planned from a map stamped this long "
+        "after the route ended (the camera streams at sim_robot.cloud_rate_hz)"
+    )
     robot: Robot = Robot()
     state_dir: Path | None = Field(
         default_factory=_systemd_state_directory,

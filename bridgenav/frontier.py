@@ -32,23 +32,26 @@ from typing import Literal
 
 import networkx as nx
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from bridgenav.bridge_graph import BridgeGraph, Progress
 from bridgenav.errors import InvalidInputError
-from bridgenav.pibc import poses_safe, prepare_steel
+from bridgenav.pibc import as_steel_region, motion_safe, poses_safe, prepare_steel
 from bridgenav.postman import Route, inspection_route
-from bridgenav.robot import RobotModel
+from bridgenav.robot import RobotModel, as_poses
 from bridgenav.structure_graph import Edge, StructureGraph, Vertex
 
 __all__ = ["POLICIES", "FrontierCandidate", "FrontierPolicy", "NextRoute", "Unreachable",
-           "next_frame_route"]
+           "face_frontier", "next_frame_route"]
 
 FrontierPolicy = Literal["nearest", "cheapest", "lookahead"]
 POLICIES: tuple[str, ...] = ("nearest", "cheapest", "lookahead")
 
 #: The robot's position joins the graph on the nearest edge when this close to it (metres).
 START_SNAP_M = 0.3
+#: Within this of the edge (the inspection tolerance), the joined vertex is the robot's own
+#: position rather than its projection on the edge (metres).
+_ON_EDGE_M = 0.1
 
 
 @dataclass(frozen=True, slots=True)
@@ -98,6 +101,8 @@ class NextRoute:
     required : edge ids of :attr:`graph` the walk must travel.
     candidates : every reachable frontier with its score, best first.
     unreachable : clusters left to inspect (or behind a frontier) that cannot be reached.
+    look_at_xy : where the chosen frontier meets the unknown (its vertex before the approach
+        moved it back): the next frame should look there (:func:`face_frontier`).
     """
 
     route: Route | None
@@ -108,6 +113,7 @@ class NextRoute:
     required: tuple[int, ...]
     candidates: tuple[FrontierCandidate, ...]
     unreachable: tuple[Unreachable, ...]
+    look_at_xy: tuple[float, float] | None = None
 
     @property
     def complete(self) -> bool:
@@ -260,8 +266,9 @@ def next_frame_route(
     if candidates:
         chosen = candidates[0].vertex
         route = routes.get(chosen) or postman(chosen)
+        cut = kept.vertex(chosen)
         return NextRoute(route, graph, start, chosen, policy, required, tuple(candidates),
-                         unreachable)
+                         unreachable, (cut.x_m, cut.y_m))
     if not required:
         return NextRoute(None, graph, start, None, policy, required, (), unreachable)
     ends = sorted({start} | {e.u for e in sub.edges if e.id in required_set}
@@ -375,10 +382,14 @@ def _join_start(graph: StructureGraph, p: np.ndarray, snap_m: float, required: s
     if d <= snap_m and 0.02 < t * length < length - 0.02:
         vid = max(xy) + 1
         q = xy[e.u] + t * (xy[e.v] - xy[e.u])
+        if d <= _ON_EDGE_M:
+            # the walk starts where the robot stands: a first leg to a point beside it
+            # would need a turn in place, which the unknown ground around may not allow
+            q = p
         nid = max(x.id for x in graph.edges) + 1
         edges = (*(x for x in graph.edges if x.id != e.id),
-                 Edge(e.id, e.u, vid, t * e.length_m, e.cluster),
-                 Edge(nid, vid, e.v, (1.0 - t) * e.length_m, e.cluster))
+                 Edge(e.id, e.u, vid, float(np.hypot(*(q - xy[e.u]))), e.cluster),
+                 Edge(nid, vid, e.v, float(np.hypot(*(xy[e.v] - q))), e.cluster))
         joined = StructureGraph(
             (*graph.vertices, Vertex(vid, float(q[0]), float(q[1]), "border")), edges)
         return joined, vid, required | ({nid} if e.id in required else set())
@@ -402,3 +413,84 @@ def _unreachable(
             out[e.cluster] = ("no known steel joins it to the robot's position (a gap in "
                               "mobile mode)")
     return tuple(Unreachable(c, r) for c, r in sorted(out.items()))
+
+
+def face_frontier(
+    poses: ArrayLike,
+    look_at_xy: ArrayLike,
+    steel: object,
+    *,
+    robot: RobotModel | None = None,
+    margin_m: float = 0.03,
+    before: ArrayLike | None = None,
+    max_back_m: float = 4.0,
+) -> NDArray[np.float64]:
+    """A path made to end facing ``look_at_xy``, for a camera that looks forwards.
+
+    When the path arrives backwards (more than 90 degrees off the bearing to the point), a
+    turn in place at its end is appended if it is safe; else the robot goes back along the
+    path (and ``before`` it: the poses driven before, ending at ``poses[0]``) to the nearest
+    pose where the half turn is safe, turns, and comes forwards again along the same
+    positions. The feet are symmetric front to back, so every pose turned by pi is exactly
+    as safe as the pose itself: only the turns need checking.
+
+    Parameters
+    ----------
+    poses : (M, 3) array_like
+        A rotate-translate path in ``map`` (M >= 1).
+    look_at_xy : (2,) array_like
+        The point to face (a frontier's cut).
+    steel : shapely geometry or SteelRegion
+        What the path was planned on (shrunk by ``margin_m`` when raw polygons).
+    robot, margin_m : feet and their margin.
+    before : (K, 3) array_like, optional
+        The path driven before ``poses``.
+    max_back_m : float
+        Longest way back to a turning spot.
+
+    Returns
+    -------
+    (M', 3) float64: ``poses`` unchanged (already facing, or no safe way found), or with the
+    turn (and the way back and forth) appended.
+
+    Raises
+    ------
+    InvalidInputError
+        Malformed poses or point.
+
+    Examples
+    --------
+    >>> import shapely
+    >>> bar = shapely.box(-1.0, -0.4, 3.0, 0.4)  # wide enough to turn on
+    >>> out = face_frontier([[1.0, 0.0, 0.0], [0.5, 0.0, 0.0]], (-1.0, 0.0), bar)
+    >>> round(abs(float(out[-1, 2])), 3), out[-1, :2].tolist()  # turned by a half turn
+    (3.142, [0.5, 0.0])
+    """
+    path = as_poses(poses, name="poses")
+    target = np.asarray(look_at_xy, dtype=np.float64).reshape(-1)
+    if target.shape != (2,) or not np.isfinite(target).all():
+        raise InvalidInputError(f"look_at_xy must be a finite (x, y), got {look_at_xy!r}")
+    robot = RobotModel() if robot is None else robot
+    last = path[-1]
+    bearing = math.atan2(target[1] - last[1], target[0] - last[0])
+    off = (bearing - last[2] + math.pi) % (2 * math.pi) - math.pi
+    if abs(off) <= math.pi / 2:
+        return path
+    region = as_steel_region(steel, margin_m)
+    turned = np.vstack([path, [last[0], last[1], last[2] + off]])
+    if motion_safe(region, turned[-2:], robot):
+        return turned
+    prior = as_poses(before, name="before") if before is not None and len(before) else path[:0]
+    track = np.vstack([prior[:-1], path]) if len(prior) else path
+    back = 0.0
+    for j in range(len(track) - 2, -1, -1):
+        back += float(np.hypot(*(track[j + 1, :2] - track[j, :2])))
+        if back > max_back_m:
+            break
+        for half in (math.pi, -math.pi):
+            spin = np.array([track[j], [track[j, 0], track[j, 1], track[j, 2] + half]])
+            if motion_safe(region, spin, robot):
+                tail = track[j:]
+                forward = tail + np.array([0.0, 0.0, half])
+                return np.vstack([path, tail[::-1][1:], spin[1:], forward[1:]])
+    return path

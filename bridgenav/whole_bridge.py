@@ -64,6 +64,8 @@ class BridgeGoal:
         covering the rest is shortest when no frontier is left).
     required : edge ids of ``graph`` to travel.
     start_pose : (3,) the robot's pose the goal was planned from.
+    face_xy : where the frontier meets the unknown: the path should end facing it (None
+        when no frontier is left).
     """
 
     goal_id: int
@@ -75,6 +77,7 @@ class BridgeGoal:
     end: int
     required: tuple[int, ...]
     start_pose: NDArray[np.float64]
+    face_xy: tuple[float, float] | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -109,6 +112,9 @@ class WholeBridge:
     tolerance_m : the inspection tolerance the mission plans with (tighter than the rule's
         0.1 m by what perception may be off).
     max_replans : re-plans of one frame after legs with no safe path.
+    settle_s : after a route ends, the next frame is planned from a map stamped at least this
+        much later, so it holds a frame the camera took from where the robot stopped (the
+        camera streams; the localiser publishes the map when a frame changed it).
     next_id : the first stable cluster id (the store's counter).
     """
 
@@ -118,6 +124,7 @@ class WholeBridge:
     margin_m: float = 0.03
     tolerance_m: float = 0.08
     max_replans: int = 8
+    settle_s: float = 1.5
     next_id: int = 0
     next_goal: int = 0
     phase: Phase = Phase.IDLE
@@ -198,14 +205,15 @@ class WholeBridge:
     def on_progress(self, now_s: float, plan_id: int, state: str, *, stamp_ns: int,
                     message: str = "") -> bool:
         """The controller's progress: ``done`` (or ``aborted``) ends the route; the next map
-        stamped after ``stamp_ns`` plans the next frame (an aborted route is re-planned from
-        where the robot stopped, progress kept)."""
+        stamped ``settle_s`` after ``stamp_ns`` plans the next frame (an aborted route is
+        re-planned from where the robot stopped, progress kept)."""
         if self.phase is not Phase.EXECUTING or not self._current(plan_id):
             return False
         if state not in ("done", "aborted"):
             return False
         why = "route done" if state == "done" else f"route aborted ({message})"
-        self._wait_for_frame(now_s, stamp_ns, f"{self._line()}: {why}, waiting for the map")
+        self._wait_for_frame(now_s, stamp_ns + round(self.settle_s * 1e9),
+                             f"{self._line()}: {why}, waiting for the map")
         return True
 
     def on_error(self, now_s: float, service: str, error_type: str, message: str,
@@ -317,7 +325,7 @@ class WholeBridge:
         plan.goal = BridgeGoal(
             self.next_goal, self.frames - 1, route.graph, polygons,
             {c.id: c.kind for c in bridge.clusters}, route.start, route.route.end,
-            route.required, p.copy())
+            route.required, p.copy(), route.look_at_xy)
         self.next_goal += 1
         where = ("the frontier" if route.frontier is not None else "the last bars")
         self._enter(Phase.PLANNING_ROUTE, now_s, self.deadlines.route_s,

@@ -457,7 +457,8 @@ class RouteMsg(BaseMsg):
     ``edge_walk[i]`` joins ``walk[i]`` and ``walk[i + 1]``; ``deadhead_m`` is the length
     travelled more than once. ``plan_id`` is the id of the goal it answers;
     ``structure_stamp_ns`` the ``header.stamp_ns`` of the structure it was planned on (so a
-    consumer pairs the route with that structure, whatever order the two arrive in).
+    consumer pairs the route with that structure, whatever order the two arrive in);
+    ``face_xy`` the goal's point the path's end should face.
     """
 
     allowed_frames: ClassVar[frozenset[str]] = frozenset({"map"})
@@ -469,6 +470,7 @@ class RouteMsg(BaseMsg):
     deadhead_m: NonNegFloat
     method: Name
     structure_stamp_ns: NonNegInt | None = None
+    face_xy: tuple[FiniteFloat, FiniteFloat] | None = None
 
     @model_validator(mode="after")
     def _check_walk(self) -> RouteMsg:
@@ -558,7 +560,8 @@ class MissionGoalMsg(BaseMsg):
     fresh cloud before planning (the route planner then waits for a structure stamped after
     the goal); ``frame_index`` numbers the frames of a multi-frame mission.
     ``structure_stamp_ns`` (whole-bridge mode) names the structure to plan on: the bridge
-    graph the mission published on ``mission/bridge`` with that stamp.
+    graph the mission published on ``mission/bridge`` with that stamp; ``face_xy`` is where
+    the path's end should look (the next frame's frontier): the camera looks forwards.
     """
 
     allowed_frames: ClassVar[frozenset[str]] = frozenset({"map"})
@@ -571,6 +574,7 @@ class MissionGoalMsg(BaseMsg):
     request_frame: bool = True
     frame_index: NonNegInt = 0
     structure_stamp_ns: NonNegInt | None = None
+    face_xy: tuple[FiniteFloat, FiniteFloat] | None = None
 
 
 #: The mission's phase on the wire: the executive's :class:`bridgenav.executive.Phase` itself

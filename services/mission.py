@@ -417,6 +417,7 @@ class _BridgeMission:
                               margin_m=settings.bridge_margin_m,
                               tolerance_m=settings.bridge_tolerance_m,
                               max_replans=settings.bridge_max_replans,
+                              settle_s=settings.bridge_settle_s,
                               next_id=ids.get("cluster", 0), next_goal=ids.get("goal", 0),
                               frames=ids.get("frame", 0))
         self.poses = svc.subscriber(keys.pose(rid), RobotPoseMsg, capacity=256)
@@ -537,6 +538,7 @@ class _BridgeMission:
             header=self.goal_out.header("map"), goal_id=goal.goal_id, start=goal.start,
             end=goal.end, required_edges=goal.required, request_frame=False,
             frame_index=goal.frame_index, structure_stamp_ns=header.stamp_ns,
+            face_xy=goal.face_xy,
         ))
         self.svc.log.info("goal %d: frame %d from (%.3f, %.3f, %.3f), %d edges required, %s",
                           goal.goal_id, goal.frame_index, x, y, yaw, len(goal.required),

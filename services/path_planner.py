@@ -24,9 +24,10 @@ from collections import deque
 import numpy as np
 
 from bridgenav.config import PathPlannerSettings
+from bridgenav.frontier import face_frontier
 from bridgenav.msgs import PathMsg, RobotPoseMsg, RouteMsg, StructureMsg, keys
 from bridgenav.planning import route_waypoints
-from bridgenav.rrt import plan_path
+from bridgenav.rrt import path_length_m, plan_path
 from bridgenav.services import runner
 from bridgenav.services.common import Latest, Waiting, drain, steel_of
 from bridgenav.services.common import walk_xy as route_xy
@@ -63,9 +64,13 @@ def run(settings: PathPlannerSettings) -> None:
                 steel_of(structure), route_waypoints(route_xy(structure, route.walk)),
                 pose.value.pose.as_array(), robot=robot, seed=settings.seed, options=options,
             )
+            poses = path.poses
+            if route.face_xy is not None:  # a whole-bridge route: end looking at the frontier
+                poses = face_frontier(poses, route.face_xy, steel_of(structure), robot=robot,
+                                      margin_m=options.margin_m)
             took = time.perf_counter() - t0
             out.put(PathMsg(header=out.header("map"), plan_id=route.plan_id,
-                            poses=np.ascontiguousarray(path.poses), length_m=path.length_m))
+                            poses=np.ascontiguousarray(poses), length_m=path_length_m(poses)))
             methods = [leg.method for leg in path.legs]
             svc.log.info("route %d: path of %d poses, %.2f m, %d legs (%d searched), %.2f s",
                          route.plan_id, len(path.poses), path.length_m, len(path.legs),

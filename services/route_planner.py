@@ -38,6 +38,12 @@ def plan_route(goal: MissionGoalMsg, structure: StructureMsg, *, method: str = "
     """The route answering ``goal`` on ``structure`` (header to be set) and the planning
     time in seconds. Raises what :func:`inspection_route` raises."""
     graph = structure.to_graph()
+    if goal.structure_stamp_ns is not None:
+        # a whole-bridge goal: vertex ids and exactly the edges to travel (none: only travel)
+        t0 = time.perf_counter()
+        route = inspection_route(graph, int(goal.start), int(goal.end),  # type: ignore[arg-type]
+                                 method=method, required=goal.required_edges)  # type: ignore[arg-type]
+        return route, time.perf_counter() - t0
 
     def where(x: int | Pose2DMsg | str) -> object:
         return x.as_array() if isinstance(x, Pose2DMsg) else x
@@ -73,7 +79,7 @@ def run(settings: RoutePlannerSettings) -> None:
                 header=out.header("map"), plan_id=goal.goal_id, walk=route.walk,
                 edge_walk=route.edge_walk, length_m=route.length_m,
                 deadhead_m=route.deadhead_m, method=route.method,
-                structure_stamp_ns=structure.header.stamp_ns,
+                structure_stamp_ns=structure.header.stamp_ns, face_xy=goal.face_xy,
             ))
             svc.log.info("goal %d: route %d -> %d over %d edges, %.2f m (%.2f m deadhead), "
                          "%.1f ms", goal.goal_id, route.start, route.end, len(route.edge_walk),

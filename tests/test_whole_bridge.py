@@ -72,11 +72,14 @@ class TestOneFrameAfterAnother:
             wb.on_pose(p)
         assert wb.on_progress(60.0, goal.goal_id, "done", stamp_ns=1_000)
         assert wb.phase is Phase.WAITING_FOR_FRAME
-        # the next map shows the whole I: plan again until nothing is left
         steel, known = _map(WHOLE)
         end = wb.executed[-1]
+        # a map from before the camera's frame at the stop is not taken
+        assert wb.on_map(60.5, 1_000 + int(1.0e9), steel, known, end) is None
+        # the next map shows the whole I: plan again until nothing is left
         for k in range(6):
-            nxt = wb.on_map(61.0 + k, 2_000 + k, steel, known, end)
+            stamp = (k + 1) * int(10e9)
+            nxt = wb.on_map(61.0 + k, stamp, steel, known, end)
             if nxt is None:
                 break
             assert nxt.goal_id > goal.goal_id
@@ -85,7 +88,7 @@ class TestOneFrameAfterAnother:
             for p in _along(nxt.graph, wb._plan.route.route.walk):
                 wb.on_pose(p)
             end = wb.executed[-1]
-            wb.on_progress(63.0 + k, nxt.goal_id, "done", stamp_ns=2_000 + k)
+            wb.on_progress(63.0 + k, nxt.goal_id, "done", stamp_ns=stamp)
         assert wb.phase is Phase.DONE, wb.message
         assert wb.fraction == 1.0 and all(b.inspected for b in wb.bars)
         assert len(wb.bars) == 5  # the I's five bar pieces, each once

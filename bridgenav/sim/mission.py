@@ -35,8 +35,14 @@ from numpy.typing import ArrayLike, NDArray
 from bridgenav.bridge_graph import BridgeGraph, Progress, grow_bridge_graph, inspection_progress
 from bridgenav.coverage import inspected_segments, segments_from_graph
 from bridgenav.errors import InvalidInputError, NoPathError, SegmentationError
-from bridgenav.frontier import FrontierPolicy, NextRoute, Unreachable, next_frame_route
-from bridgenav.pibc import motion_safe, poses_safe, prepare_steel
+from bridgenav.frontier import (
+    FrontierPolicy,
+    NextRoute,
+    Unreachable,
+    face_frontier,
+    next_frame_route,
+)
+from bridgenav.pibc import poses_safe, prepare_steel
 from bridgenav.pipeline import perceive_xy
 from bridgenav.planning import route_waypoints
 from bridgenav.robot import RobotModel, as_poses
@@ -46,8 +52,8 @@ from bridgenav.sim.structures import SteelStructure
 from bridgenav.steel_map import STEEL, UNKNOWN, SteelMap
 from bridgenav.trajectory import TRACKING_LIMIT_FRACTION, time_parameterize
 
-__all__ = ["PLANNER", "FrameRecord", "MissionRun", "lower_bound_s", "plan_far", "simulate_mission",
-           "steel_cells"]
+__all__ = ["PLANNER", "FrameRecord", "MissionRun", "entry_pose", "lower_bound_s", "plan_far",
+           "simulate_mission", "steel_cells"]
 
 
 #: The path planner's options in simulated missions (see :func:`simulate_mission`).
@@ -132,6 +138,35 @@ class MissionRun:
         return self.mission_s / self.lower_bound_s
 
 
+def entry_pose(structure: SteelStructure, robot: RobotModel | None = None,
+               *, margin_m: float = 0.05) -> NDArray[np.float64]:
+    """Where a whole-bridge mission starts: on the first member that has a free end, just
+    inside that end, heading along the member into the structure (the camera looks along
+    the bridge; a robot set down across a bar, as a single frame's view pose may be, can
+    neither drive along it nor turn before the ground around is known).
+
+    Raises
+    ------
+    InvalidInputError
+        No member with a free end has a safe pose there.
+    """
+    robot = RobotModel() if robot is None else robot
+    kinds = {v.id: v.kind for v in structure.graph.vertices}
+    region = prepare_steel(structure.steel)
+    for m in structure.members:
+        for free in (m.u, m.v):
+            if kinds.get(free) != "end":
+                continue
+            a = m.centreline[0] if free == m.u else m.centreline[1]
+            b = m.centreline[1] if free == m.u else m.centreline[0]
+            d = (b - a) / max(float(np.hypot(*(b - a))), 1e-12)
+            reach = robot.foot_spacing_m / 2 + robot.foot_length_m / 2 + margin_m
+            pose = np.array([*(a + reach * d), math.atan2(d[1], d[0])])
+            if poses_safe(region, pose[None], robot)[0]:
+                return pose
+    raise InvalidInputError(f"{structure.name}: no free bar end with a safe pose beside it")
+
+
 def lower_bound_s(structure: SteelStructure, robot: RobotModel | None = None,
                   *, end_margin_m: float = 0.3) -> float:
     """Time to drive every bar once at the speed limit: the inspectable length of the true
@@ -157,6 +192,7 @@ def simulate_mission(
     frame_rate_hz: float = 1.0,
     seed: int = 0,
     tolerance_m: float = 0.08,
+    inspect_partial: bool = False,
 ) -> MissionRun:
     """Run a whole-bridge mission on a simulated structure (module docstring).
 
@@ -167,7 +203,7 @@ def simulate_mission(
     policy : {"nearest", "cheapest", "lookahead"}
         Frontier policy (:mod:`bridgenav.frontier`).
     start_pose : (3,) array_like, optional
-        Default ``structure.view_pose``.
+        Default :func:`entry_pose`.
     camera, robot : optional
         Default camera (``mast`` mount) and robot.
     resolution_m : float
@@ -190,6 +226,9 @@ def simulate_mission(
         The inspection tolerance the mission plans with: tighter than the rule's 0.1 m by
         what perception may be off (the perceived centrelines are within ~2 cm of the true
         ones), so that what the mission calls inspected is inspected on the true bars.
+    inspect_partial : bool
+        Require the known parts of clusters that reach the frontier too
+        (:func:`bridgenav.bridge_graph.inspection_progress`).
     seed : int
         Path planner seed (frame k plans with ``seed + k``).
 
@@ -210,7 +249,8 @@ def simulate_mission(
     robot = RobotModel() if robot is None else robot
     if not (math.isfinite(resolution_m) and resolution_m > 0) or max_frames < 1:
         raise InvalidInputError("resolution_m must be > 0 and max_frames >= 1")
-    pose = as_poses(structure.view_pose if start_pose is None else start_pose)[0].copy()
+    pose = as_poses(entry_pose(structure, robot) if start_pose is None
+                    else start_pose)[0].copy()
     truth = prepare_steel(structure.steel)
     if not poses_safe(truth, pose[None])[0]:
         raise InvalidInputError(f"the start pose {pose.tolist()} is off the steel")
@@ -238,7 +278,8 @@ def simulate_mission(
             break
         bridge = grow_bridge_graph(perceived, known, previous=bridge)
         done_xy = np.concatenate(executed)[:, :2]
-        progress = inspection_progress(bridge, done_xy, tolerance_m=tolerance_m)
+        progress = inspection_progress(bridge, done_xy, tolerance_m=tolerance_m,
+                                       inspect_partial=inspect_partial)
         route_m = path_m = drive_s = turn_s = 0.0
         stops = 0
         excluded: dict[int, str] = {}
@@ -256,8 +297,9 @@ def simulate_mission(
             if failed is not None and path_length_m(poses) < 0.05:
                 excluded[_blamed(nxt, failed)] = f"{type(failed).__name__}: {failed}"
                 continue
-            if failed is None:
-                poses = _facing(poses, nxt, bridge, robot, margin_m, np.vstack(driven))
+            if failed is None and nxt.look_at_xy is not None:
+                poses = face_frontier(poses, nxt.look_at_xy, standing, robot=robot,
+                                      margin_m=margin_m, before=np.vstack(driven))
             driven.append(poses[1:])
             traj = time_parameterize(poses, robot, limit_fraction=TRACKING_LIMIT_FRACTION)
             turn_s = sum(g.duration_s for g in traj.segments if g.kind == "turn")
@@ -323,46 +365,6 @@ def plan_far(
         chunks.append(leg.poses[1:])
         current = leg.poses[-1]
     return np.vstack(chunks), None
-
-
-def _facing(poses: NDArray[np.float64], nxt: NextRoute, bridge: BridgeGraph,
-            robot: RobotModel, margin_m: float, before: NDArray[np.float64],
-            max_back_m: float = 4.0) -> NDArray[np.float64]:
-    """The path, made to arrive facing the frontier (the camera looks forwards, and the next
-    frame must see past it) when it arrives backwards: a turn in place at the end if that is
-    safe; else back along the path (and ``before`` it: the poses of the paths driven before,
-    ending at ``poses[0]``) to the nearest pose where the half turn is safe, the half turn,
-    and forwards again along the same positions (the feet are symmetric front to back, so
-    every pose turned by pi is as safe as the pose itself). Unchanged when neither works
-    within ``max_back_m``."""
-    if nxt.frontier is None or len(poses) < 2:
-        return poses
-    f = nxt.graph.vertex(nxt.frontier)
-    anchor = next(e.u if e.v == f.id else e.v for e in nxt.graph.edges if f.id in (e.u, e.v))
-    a = nxt.graph.vertex(anchor)
-    want = math.atan2(f.y_m - a.y_m, f.x_m - a.x_m)
-    last = poses[-1]
-    off = (want - last[2] + math.pi) % (2 * math.pi) - math.pi
-    if abs(off) <= math.pi / 2:
-        return poses
-    region = prepare_steel(shapely.union(bridge.steel, robot.footprint(poses[0]).buffer(
-        margin_m + 0.005)), margin_m=margin_m)
-    turned = np.vstack([poses, [last[0], last[1], last[2] + off]])
-    if motion_safe(region, turned[-2:], robot):
-        return turned
-    track = np.vstack([before[:-1], poses]) if len(before) else poses
-    back = 0.0
-    for j in range(len(track) - 2, -1, -1):
-        back += float(np.hypot(*(track[j + 1, :2] - track[j, :2])))
-        if back > max_back_m:
-            break
-        for half in (math.pi, -math.pi):
-            spin = np.array([track[j], [track[j, 0], track[j, 1], track[j, 2] + half]])
-            if motion_safe(region, spin, robot):
-                tail = track[j:]
-                forward = tail + np.array([0.0, 0.0, half])
-                return np.vstack([poses, tail[::-1][1:], spin[1:], forward[1:]])
-    return poses
 
 
 def _ro(a: NDArray[np.float64]) -> NDArray[np.float64]:
