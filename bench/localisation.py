@@ -19,7 +19,8 @@ second of driving; odometry drifts with the defaults (2 % scale, 0.5 deg/m, seed
    count (0.5, used).
 
 Timings are medians over the frames (best in brackets); the machine is shared, so they
-are upper bounds. Usage: ``python bench/localisation.py [--quick] [--seed 1]``.
+are upper bounds. Usage: ``python bench/localisation.py [--quick] [--seed 1]
+[--layouts truss grid]``.
 """
 
 from __future__ import annotations
@@ -168,13 +169,15 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="the truss's first 40 frames only")
     ap.add_argument("--seed", type=int, default=1, help="odometry and camera seed")
+    ap.add_argument("--layouts", nargs="+", choices=("truss", "grid"),
+                    default=("truss", "grid"), help="which drives (default both)")
     args = ap.parse_args()
     print(f"bench/localisation.py seed {args.seed}, {os.cpu_count()} CPUs, "
           f"python {platform.python_version()}, numpy {np.__version__}, scipy "
           f"{scipy.__version__}, shapely {shapely.__version__}; frames every "
           f"{FRAME_PERIOD_S:g} s at {SPEED_MPS} m/s, {TURN_RADPS} rad/s; odometry 2 %, 0.5 deg/m")
     view = DepthCamera().view_xy()
-    layouts = ("truss",) if args.quick else ("truss", "grid")
+    layouts = ("truss",) if args.quick else tuple(args.layouts)
     drives = [make_drive(n, seed=args.seed, max_frames=40 if args.quick else None)
               for n in layouts]
     results = {d.name: run_drive(d, view) for d in drives}
