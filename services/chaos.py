@@ -2,12 +2,13 @@
 mission, then start it again about a second later, as systemd's ``Restart=on-failure`` with
 ``RestartSec=1`` would, N times.
 
-Any process of the stack may be chosen: the hub (every client reconnects), the mission (it
-continues from its store in ``state_dir``), the planners, the controller, perception, and
-the simulated robot. A simulator restarted from its configured start pose would teleport the
-robot; a real driver's restart leaves the robot where it stands, so the simulator is
-restarted at the last pose it published. Kills begin once the mission executes a plan and
-are spread over ``interval_s``; each is recorded (:class:`Kill`) for the report.
+Any process of the software stack may be chosen: the hub (every client reconnects), the
+mission (it continues from its store in ``state_dir``), the localizer, perception, the
+planners, the controller. Not the simulated robot: it is the physical robot as well as its
+driver, and restarting it teleports the robot to a pose and restarts its odometry from zero
+(measured: restarted at the last localised pose, the robot then left the true steel once
+the localiser's map-odom correction no longer held). Kills begin once the mission executes a
+plan and are spread over ``interval_s``; each is recorded (:class:`Kill`) for the report.
 """
 
 from __future__ import annotations
@@ -139,13 +140,7 @@ class Chaos:
         proc.popen.wait(timeout=10)
         self.say(f"chaos: SIGKILL {name} (pid {proc.pid}) while {state and state.value}")
         self._stop.wait(self.restart_delay_s)
-        settings = dict(self.settings.get(name, {}))
-        if name == "sim_robot":
-            last = self.obs.last("state/pose")
-            if last is not None:  # the robot stands where it stopped while its driver is down
-                p = last.msg
-                settings["start_pose"] = (p.x_m, p.y_m, p.yaw_rad)
-        new = self.stack.start(name, **settings)
+        new = self.stack.start(name, **dict(self.settings.get(name, {})))
         restarted = time.monotonic()
         with self._lock:
             self.down.discard(name)

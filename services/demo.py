@@ -600,8 +600,10 @@ def run_demo(
         if chaos > 0:
             from bridgenav.services.chaos import Chaos
 
+            # every process but the simulator, which is the robot itself (see Chaos)
             monkey = Chaos(stack, obs, settings, n=chaos, seed=chaos_seed,
-                           targets=DEMO_SERVICES, t0_s=t0, say=say).start()
+                           targets=tuple(n for n in DEMO_SERVICES if n != "sim_robot"),
+                           t0_s=t0, say=say).start()
         last_line, last_print = "", 0.0
         deadline = t0 + timeout_s
         while time.monotonic() < deadline:

@@ -77,9 +77,14 @@ class KnownSteel:
         self.source = f"map/steel of {msg.frames_fused} frames"
 
     def _take_structure(self, msg: StructureMsg) -> None:
+        if self._from_map:
+            return  # the fused map is the robot's steel from then on
         steel = steel_of(msg)
-        self._perceived = (steel if self._perceived is None
-                           else shapely.union(self._perceived, steel))
-        if not self._from_map:
-            self.region = prepare_steel(self._perceived)
-            self.source = "perceived structures"
+        if self._perceived is not None:
+            # frames stream: most add nothing; re-preparing (a 1 cm raster) costs 50-700 ms
+            if shapely.area(shapely.difference(steel, self._perceived)) < 1e-4:
+                return
+            steel = shapely.union(self._perceived, steel)
+        self._perceived = steel
+        self.region = prepare_steel(steel)
+        self.source = "perceived structures"
