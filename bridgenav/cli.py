@@ -271,6 +271,9 @@ def demo(
         min=0, help="SIGKILL a random process this many times during the mission, each "
         "restarted ~1 s later; the report lists the kills")] = 0,
     chaos_seed: Annotated[int, typer.Option(min=0, help="seed of the chaos")] = 0,
+    record: Annotated[
+        Path | None, typer.Option(help="record the mission into this MCAP file")
+    ] = None,
 ) -> None:
     """Run one inspection mission: hub + six services as processes on loopback, a simulated
     robot on a built-in structure; progress on stderr, report JSON and figure.
@@ -289,7 +292,8 @@ def demo(
     try:
         result = demo_mod.run_demo(shape=shape, seed=seed, door=door, free_port=free_port,
                                    timeout_s=timeout_s, json_path=json_out,
-                                   figure_path=figure, chaos=chaos, chaos_seed=chaos_seed)
+                                   figure_path=figure, chaos=chaos, chaos_seed=chaos_seed,
+                                   record_path=record)
     except KeyboardInterrupt:
         typer.echo("demo interrupted; every process stopped", err=True)
         raise typer.Exit(130) from None

@@ -314,17 +314,21 @@ class Stack:
         p = self.procs.get(name)
         return p.robot_id if p is not None else self.robot_id
 
-    def stop(self, *, grace_s: float = 5.0) -> dict[str, int | None]:
-        """SIGTERM every process (the hub last), SIGKILL what is left after ``grace_s``.
+    def stop(self, *, grace_s: float = 5.0, last: Iterable[str] = ()
+             ) -> dict[str, int | None]:
+        """SIGTERM every process, then those named in ``last`` (a recorder that must see
+        the others' final messages), the hub last; SIGKILL what is left after ``grace_s``.
 
         Returns each process's exit code (negative: killed by that signal).
         """
         if self._observer is not None:
             self._observer.close()
             self._observer = None
-        order = [p for n, p in self.procs.items() if n != "hub"]
-        order += [p for n, p in self.procs.items() if n == "hub"]
-        for group in (order[:-1], order[-1:]) if "hub" in self.procs else (order,):
+        final = set(last) - {"hub"}
+        groups = [[p for n, p in self.procs.items() if n != "hub" and n not in final],
+                  [p for n, p in self.procs.items() if n in final],
+                  [p for n, p in self.procs.items() if n == "hub"]]
+        for group in groups:
             for p in group:
                 p.signal(signal.SIGTERM)
             deadline = time.monotonic() + grace_s
@@ -538,6 +542,7 @@ def run_demo(
     overrides: Mapping[str, Mapping[str, Any]] | None = None,
     chaos: int = 0,
     chaos_seed: int = 0,
+    record_path: Path | None = None,
 ) -> dict[str, Any]:
     """Run one demo mission end to end; the report (see :mod:`bridgenav.services.report`).
 
@@ -556,6 +561,8 @@ def run_demo(
         about a second later (:class:`bridgenav.services.chaos.Chaos`); the report lists
         the kills under ``chaos``.
     chaos_seed : the seed of the victims and times.
+    record_path : record the mission into this MCAP file (the recorder starts before the
+        services and stops after them; the report says where, under ``recording``).
 
     Raises
     ------
@@ -593,6 +600,11 @@ def run_demo(
     with Stack(wd, door=door) as stack:
         stack.start("hub")
         obs = stack.observer()
+        if record_path is not None:
+            record_path.parent.mkdir(parents=True, exist_ok=True)
+            stack.start("recorder", out=str(record_path))
+            stack.wait_live(["hub", "recorder"], timeout_s=min(60.0, timeout_s))
+            say(f"recording into {record_path}")
         for name in DEMO_SERVICES[1:]:
             stack.start(name, **settings[name])
         stack.wait_live(DEMO_SERVICES, timeout_s=min(60.0, timeout_s))
@@ -633,8 +645,10 @@ def run_demo(
             >= deadline, dead=[p.name for p in stack.dead()],
             robot=Robot(**settings["sim_robot"].get("robot", {})).model(),
         )
-        codes = stack.stop()
+        codes = stack.stop(last=("recorder",))
         pids = {n: p.pid for n, p in stack.procs.items()}
+    if record_path is not None:
+        result["recording"] = {"path": str(record_path), "exit_code": codes.get("recorder")}
     result["exit_codes"] = codes
     result["pids"] = pids
     if monkey is not None:
