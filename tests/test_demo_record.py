@@ -79,7 +79,8 @@ def recorded_demo(tmp_path_factory: pytest.TempPathFactory):
                       progress=progress)
     counter.done.set()
     counter.join(30)
-    return {"report": report, "path": out, "counter": counter, "progress": progress.getvalue()}
+    yield {"report": report, "path": out, "counter": counter, "progress": progress.getvalue()}
+    out.unlink(missing_ok=True)  # hundreds of MB (1 Hz clouds): not kept for the next runs
 
 
 @pytest.mark.integration
