@@ -250,7 +250,8 @@ def view(
 @app.command()
 @_exit_codes
 def demo(
-    shape: Annotated[str, typer.Option(help="L | T | cross | K | I | truss | grid")] = "T",
+    shape: Annotated[str, typer.Option(
+        help="L | T | cross | K | I | truss | grid | girders")] = "T",
     json_out: Annotated[
         Path | None, typer.Option("--json", help="write the report JSON here")
     ] = None,
@@ -274,6 +275,9 @@ def demo(
     record: Annotated[
         Path | None, typer.Option(help="record the mission into this MCAP file")
     ] = None,
+    layout: Annotated[Path | None, typer.Option(
+        help="a structure of your own instead of --shape: GeoJSON member centrelines with "
+        "width_m (see `bridgenav synth --layout`)")] = None,
 ) -> None:
     """Run one inspection mission: hub + six services as processes on loopback, a simulated
     robot on a built-in structure; progress on stderr, report JSON and figure.
@@ -293,7 +297,7 @@ def demo(
         result = demo_mod.run_demo(shape=shape, seed=seed, door=door, free_port=free_port,
                                    timeout_s=timeout_s, json_path=json_out,
                                    figure_path=figure, chaos=chaos, chaos_seed=chaos_seed,
-                                   record_path=record)
+                                   record_path=record, layout=layout)
     except KeyboardInterrupt:
         typer.echo("demo interrupted; every process stopped", err=True)
         raise typer.Exit(130) from None

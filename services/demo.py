@@ -543,12 +543,15 @@ def run_demo(
     chaos: int = 0,
     chaos_seed: int = 0,
     record_path: Path | None = None,
+    layout: Path | None = None,
 ) -> dict[str, Any]:
     """Run one demo mission end to end; the report (see :mod:`bridgenav.services.report`).
 
     Parameters
     ----------
     shape, seed : the simulated structure (``make_structure(shape, seed=seed)``).
+    layout : a structure of the user's own instead (a GeoJSON layout,
+        :func:`bridgenav.layout.load_layout`); ``shape`` is then ignored.
     door : the hub's endpoint (``tcp/HOST:PORT``).
     free_port : when the door's port is taken, use a free port on the same host instead of
         failing.
@@ -573,7 +576,13 @@ def run_demo(
     from bridgenav.services import report as reporting
     from bridgenav.sim.structures import SHAPES
 
-    if shape not in SHAPES:
+    truth = None
+    if layout is not None:
+        from bridgenav.layout import load_layout
+
+        truth = load_layout(layout)  # LayoutError names the feature, before any process
+        shape = truth.name
+    elif shape not in SHAPES:
         raise DemoError(f"unknown shape {shape!r}; expected one of {list(SHAPES)}")
     out = progress if progress is not None else sys.stderr
     host, _ = _host_port(door)
@@ -591,6 +600,9 @@ def run_demo(
 
     say(f"demo: shape {shape}, seed {seed}, door {door}, logs in {wd}")
     settings = demo_settings(shape, seed)
+    if layout is not None:
+        settings["sim_robot"] = {**settings["sim_robot"], "layout": str(Path(layout).resolve())}
+        del settings["sim_robot"]["shape"]
     # the mission's store in the workdir: a restarted mission continues the same mission
     settings["mission"] = {"state_dir": str(wd / "mission-state"), **settings["mission"]}
     for name, values in (overrides or {}).items():
@@ -643,7 +655,7 @@ def run_demo(
         result = reporting.build_report(
             obs, shape=shape, seed=seed, door=door, t0_s=t0, timed_out=time.monotonic()
             >= deadline, dead=[p.name for p in stack.dead()],
-            robot=Robot(**settings["sim_robot"].get("robot", {})).model(),
+            robot=Robot(**settings["sim_robot"].get("robot", {})).model(), truth=truth,
         )
         codes = stack.stop(last=("recorder",))
         pids = {n: p.pid for n, p in stack.procs.items()}

@@ -34,7 +34,7 @@ from bridgenav.msgs import MissionState
 from bridgenav.pibc import poses_safe
 from bridgenav.robot import RobotModel
 from bridgenav.rrt import path_length_m
-from bridgenav.sim.structures import make_structure
+from bridgenav.sim.structures import SteelStructure, make_structure
 
 if TYPE_CHECKING:
     from bridgenav.services.demo import Observer
@@ -62,9 +62,11 @@ def _decimate(poses: np.ndarray, step_m: float, step_rad: float = 0.2) -> np.nda
 
 
 def build_report(obs: Observer, *, shape: str, seed: int, door: str, t0_s: float,
-                 timed_out: bool, dead: list[str], robot: RobotModel) -> dict[str, Any]:
+                 timed_out: bool, dead: list[str], robot: RobotModel,
+                 truth: SteelStructure | None = None) -> dict[str, Any]:
     """The demo report (a JSON-ready dict) from what ``obs`` recorded; ``robot`` is the
-    simulated robot's model (its feet judge the off-steel poses)."""
+    simulated robot's model (its feet judge the off-steel poses); ``truth`` the simulated
+    structure (default ``make_structure(shape, seed=seed)``; a layout's for ``--layout``)."""
     statuses = obs.received("mission/status")
     final = next((r for r in statuses if r.msg.state in (MissionState.DONE,
                                                           MissionState.FAILED)), None)
@@ -95,7 +97,7 @@ def build_report(obs: Observer, *, shape: str, seed: int, door: str, t0_s: float
     t_end = final.t_s if final is not None else np.inf
     executed = np.array([[r.msg.x_m, r.msg.y_m, r.msg.yaw_rad] for r in poses_rx
                          if t_goal <= r.t_s <= t_end]).reshape(-1, 3)
-    truth = make_structure(shape, seed=seed)
+    truth = make_structure(shape, seed=seed) if truth is None else truth
     off = int((~poses_safe(truth.steel, executed, robot)).sum()) if len(executed) else 0
     truth_bars = _truth_coverage(truth, executed)
     mission_bars = ([{"bar_id": b.bar_id, "inspected": b.inspected,

@@ -206,3 +206,36 @@ class TestSynthLayout:
     def test_shape_or_layout(self, tmp_path: Path) -> None:
         out = CliRunner().invoke(app, ["synth", "--out", str(tmp_path / "x.pcd")])
         assert out.exit_code == 1 and "either a SHAPE or --layout" in out.output
+
+
+class TestDemoLayout:
+    def test_an_invalid_layout_exits_1_before_any_process(self, tmp_path: Path) -> None:
+        layout = tmp_path / "bad.geojson"
+        layout.write_text(json.dumps(collection(member([[0, 0], [3, 0]], 2.5))))
+        out = CliRunner().invoke(app, ["demo", "--layout", str(layout), "--door",
+                                       "tcp/127.0.0.1:1"])
+        assert out.exit_code == 1
+        assert "feature 0: width_m = 2.5 m, outside 0.2-2 m" in out.output
+
+    @pytest.mark.integration
+    def test_the_demo_runs_on_a_layout_file(self, tmp_path: Path) -> None:
+        from bridgenav.services.demo import free_door, run_demo
+
+        # The demo's T (seed 1), drawn as a layout file of one's own.
+        data = structure_to_layout(make_structure("T", seed=1))
+        del data["name"]
+        layout = tmp_path / "my-tee.geojson"
+        layout.write_text(json.dumps(data))
+        report = run_demo(layout=layout, door=free_door(), timeout_s=110.0,
+                          workdir=tmp_path / "run",
+                          progress=(tmp_path / "progress.txt").open("w"))
+        progress = (tmp_path / "progress.txt").read_text()
+        # The layout is what the simulator ran and what the report judged: its name, its
+        # three bars, perceived and true. (Whether the whole mission succeeds is the stack's
+        # business, tested on the built-in shapes by test_demo.)
+        assert report["shape"] == "my-tee"
+        log = (tmp_path / "run" / "sim_robot.log").read_text()
+        assert "my-tee (seed 0) from pose" in log
+        c = report["coverage"]
+        assert c["truth_bars_total"] == 3 and c["perceived_bars_total"] == 3, (c, progress)
+        assert "executing" in progress, progress
