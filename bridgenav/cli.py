@@ -24,6 +24,25 @@ log = logging.getLogger("bridgenav.cli")
 
 F = TypeVar("F", bound=Callable[..., Any])
 
+# Options for real clouds, shared by perceive, plan and show.
+TransformOpt = Annotated[Path | None, typer.Option(
+    "--transform", help="a 4 x 4 matrix (text rows or JSON) taking the cloud (camera or "
+    "sensor frame, after --units) to map; map z is up")]
+ZRangeOpt = Annotated[tuple[float, float] | None, typer.Option(
+    "--z-range", help="keep only points with LO <= z <= HI (map metres)")]
+CropOpt = Annotated[tuple[float, float, float, float] | None, typer.Option(
+    "--crop", help="keep only points with XMIN <= x <= XMAX, YMIN <= y <= YMAX (map metres)")]
+UnitsOpt = Annotated[str, typer.Option(help="units of the cloud's coordinates: m | cm | mm")]
+CellOpt = Annotated[float | None, typer.Option(
+    "--cell", help="occupancy-grid cell (m); default: chosen from the point spacing")]
+MinWidthOpt = Annotated[float | None, typer.Option(
+    "--min-width", help="narrowest flange (m) that is a bar (default 0.2)")]
+MaxWidthOpt = Annotated[float | None, typer.Option(
+    "--max-width", help="widest flange (m) that is a bar (default 1.0)")]
+AnyPlaneOpt = Annotated[bool, typer.Option(
+    "--any-plane", help="segment the dominant plane even when it is not level in map")]
+_UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
+
 
 def _exit_codes(fn: F) -> F:
     """Map bridgenav errors to the documented exit codes with a one-line message."""
@@ -386,18 +405,28 @@ def show(
     max_points: Annotated[
         int, typer.Option(min=1, help="draw at most this many points, evenly spaced")
     ] = 200_000,
+    transform_file: TransformOpt = None,
+    z_range: ZRangeOpt = None,
+    crop: CropOpt = None,
+    units: UnitsOpt = "m",
 ) -> None:
-    """Draw CLOUD from above: x, y in metres (its own frame), points coloured by height z."""
+    """Draw CLOUD from above: x, y in metres (its own frame, or map with --transform),
+    points coloured by height z; --z-range and --crop keep what perceive would see."""
     import numpy as np
     from matplotlib.figure import Figure  # a bare Figure renders with Agg: no GUI, no pyplot
 
-    from bridgenav import cloud
-
-    pts = cloud.read(cloud_path)
+    pts, transform, _ = _cloud_in(cloud_path, units=units, transform_file=transform_file,
+                                  truth=None)
+    pts = np.asarray(pts, dtype=np.float64)
     pts = pts[np.isfinite(pts).all(axis=1)]
+    if transform is not None:
+        pts = transform.apply(pts)
+    lo, hi = _crop_box(z_range, crop)
+    pts = pts[((pts >= np.asarray(lo)) & (pts <= np.asarray(hi))).all(axis=1)]
     total = len(pts)
     if total == 0:
-        raise InvalidInputError(f"{cloud_path} holds no finite points to draw")
+        raise InvalidInputError(f"{cloud_path} holds no finite points to draw"
+                                + (" inside the crop" if z_range or crop else ""))
     if total > max_points:
         pts = pts[np.linspace(0, total - 1, max_points).astype(np.intp)]
     pts = pts[np.argsort(pts[:, 2], kind="stable")]  # the highest points are drawn on top
@@ -437,22 +466,31 @@ def perceive(
         str, typer.Option(help="segmentation rule: geometric | paper | paper-sqrt")
     ] = "geometric",
     seed: Annotated[int, typer.Option(help="seed of the EM-GMM (paper rules)")] = 0,
+    transform_file: TransformOpt = None,
+    z_range: ZRangeOpt = None,
+    crop: CropOpt = None,
+    units: UnitsOpt = "m",
+    cell: CellOpt = None,
+    min_width: MinWidthOpt = None,
+    max_width: MaxWidthOpt = None,
+    any_plane: AnyPlaneOpt = False,
 ) -> None:
     """Perceive the steel structure in CLOUD: bars, junctions, their polygons and the graph.
 
-    The steel must be the dominant plane of the cloud. Coordinates are those of the plane
-    (the target frame's x, y when the plane is level at z = 0: the map frame with --truth).
+    The steel must be the dominant plane of the cloud (crop it with --z-range and --crop).
+    Coordinates are those of the plane (the target frame's x, y when the plane is level at
+    z = 0: the map frame with --truth or --transform). Doubts about a result (a graph in
+    pieces, most points unlabelled, ...) are warnings on stderr and in the JSON.
     """
-
-    from bridgenav import cloud
-    from bridgenav.pipeline import PerceptionConfig
     from bridgenav.pipeline import perceive as run_perception
-    from bridgenav.segmentation import SegmentationConfig
 
-    pts = cloud.read(cloud_path)
-    transform = None if truth is None else _truth_frame(truth)[0]
-    config = PerceptionConfig(segmentation=SegmentationConfig(selection=selection, seed=seed))
+    pts, transform, _ = _cloud_in(cloud_path, units=units, transform_file=transform_file,
+                                  truth=truth)
+    config = _perception_config(selection=selection, seed=seed, cell=cell, min_width=min_width,
+                                max_width=max_width, any_plane=any_plane, z_range=z_range,
+                                crop=crop)
     structure = run_perception(pts, config, transform=transform)
+    _echo_warnings(structure)
     record = structure.to_dict()
     record["frame_id"] = "map" if transform is not None else "input"
     text = json.dumps(record, indent=1) + "\n"
@@ -517,6 +555,93 @@ def _perception_figure(structure: Any, raw: Any, transform: Any) -> Any:
     return fig
 
 
+def _read_transform(path: Path) -> Any:
+    """A rigid 4 x 4 matrix from a text file (four rows of four numbers, spaces or commas)
+    or JSON (a list of rows, or an object with a "matrix" list)."""
+    import numpy as np
+
+    from bridgenav.transform import Transform
+
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as err:
+        raise InvalidInputError(f"--transform {path}: cannot read it ({err})") from err
+    try:
+        data = json.loads(text)
+        rows = data["matrix"] if isinstance(data, dict) else data
+        matrix = np.asarray(rows, dtype=np.float64)
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError):
+        try:
+            matrix = np.loadtxt(text.replace(",", " ").splitlines(), dtype=np.float64, ndmin=2)
+        except ValueError as err:
+            raise InvalidInputError(f"--transform {path}: not a 4 x 4 matrix ({err})") from err
+    if matrix.shape != (4, 4) or not np.isfinite(matrix).all():
+        raise InvalidInputError(f"--transform {path}: expected a 4 x 4 matrix of numbers, got "
+                                f"shape {matrix.shape}")
+    rot = matrix[:3, :3]
+    if (not np.allclose(matrix[3], [0.0, 0.0, 0.0, 1.0], atol=1e-6)
+            or not np.allclose(rot.T @ rot, np.eye(3), atol=1e-4)
+            or np.linalg.det(rot) < 0):
+        raise InvalidInputError(f"--transform {path}: not a rigid transform (rotation "
+                                "orthonormal with determinant +1, last row 0 0 0 1)")
+    return Transform(rot, matrix[:3, 3])
+
+
+def _cloud_in(
+    cloud_path: Path, *, units: str, transform_file: Path | None, truth: Path | None
+) -> tuple[Any, Any, Any]:
+    """The cloud in metres, the transform into map (or None) and the truth pose (or None)."""
+    from bridgenav import cloud
+
+    if units not in _UNITS:
+        raise InvalidInputError(f"--units {units!r}: expected one of {sorted(_UNITS)}")
+    if transform_file is not None and truth is not None:
+        raise InvalidInputError("give --truth or --transform, not both")
+    pts = cloud.read(cloud_path)
+    if units != "m":
+        pts = pts * _UNITS[units]
+    if truth is not None:
+        transform, pose = _truth_frame(truth)
+        return pts, transform, pose
+    return pts, None if transform_file is None else _read_transform(transform_file), None
+
+
+def _crop_box(z_range: Any, crop: Any) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    inf = float("inf")
+    lo, hi = [-inf, -inf, -inf], [inf, inf, inf]
+    if crop is not None:
+        lo[0], lo[1], hi[0], hi[1] = crop
+    if z_range is not None:
+        lo[2], hi[2] = z_range
+    return tuple(lo), tuple(hi)
+
+
+def _perception_config(*, selection: str = "geometric", seed: int = 0, cell: float | None,
+                       min_width: float | None, max_width: float | None, any_plane: bool,
+                       z_range: Any, crop: Any) -> Any:
+    """The PerceptionConfig of the real-cloud options (unset ones keep their defaults)."""
+    import dataclasses
+
+    from bridgenav.pipeline import PerceptionConfig
+    from bridgenav.segmentation import SegmentationConfig
+
+    widths = {k: v for k, v in (("min_width_m", min_width), ("max_width_m", max_width))
+              if v is not None}
+    lo, hi = _crop_box(z_range, crop)
+    base = PerceptionConfig()
+    return dataclasses.replace(
+        base,
+        preprocess=dataclasses.replace(base.preprocess, crop_min_m=lo, crop_max_m=hi),
+        segmentation=SegmentationConfig(selection=selection, seed=seed, cell_m=cell, **widths),
+        any_plane=any_plane,
+    )
+
+
+def _echo_warnings(structure: Any) -> None:
+    for text in structure.diagnostics.warnings:
+        typer.echo(f"warning: {text}", err=True)
+
+
 def _truth_frame(truth: Path) -> tuple[Any, Any]:
     """The ``map <- cloud`` transform and the robot pose stored by ``bridgenav synth``."""
     import numpy as np
@@ -566,6 +691,17 @@ def plan(
     seed: Annotated[
         int | None, typer.Option(help="seed of the path search; default the path planner's")
     ] = None,
+    pose: Annotated[tuple[float, float, float] | None, typer.Option(
+        "--pose", help="the robot's pose X Y YAW in map (m, m, rad), instead of --truth's")
+    ] = None,
+    transform_file: TransformOpt = None,
+    z_range: ZRangeOpt = None,
+    crop: CropOpt = None,
+    units: UnitsOpt = "m",
+    cell: CellOpt = None,
+    min_width: MinWidthOpt = None,
+    max_width: MaxWidthOpt = None,
+    any_plane: AnyPlaneOpt = False,
 ) -> None:
     """Plan one frame: perceive CLOUD, route over every bar, footprint-safe path, trajectory.
 
@@ -575,7 +711,6 @@ def plan(
 
     import numpy as np
 
-    from bridgenav import cloud
     from bridgenav.config import PathPlannerSettings, load_settings
     from bridgenav.pipeline import perceive as run_perception
     from bridgenav.planning import plan_frame
@@ -584,10 +719,15 @@ def plan(
     options = settings.planner.options()
     if margin_m is not None:
         options = dataclasses.replace(options, margin_m=margin_m)
-    pts = cloud.read(cloud_path)
-    transform, pose = (None, np.zeros(3)) if truth is None else _truth_frame(truth)
-    structure = run_perception(pts, transform=transform)
-    result = plan_frame(structure, pose, start=start, end=end, robot=settings.robot.model(),
+    pts, transform, truth_pose = _cloud_in(cloud_path, units=units,
+                                           transform_file=transform_file, truth=truth)
+    robot_pose = np.asarray(pose if pose is not None else
+                            truth_pose if truth_pose is not None else np.zeros(3), dtype=float)
+    config = _perception_config(cell=cell, min_width=min_width, max_width=max_width,
+                                any_plane=any_plane, z_range=z_range, crop=crop)
+    structure = run_perception(pts, config, transform=transform)
+    _echo_warnings(structure)
+    result = plan_frame(structure, robot_pose, start=start, end=end, robot=settings.robot.model(),
                         options=options, seed=settings.seed if seed is None else seed)
     try:
         if json_out is not None:

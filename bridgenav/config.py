@@ -436,7 +436,8 @@ class Segmentation(_LibraryDefaults):
 
     selection: Literal["geometric", "paper", "paper-sqrt"] = Field(
         description="how clusters and their count are chosen")
-    cell_m: Annotated[float, Field(gt=0, le=1, description="occupancy-grid cell")]
+    cell_m: Annotated[float, Field(gt=0, le=1)] | None = Field(
+        description="occupancy-grid cell; None chooses it from the point spacing")
     close_radius_cells: Annotated[int, Field(
         ge=0, le=100, description="closing radius of the grid")]
     seed: Annotated[int, Field(ge=0, description="seed of the EM-GMM")]
@@ -505,6 +506,11 @@ class PerceptionSettings(ServiceSettings):
         ge=0, le=10, description="Algorithm 2's threshold for adding a bar end")]
     edge_margin_m: Annotated[float, Field(
         ge=0, le=0.1, description="steel polygons pulled in this much beyond the edge bias")]
+    max_tilt_deg: Annotated[float, Field(
+        ge=0, le=90, description="a steel plane tilted more from the map's up axis is refused")]
+    any_plane: bool = Field(description="segment the dominant plane whatever its tilt")
+    robot_length_m: Annotated[float, Field(
+        gt=0, le=10, description="when every bar is shorter than this, a warning")]
 
     @model_validator(mode="before")
     @classmethod
@@ -513,14 +519,17 @@ class PerceptionSettings(ServiceSettings):
             return data
         lib = _perception_defaults()
         return {"simplify_m": lib.simplify_m, "d_min_m": lib.d_min_m,
-                "edge_margin_m": lib.edge_margin_m} | data
+                "edge_margin_m": lib.edge_margin_m, "max_tilt_deg": lib.max_tilt_deg,
+                "any_plane": lib.any_plane, "robot_length_m": lib.robot_length_m} | data
 
     def config(self) -> PerceptionConfig:
         """The library's :class:`~bridgenav.pipeline.PerceptionConfig`."""
         return dataclasses.replace(
             _perception_defaults(), preprocess=self.preprocess.config(),
             segmentation=self.segmentation.config(), simplify_m=self.simplify_m,
-            d_min_m=self.d_min_m, edge_margin_m=self.edge_margin_m)
+            d_min_m=self.d_min_m, edge_margin_m=self.edge_margin_m,
+            max_tilt_deg=self.max_tilt_deg, any_plane=self.any_plane,
+            robot_length_m=self.robot_length_m)
 
 
 class RoutePlannerSettings(ServiceSettings):

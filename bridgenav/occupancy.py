@@ -129,7 +129,7 @@ def rasterize(
     *,
     cell_m: float = 0.02,
     close_radius_cells: int = 2,
-    max_hole_m2: float = 0.01,
+    max_hole_m2: float = 0.1,
     min_island_m2: float = 0.02,
 ) -> OccupancyGrid:
     """Bin 2-D points into an occupancy grid and clean it into a steel mask.

@@ -21,16 +21,18 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
+import networkx as nx
 import numpy as np
 import shapely
 from numpy.typing import ArrayLike, NDArray
+from scipy import ndimage
 from shapely.geometry import Polygon
 
 from bridgenav.boundary import cluster_polygons
-from bridgenav.errors import InvalidInputError
+from bridgenav.errors import InvalidInputError, NoPlaneError, SegmentationError
 from bridgenav.graph_construction import D_MIN_M, build_structure_graph
 from bridgenav.preprocess import PreprocessConfig, preprocess
-from bridgenav.segmentation import Segmentation, SegmentationConfig, segment
+from bridgenav.segmentation import MAX_EMPTY_FRACTION, Segmentation, SegmentationConfig, segment
 from bridgenav.strip_rule import BarAxis, ClusterKind
 from bridgenav.structure_graph import StructureGraph
 from bridgenav.transform import Transform
@@ -42,6 +44,7 @@ __all__ = [
     "Structure",
     "perceive",
     "perceive_xy",
+    "plane_heights",
 ]
 
 
@@ -66,6 +69,14 @@ class PerceptionConfig:
         vertices where the axes meet, the K seed 1 frame's route turns at its acute junction
         where the outline overshoots the true edge by 1.4 cm, and a foot corner of the plan
         (0.01 m margin) lay 0.5 mm off the true steel at 0 m; none at 0.005 m.
+    max_tilt_deg : float
+        With a ``transform`` given, a dominant plane tilted more than this from its up axis
+        (z) is a wall or a web, not the steel's walking surface: :func:`perceive` refuses it.
+    any_plane : bool
+        Segment the dominant plane whatever its tilt (a flange scanned on its side).
+    robot_length_m : float
+        The robot's body length (0.58 m): when every bar is shorter, a warning (nothing to
+        drive on, or a cloud in the wrong units).
     """
 
     preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
@@ -73,13 +84,16 @@ class PerceptionConfig:
     simplify_m: float = 0.01
     d_min_m: float = D_MIN_M
     edge_margin_m: float = 0.005
+    max_tilt_deg: float = 30.0
+    any_plane: bool = False
+    robot_length_m: float = 0.58
 
     def __post_init__(self) -> None:
         if not isinstance(self.preprocess, PreprocessConfig):
             raise InvalidInputError("preprocess must be a PreprocessConfig")
         if not isinstance(self.segmentation, SegmentationConfig):
             raise InvalidInputError("segmentation must be a SegmentationConfig")
-        for name in ("simplify_m", "d_min_m", "edge_margin_m"):
+        for name in ("simplify_m", "d_min_m", "edge_margin_m", "max_tilt_deg", "robot_length_m"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
                 raise InvalidInputError(f"{name} must be >= 0, got {value!r}")
@@ -171,6 +185,18 @@ class Diagnostics:
         The steel plane's unit normal in the target frame.
     plane_offset_m : float
         Its offset (``normal . p = offset``).
+    spacing_m : float
+        Median distance between neighbouring steel points on the plane.
+    cell_m : float
+        The occupancy-grid cell used (chosen from the spacing unless configured).
+    close_radius_cells : int
+        The grid's closing radius, in cells.
+    voxel_m : float
+        The voxel grid of preprocessing (0 for :func:`perceive_xy`).
+    empty_fraction : float
+        Share of the grid's steel cells holding no point.
+    warnings : tuple of str
+        Doubts about a result that was still returned (see :func:`perceive`).
     """
 
     scores: dict[int, float]
@@ -183,6 +209,12 @@ class Diagnostics:
     plane_level: bool = True
     plane_normal: NDArray[np.float64] = field(default_factory=lambda: np.array([0.0, 0.0, 1.0]))
     plane_offset_m: float = 0.0
+    spacing_m: float = 0.0
+    cell_m: float = 0.0
+    close_radius_cells: int = 0
+    voxel_m: float = 0.0
+    empty_fraction: float = 0.0
+    warnings: tuple[str, ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -196,6 +228,12 @@ class Diagnostics:
             "plane_level": self.plane_level,
             "plane_normal": [float(v) for v in self.plane_normal],
             "plane_offset_m": self.plane_offset_m,
+            "spacing_m": self.spacing_m,
+            "cell_m": self.cell_m,
+            "close_radius_cells": self.close_radius_cells,
+            "voxel_m": self.voxel_m,
+            "empty_fraction": self.empty_fraction,
+            "warnings": list(self.warnings),
         }
 
 
@@ -281,12 +319,27 @@ def perceive(
     InvalidInputError
         Not (N, 3), empty, all NaN, a bad config, transform or view.
     NoPlaneError
-        No dominant plane (a frame with no steel).
+        No dominant plane, or (with ``transform``) one tilted more than ``max_tilt_deg``
+        from its up axis; the message lists the horizontal plane heights when the cloud has
+        several levels, and says when the cloud looks like millimetres.
     SegmentationError
-        Too little steel, points on one line, or no bar-shaped region.
+        Too sparse for the grid (the spacing and the cell are named), the width test
+        failed (which), too little steel, points on one line, or no bar-shaped region.
 
     Notes
     -----
+    Density: the grid cell is chosen from the spacing of the steel points on the plane
+    (:data:`bridgenav.segmentation.CELL_LADDER_M`, 2-8 cm, closing radius 2 cells); the
+    voxel grid stays at ``config.preprocess.voxel_m`` (2 cm): finer buys no accuracy on a
+    2 cm grid and costs time on a dense cloud, coarser would merge a sparse scan's points.
+    The diagnostics report spacing, cell, closing radius, voxel and the empty share.
+
+    Warnings (``diagnostics.warnings``; the result is still returned): the points are
+    sparse even for the coarsest grid cell; the graph falls
+    into several pieces; most steel points are in no cluster; every bar is shorter than
+    the robot; the plane is tilted from the cloud's z axis (no transform
+    given); the cloud has several levels.
+
     A single bar gives one bar cluster and the graph end -- centre -- end. Cost: the
     preprocessing's O(N) passes, then O(M) for the M steel points and O(cells) for the grid
     stages (see :func:`bridgenav.segmentation.segment`).
@@ -295,8 +348,41 @@ def perceive(
     if not isinstance(cfg, PerceptionConfig):
         raise InvalidInputError(f"config must be a PerceptionConfig, got {type(cfg).__name__}")
     t0 = time.perf_counter()
-    pre = preprocess(points, transform=transform, config=cfg.preprocess)
+    try:
+        pre = preprocess(points, transform=transform, config=cfg.preprocess)
+    except NoPlaneError as err:
+        levels = plane_heights(points, transform=transform, config=cfg.preprocess)
+        hint = _units_hint(points)
+        if len(levels) >= 2:
+            hint += (f"; the cloud has several levels: horizontal planes at z = "
+                     f"{', '.join(f'{z:.2f}' for z in levels)} m (in the target frame); keep "
+                     f"one with a z range (--z-range LO HI)")
+        raise NoPlaneError(f"{err}{hint}") from err
+    except InvalidInputError as err:
+        raise InvalidInputError(f"{err}{_units_hint(points)}") from err
     t_pre = time.perf_counter() - t0
+    tilt = pre.plane.tilt_deg
+    normal = ", ".join(f"{v:.2f}" for v in pre.plane.normal)
+    doubts: list[str] = []
+    if tilt > cfg.max_tilt_deg and not cfg.any_plane:
+        if transform is not None:
+            raise NoPlaneError(
+                f"the dominant plane is {tilt:.1f} deg from the up axis (z) of the given "
+                f"transform (normal [{normal}]): a wall or a web, not the steel's walking "
+                f"surface; crop it away, or segment it anyway with any_plane (--any-plane)"
+            )
+        doubts.append(
+            f"the steel plane is {tilt:.1f} deg from the cloud's z axis (normal [{normal}]); "
+            "if z is up this is a wall or a web: give the transform to the map "
+            "(--transform) to have it refused"
+        )
+    levels = plane_heights(points, transform=transform, config=cfg.preprocess)
+    if len(levels) >= 2 and pre.level:
+        doubts.append(
+            f"the cloud has several levels (horizontal planes at z = "
+            f"{', '.join(f'{z:.2f}' for z in levels)} m): the one at z = "
+            f"{pre.plane.offset_m:.2f} m was segmented; pick one with --z-range"
+        )
     return _from_xy(
         pre.xy,
         cfg,
@@ -307,6 +393,9 @@ def perceive(
         normal=np.asarray(pre.plane.normal),
         offset=float(pre.plane.offset_m),
         view=view,
+        voxel_m=cfg.preprocess.voxel_m,
+        doubts=doubts,
+        raw=points,
     )
 
 
@@ -370,9 +459,15 @@ def _from_xy(
     normal: NDArray[np.float64] | None = None,
     offset: float = 0.0,
     view: Any | None = None,
+    voxel_m: float = 0.0,
+    doubts: list[str] | None = None,
+    raw: ArrayLike | None = None,
 ) -> Structure:
     t1 = time.perf_counter()
-    seg: Segmentation = segment(xy, cfg.segmentation, view=view)
+    try:
+        seg: Segmentation = segment(xy, cfg.segmentation, view=view)
+    except SegmentationError as err:
+        raise SegmentationError(f"{err}{_units_hint(xy if raw is None else raw)}") from err
     t2 = time.perf_counter()
     polygons = cluster_polygons(
         seg.grid, seg.cell_labels, seg.n_clusters, simplify_m=cfg.simplify_m
@@ -417,6 +512,12 @@ def _from_xy(
         plane_level=level,
         plane_normal=np.array([0.0, 0.0, 1.0]) if normal is None else normal,
         plane_offset_m=offset,
+        spacing_m=seg.spacing_m,
+        cell_m=seg.grid.cell_m,
+        close_radius_cells=cfg.segmentation.close_radius_cells,
+        voxel_m=voxel_m,
+        empty_fraction=seg.empty_fraction,
+        warnings=tuple(doubts or ()) + _doubts(graph, seg, cfg),
     )
     return Structure(
         clusters=clusters,
@@ -426,6 +527,80 @@ def _from_xy(
         points_xy=np.asarray(xy, dtype=np.float64),
         labels=seg.labels,
     )
+
+
+def plane_heights(
+    points: ArrayLike,
+    *,
+    transform: Transform | None = None,
+    config: PreprocessConfig | None = None,
+    bin_m: float = 0.05,
+    min_fraction: float = 0.03,
+) -> tuple[float, ...]:
+    """Heights (metres, target-frame z) of the horizontal planes in a cloud: the levels of
+    a multi-storey scan.
+
+    The finite points (transformed, inside the crop box of ``config``) are binned in z; a
+    level is a run of bins each holding at least ``min_fraction`` of the points, reported at
+    its points' mean height, lowest first. O(N).
+
+    Raises
+    ------
+    InvalidInputError
+        Points not (N, 3) numbers.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise InvalidInputError(f"points must have shape (N, 3), got {p.shape}")
+    p = p[np.isfinite(p).all(axis=1)]
+    if transform is not None:
+        p = transform.apply(p)
+    box = config if config is not None else PreprocessConfig()
+    lo, hi = np.asarray(box.crop_min_m), np.asarray(box.crop_max_m)
+    z = p[((p >= lo) & (p <= hi)).all(axis=1), 2]
+    if z.size == 0 or np.ptp(z) < 2 * bin_m:
+        return ()
+    idx = np.floor((z - z.min()) / bin_m).astype(np.int64)
+    counts = np.bincount(idx)
+    dense = counts >= min_fraction * z.size
+    runs, n = ndimage.label(dense)
+    sums = np.bincount(idx, weights=z)
+    return tuple(
+        float(sums[runs == k].sum() / counts[runs == k].sum()) for k in range(1, n + 1)
+    )
+
+
+def _units_hint(points: ArrayLike) -> str:
+    """'; likely millimetres ...' when a cloud spans more than 100 m, else ''."""
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim != 2 or p.size == 0:
+        return ""
+    p = p[np.isfinite(p).all(axis=1)]
+    span = float(np.ptp(p, axis=0).max()) if len(p) else 0.0
+    if span <= 100.0:
+        return ""
+    return (f"; the cloud spans {span:.0f} in its units: likely millimetres (scale by 0.001: "
+            f"--units mm)")
+
+
+def _doubts(graph: StructureGraph, seg: Segmentation, cfg: PerceptionConfig) -> tuple[str, ...]:
+    """Warnings on a result that is returned all the same."""
+    out = []
+    pieces = nx.number_connected_components(graph.to_networkx())
+    if pieces > 1:
+        out.append(f"the graph falls into {pieces} pieces: no walk crosses between them")
+    if seg.empty_fraction > MAX_EMPTY_FRACTION:
+        out.append(f"the points are sparse for the grid: {seg.spacing_m:.3f} m between "
+                   f"neighbours, {seg.empty_fraction:.0%} of the {seg.grid.cell_m:.3f} m cells "
+                   f"on the steel hold no point (the closing filled them)")
+    unlabelled = float(np.mean(seg.labels < 0)) if seg.labels.size else 0.0
+    if unlabelled > 0.5:
+        out.append(f"{unlabelled:.0%} of the steel points are in no cluster (isolated cells)")
+    lengths = [float(np.ptp(a.t_range_m)) for a in seg.axes if a is not None]
+    if lengths and max(lengths) < cfg.robot_length_m:
+        out.append(f"every bar is shorter than the robot ({max(lengths):.3f} m at most, the "
+                   f"body is {cfg.robot_length_m} m): nothing to drive on, or wrong units")
+    return tuple(out)
 
 
 def _trim(polygons: tuple[Polygon, ...], bias_m: float) -> tuple[Polygon, ...]:

@@ -48,16 +48,32 @@ from bridgenav.occupancy import OccupancyGrid, check_view, check_xy, rasterize
 from bridgenav.strip_rule import BarAxis, ClusterKind, StripParams, principal_axis, segment_strips
 
 __all__ = [
+    "CELL_LADDER_M",
+    "MAX_EMPTY_FRACTION",
+    "MIN_KEPT_FRACTION",
     "Segmentation",
     "SegmentationConfig",
     "Selection",
     "border_length_m",
     "neighbour_ratio",
+    "point_spacing_m",
     "segment",
 ]
 
 Selection = Literal["geometric", "paper", "paper-sqrt"]
 _SELECTIONS = ("geometric", "paper", "paper-sqrt")
+#: The grid cells an automatic choice tries, finest first (metres). 2 cm keeps a 0.5 m flange
+#: 25 cells wide and suits the depth camera's 2 cm voxels; 8 cm still leaves it 6 cells wide,
+#: enough for the strip rule's straight sides, and suits a scan with 5-7 cm between points.
+CELL_LADDER_M = (0.02, 0.025, 0.03, 0.04, 0.05, 0.06, 0.08)
+#: A grid cell is fine enough when at most this share of the steel cells (after closing)
+#: hold no point. Measured: 3-6 % for the depth camera at 2 cm; 22-31 % for voxelised dense
+#: scans at 2 cm (cells and 2 cm voxels alias), 1-3 % at 2.5 cm; 33-66 % where the cell is
+#: below the spacing. A scan with 5 cm between points: 22-34 % at 5 cm, 13-15 % at 6 cm.
+MAX_EMPTY_FRACTION = 0.2
+#: ...and at least this share of the points lie in the steel cells kept (not in isolated
+#: cells dropped as stray islands, which is what a too fine grid does to a sparse scan).
+MIN_KEPT_FRACTION = 0.9
 
 
 @dataclass(frozen=True, slots=True)
@@ -68,10 +84,15 @@ class SegmentationConfig:
     ----------
     selection : {"geometric", "paper", "paper-sqrt"}
         How the clusters (and their count) are chosen; see the module docstring.
-    cell_m : float
-        Occupancy-grid cell. 2 cm keeps a 0.5 m flange 25 cells wide.
+    cell_m : float or None
+        Occupancy-grid cell, metres. None (the default) chooses it from the points: the
+        finest cell of :data:`CELL_LADDER_M` (2-8 cm) no finer than the point spacing on
+        the plane at which at most :data:`MAX_EMPTY_FRACTION` of the steel's cells are
+        empty (2 cm for the depth camera; 6 cm for a scan with 5 cm between points). The
+        chosen cell is :attr:`Segmentation.grid`'s ``cell_m``.
     close_radius_cells : int
-        Closing radius of the grid (bridges far-field row gaps).
+        Closing radius of the grid, in cells (bridges far-field row gaps and holes; it
+        scales with the cell: 4 cm at 2 cm, 16 cm at 8 cm).
     seed : int
         Seed of the EM-GMM (an int, as scikit-learn documents ``random_state``).
     count_range : (int, int) or None
@@ -94,7 +115,7 @@ class SegmentationConfig:
     """
 
     selection: Selection = "geometric"
-    cell_m: float = 0.02
+    cell_m: float | None = None
     close_radius_cells: int = 2
     seed: int = 0
     count_range: tuple[int, int] | None = None
@@ -112,6 +133,8 @@ class SegmentationConfig:
             )
         for name in ("cell_m", "border_min_length_m", "min_width_m", "max_width_m"):
             value = getattr(self, name)
+            if name == "cell_m" and value is None:
+                continue
             if not (np.isfinite(value) and value > 0):
                 raise InvalidInputError(f"{name} must be > 0, got {value!r}")
         if self.count_range is not None:
@@ -122,6 +145,10 @@ class SegmentationConfig:
                 )
         if not isinstance(self.seed, int | np.integer):
             raise InvalidInputError(f"seed must be an int, got {type(self.seed).__name__}")
+        if self.min_width_m >= self.max_width_m:
+            raise InvalidInputError(
+                f"min_width_m {self.min_width_m} must be below max_width_m {self.max_width_m}"
+            )
 
 
 @dataclass(frozen=True, slots=True)
@@ -153,6 +180,10 @@ class Segmentation:
     edge_bias_m : float
         How far the grid's outline lies beyond the points' edges (half a cell plus noise);
         boundaries shrink by it.
+    spacing_m : float
+        Median distance from a point to its nearest neighbour on the plane.
+    empty_fraction : float
+        Share of the grid's steel cells that hold no point (filled by closing).
     """
 
     labels: NDArray[np.int64]
@@ -166,6 +197,8 @@ class Segmentation:
     selection: str = "geometric"
     flange_width_m: float = 0.0
     edge_bias_m: float = 0.0
+    spacing_m: float = 0.0
+    empty_fraction: float = 0.0
 
     def __post_init__(self) -> None:
         self.labels.flags.writeable = False
@@ -267,18 +300,35 @@ def segment(
             f"the points lie on one line (spread across it {np.sqrt(max(spread[0], 0.0)):.4f} m); "
             "a bar needs a width"
         )
-    grid = rasterize(xy, cell_m=cfg.cell_m, close_radius_cells=cfg.close_radius_cells)
+    spacing = point_spacing_m(xy)
+    grid, empty = _grid(xy, spacing, cfg)
+    kept = float(grid.occupied.ravel()[grid.point_cell].mean())
+    sparse = (
+        f"the points are too sparse for the grid: {spacing:.3f} m between neighbours on the "
+        f"plane, a {grid.cell_m:.3f} m grid cell ({empty:.0%} of its steel cells empty, "
+        f"{1 - kept:.0%} of the points in isolated cells dropped)"
+    )
     width = _flange_width(grid)
-    if grid.area_m2 < max(width, cfg.min_width_m) ** 2 or width < cfg.min_width_m:
+    too_little = width < cfg.min_width_m or grid.area_m2 < max(width, cfg.min_width_m) ** 2
+    if too_little and (kept < MIN_KEPT_FRACTION or empty > MAX_EMPTY_FRACTION):
+        raise SegmentationError(f"{sparse}; give a coarser cell (--cell) or a denser cloud")
+    if width < cfg.min_width_m:
         raise SegmentationError(
-            f"too little steel to segment: {grid.area_m2:.3f} m^2 of cells, flange width "
-            f"estimate {width:.3f} m (minimum {cfg.min_width_m} m)"
+            f"width test failed: the flange width estimate {width:.3f} m (twice the median "
+            f"distance to the steel's edge along its middle) is below the minimum "
+            f"{cfg.min_width_m} m (--min-width)"
+        )
+    if grid.area_m2 < max(width, cfg.min_width_m) ** 2:
+        raise SegmentationError(
+            f"too little steel to segment: {grid.area_m2:.3f} m^2 of cells, less than one "
+            f"square of the flange width {width:.3f} m"
         )
     flat = grid.occupied_index
     centres = grid.cell_centres(flat)
     on_steel = grid.occupied.ravel()[grid.point_cell]
     if cfg.selection == "geometric":
-        params = StripParams(cfg.cell_m, cfg.min_width_m, cfg.max_width_m, cfg.min_piece_length_m)
+        params = StripParams(grid.cell_m, cfg.min_width_m, cfg.max_width_m,
+                             cfg.min_piece_length_m)
         in_view = None if seen is None else grid.cells_in(seen)
         part = segment_strips(grid, xy[on_steel], flange_width_m=width, params=params,
                               in_view=in_view)
@@ -288,7 +338,7 @@ def segment(
         scores = {len(kinds): neighbour_ratio(degrees)}
     else:
         cell_grid, kinds, axes, neighbours, scores = _paper(grid, flat, centres, width, cfg)
-        edge_bias = 0.5 * cfg.cell_m
+        edge_bias = 0.5 * grid.cell_m
     point_labels = np.where(on_steel, cell_grid.ravel()[grid.point_cell], -1).astype(np.int64)
     return Segmentation(
         labels=point_labels,
@@ -302,6 +352,8 @@ def segment(
         selection=cfg.selection,
         flange_width_m=width,
         edge_bias_m=edge_bias,
+        spacing_m=spacing,
+        empty_fraction=empty,
     )
 
 
@@ -446,6 +498,43 @@ def _paper(
             kinds.append("bar")
             axes.append(axis)
     return cell_grid, kinds, axes, pairs, scores
+
+
+def point_spacing_m(points_xy: ArrayLike, *, max_points: int = 20_000) -> float:
+    """The median distance (metres) from a 2-D point to its nearest neighbour.
+
+    On more than ``max_points`` points it is measured on an evenly spaced subset and scaled
+    by ``sqrt(subset / all)`` (nearest-neighbour distances on a surface scale with one over
+    the square root of the density). O(M log M) for the M points measured.
+    """
+    from scipy.spatial import cKDTree
+
+    xy = check_xy(points_xy)
+    if len(xy) < 2:
+        return 0.0
+    pick = xy if len(xy) <= max_points else xy[np.linspace(0, len(xy) - 1, max_points)
+                                                .astype(np.intp)]
+    d, _ = cKDTree(pick).query(pick, k=2)
+    return float(np.median(d[:, 1]) * np.sqrt(len(pick) / len(xy)))
+
+
+def _grid(
+    xy: NDArray[np.float64], spacing: float, cfg: SegmentationConfig
+) -> tuple[OccupancyGrid, float]:
+    """The occupancy grid at the configured cell, or the first cell of the ladder (from the
+    spacing up) with few enough empty steel cells and dropped points; and its empty
+    fraction. The coarsest cell when none qualifies."""
+    cells = (cfg.cell_m,) if cfg.cell_m is not None else tuple(
+        c for c in CELL_LADDER_M if c >= spacing or c == CELL_LADDER_M[-1]
+    )
+    for c in cells:
+        grid = rasterize(xy, cell_m=c, close_radius_cells=cfg.close_radius_cells)
+        n_steel = max(int(grid.occupied.sum()), 1)
+        empty = float((grid.occupied & (grid.counts == 0)).sum()) / n_steel
+        kept = float(grid.occupied.ravel()[grid.point_cell].mean())
+        if empty <= MAX_EMPTY_FRACTION and kept >= MIN_KEPT_FRACTION:
+            break
+    return grid, empty
 
 
 def border_length_m(points_xy: ArrayLike) -> float:

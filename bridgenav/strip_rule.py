@@ -186,7 +186,14 @@ def segment_strips(
     # Step 2.
     strips = _find_strips(lines, local, view.unseen, cfg)
     if not strips:
-        raise SegmentationError("no bar-shaped strip found in the steel")
+        gaps = _facing_gaps(lines, cfg.cell_m)
+        found = (f"the facing pairs found are {min(gaps):.3f}-{max(gaps):.3f} m apart"
+                 if gaps else "no two facing parallel edges at all")
+        raise SegmentationError(
+            f"width test failed: no bar-shaped strip, no two facing parallel edges of the "
+            f"steel's outline {cfg.min_width_m}-{cfg.max_width_m} m apart (--min-width, "
+            f"--max-width); {found}"
+        )
     strips += _unexplained_strips(grid, flat, local, sides, strips, view, cfg)
     # Step 3.
     pts = np.asarray(points_xy, dtype=np.float64)
@@ -375,6 +382,14 @@ def _facing(a: _Side | _EdgeLine, b: _Side | _EdgeLine, c: float, cfg: StripPara
     gap = float((b.point - a.point) @ np.array([-a.direction[1], a.direction[0]]))
     n_b = np.array([-b.direction[1], b.direction[0]])
     return cfg.min_width_m <= gap <= cfg.max_width_m and (a.point - b.point) @ n_b > 0
+
+
+def _facing_gaps(lines: list[_EdgeLine], c: float) -> list[float]:
+    """Distances between the facing antiparallel edge lines, whatever their width (for the
+    error that says why no strip was found)."""
+    wide = StripParams(c, 1e-9, np.inf, 0.0)
+    return [float((b.point - a.point) @ np.array([-a.direction[1], a.direction[0]]))
+            for i, a in enumerate(lines) for b in lines[i + 1:] if _facing(a, b, c, wide)]
 
 
 def _overlap(ia: NDArray[np.float64], lo: float, hi: float) -> float:

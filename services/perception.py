@@ -48,11 +48,12 @@ def structure_message(perceived: Perceived, *, header: Header) -> StructureMsg:
         for c in perceived.clusters
     )
     d = perceived.diagnostics
-    values = {"chosen_count": float(d.chosen_count), "flange_width_m": float(d.flange_width_m)}
+    values = {"chosen_count": float(d.chosen_count), "flange_width_m": float(d.flange_width_m),
+              "spacing_m": float(d.spacing_m), "cell_m": float(d.cell_m)}
     values |= {f"r.k{k}": float(v) for k, v in sorted(d.scores.items()) if np.isfinite(v)}
     values |= {f"time_s.{k}": float(v) for k, v in d.timings_s.items()}
     holes = [c.id for c in perceived.clusters if c.polygon.interiors]
-    warnings = (f"holes dropped from cluster polygons {holes}",) if holes else ()
+    warnings = d.warnings + ((f"holes dropped from cluster polygons {holes}",) if holes else ())
     if not d.plane_level:
         warnings += ("the steel plane is not level at z = 0 in map: x, y are plane coordinates",)
     return StructureMsg(
