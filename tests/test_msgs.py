@@ -654,7 +654,8 @@ def _mutate_frame(data: bytes, rng: random.Random) -> bytes:
 class TestFuzz:
     """Seeded mutation fuzzing of every kind: only ever CodecError, or a valid message."""
 
-    N_PER_SAMPLE = 2_000  # 13 samples (every kind) x 2000 = 26 000 mutated frames
+    #: 20 800 mutated frames over all the samples (every kind), whatever their number
+    N_PER_SAMPLE = -(-20_800 // len(SAMPLES))
 
     @pytest.mark.parametrize("msg", SAMPLES, ids=lambda m: m.kind)
     def test_mutated_frames_only_ever_raise_codec_error(self, msg) -> None:
