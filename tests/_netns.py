@@ -816,12 +816,13 @@ def _summary(topic: str, payload: bytes) -> dict[str, Any]:
         decode,
     )
 
-    kind = {"pose": RobotPoseMsg, "cmd_vel": VelocityCommandMsg, "path": PathMsg, "route": RouteMsg,
+    kind = {"pose": RobotPoseMsg, "truth_pose": RobotPoseMsg, "cmd_vel": VelocityCommandMsg,
+            "path": PathMsg, "route": RouteMsg,
             "status": MissionStatusMsg, "structure": StructureMsg, "trajectory": TrajectoryMsg,
             "progress": ControlProgressMsg, "events": ErrorEventMsg, "goal": MissionGoalMsg}[topic]
     msg: Any = decode(payload, kind)
     row: dict[str, Any] = {"stamp_ns": msg.header.stamp_ns, "seq": msg.header.seq}
-    if topic == "pose":
+    if topic in ("pose", "truth_pose"):
         row.update(x_m=msg.x_m, y_m=msg.y_m, yaw_rad=msg.yaw_rad, v_mps=msg.v_mps,
                    omega_radps=msg.omega_radps)
     elif topic == "cmd_vel":
@@ -844,7 +845,8 @@ def _summary(topic: str, payload: bytes) -> dict[str, Any]:
 
 #: What ``record`` can subscribe to: a topic name -> the key under ``bridgenav/<robot>/``.
 RECORDABLE = {
-    "pose": "state/pose", "cmd_vel": "control/cmd_vel", "path": "plan/path",
+    "pose": "state/pose", "truth_pose": "sim/truth_pose", "cmd_vel": "control/cmd_vel",
+    "path": "plan/path",
     "route": "plan/route", "status": "mission/status", "structure": "perception/structure",
     "trajectory": "control/trajectory", "progress": "control/progress", "events": "events/*",
     "goal": "mission/goal",

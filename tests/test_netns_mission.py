@@ -135,14 +135,14 @@ class TestSplitMission:
         require_netns()
         with NetnsPair(tmp_path) as net:
             procs = net.start_stack(SPLIT, shape=SHAPE, seed=SEED)
-            rec = net.record("robot", ["status", "pose", "path", "route", "events"])
+            rec = net.record("robot", ["status", "truth_pose", "path", "route", "events"])
             final = rec.wait_for(lambda r: r["state"] in ("done", "failed", "stopped"),
                                  "status", MISSION_TIMEOUT_S, alive=procs.values())
             dead = {n: p.popen.returncode for n, p in procs.items() if not p.alive()}
             logs = {n: p.stderr()[-1500:] for n, p in procs.items()}
             base_pids = _pids(net.netns["base"])
             statuses = rec.rows("status")
-            poses = rec.rows("pose")
+            poses = rec.rows("truth_pose")  # the simulator's true pose: the feet on the steel
             paths, routes, events = rec.rows("path"), rec.rows("route"), rec.rows("events")
             # Issue 6, test 5 on the real split stack: a SIGKILLed service leaves `bridgenav
             # status`, a base one seen from the robot, a robot one seen from the base.
