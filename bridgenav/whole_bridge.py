@@ -311,11 +311,16 @@ class WholeBridge:
         self._plan = plan
         if route.route is None:
             left = "; ".join(f"cluster {u.cluster_id}: {u.reason}" for u in route.unreachable)
-            if route.unreachable:
+            kinds = {c.id: c.kind for c in bridge.clusters}
+            bars_left = [u for u in route.unreachable if kinds.get(u.cluster_id) != "junction"]
+            if bars_left or progress.bars_inspected < progress.bars_known:
                 self._fail(f"{self._line()}: nothing reachable is left; unreachable: {left}")
             else:
+                # every bar is inspected: a junction's last stretch the robot cannot turn
+                # into is reported, and does not fail the bars' inspection
                 self.phase, self._deadline_s = Phase.DONE, math.inf
-                self.message = f"{self._line()}: complete, every known bar inspected"
+                self.message = (f"{self._line()}: complete, every known bar inspected"
+                                + (f"; junction stretches not reached: {left}" if left else ""))
             return None
         assert route.start is not None
         polygons = {c.id: np.asarray(c.polygon.exterior.coords)[:-1] for c in bridge.clusters}
