@@ -112,6 +112,8 @@ class WholeBridge:
     tolerance_m : the inspection tolerance the mission plans with (tighter than the rule's
         0.1 m by what perception may be off).
     max_replans : re-plans of one frame after legs with no safe path.
+    max_idle_frames : frames in a row with nothing reachable (after this frame's
+        exclusions) looked at again before the mission fails.
     settle_s : after a route ends, the next frame is planned from a map stamped at least this
         much later, so it holds a frame the camera took from where the robot stopped (the
         camera streams; the localiser publishes the map when a frame changed it).
@@ -125,6 +127,7 @@ class WholeBridge:
     tolerance_m: float = 0.08
     max_replans: int = 8
     settle_s: float = 1.5
+    max_idle_frames: int = 3
     next_id: int = 0
     next_goal: int = 0
     phase: Phase = Phase.IDLE
@@ -141,6 +144,8 @@ class WholeBridge:
     _plan: _Plan | None = None
     _excluded: dict[int, str] = field(default_factory=dict)
     _replans: int = 0
+    _idle: int = 0
+    _stamp_ns: int = 0
 
     # -- inputs ------------------------------------------------------------------------
     def start(self, now_s: float, *, stamp_ns: int) -> None:
@@ -175,7 +180,7 @@ class WholeBridge:
         self.contradictions = bridge.vanished
         self.bridge, self.next_id = bridge, bridge.next_id
         self._looked.append(as_poses(pose, name="pose")[0].copy())
-        self._excluded, self._replans = {}, 0
+        self._excluded, self._replans, self._stamp_ns = {}, 0, int(stamp_ns)
         self.frames += 1
         return self._replan(now_s, pose)
 
@@ -212,6 +217,7 @@ class WholeBridge:
         if state not in ("done", "aborted"):
             return False
         why = "route done" if state == "done" else f"route aborted ({message})"
+        self._idle = 0
         self._wait_for_frame(now_s, stamp_ns + round(self.settle_s * 1e9),
                              f"{self._line()}: {why}, waiting for the map")
         return True
@@ -313,7 +319,15 @@ class WholeBridge:
             left = "; ".join(f"cluster {u.cluster_id}: {u.reason}" for u in route.unreachable)
             kinds = {c.id: c.kind for c in bridge.clusters}
             bars_left = [u for u in route.unreachable if kinds.get(u.cluster_id) != "junction"]
-            if bars_left or progress.bars_inspected < progress.bars_known:
+            if (bars_left or progress.bars_inspected < progress.bars_known) \
+                    and self._idle < self.max_idle_frames:
+                # what failed this frame may not fail the next (the map is refined frame by
+                # frame): look again from here before giving up
+                self._idle += 1
+                self._wait_for_frame(now_s, self._stamp_ns + round(self.settle_s * 1e9),
+                                     f"{self._line()}: nothing reachable now ({left}); "
+                                     f"looking again ({self._idle} of {self.max_idle_frames})")
+            elif bars_left or progress.bars_inspected < progress.bars_known:
                 self._fail(f"{self._line()}: nothing reachable is left; unreachable: {left}")
             else:
                 # every bar is inspected: a junction's last stretch the robot cannot turn
