@@ -38,8 +38,10 @@ def plan_route(goal: MissionGoalMsg, structure: StructureMsg, *, method: str = "
     """The route answering ``goal`` on ``structure`` (header to be set) and the planning
     time in seconds. Raises what :func:`inspection_route` raises."""
     graph = structure.to_graph()
-    if goal.structure_stamp_ns is not None:
-        # a whole-bridge goal: vertex ids and exactly the edges to travel (none: only travel)
+    if goal.structure_stamp_ns is not None and isinstance(goal.start, int) \
+            and isinstance(goal.end, int):
+        # a whole-bridge goal: vertex ids and exactly the edges to travel (none: only travel);
+        # a frame's re-plan also names its structure, but by pose and end policy
         t0 = time.perf_counter()
         route = inspection_route(graph, int(goal.start), int(goal.end),  # type: ignore[arg-type]
                                  method=method, required=goal.required_edges)  # type: ignore[arg-type]

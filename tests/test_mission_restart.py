@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import signal
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -22,6 +24,7 @@ from bridgenav.services.demo import (
     Observer,
     Stack,
     demo_settings,
+    door_is_free,
     free_door,
 )
 
@@ -36,13 +39,16 @@ def _status_where(obs: Observer, pred, since_s: float):  # type: ignore[no-untyp
 
 @pytest.mark.integration
 @pytest.mark.timeout(300)
-def test_a_mission_killed_mid_structure_continues_after_a_restart(tmp_path: Path) -> None:
+def test_a_mission_killed_mid_structure_continues_after_a_restart(
+        tmp_path: Path, wait_until: Callable[..., Any]) -> None:
     state = tmp_path / "state"
     # The demo's structure: the single-frame shape the stack is kept reliable on.
     settings = demo_settings(DEFAULT_SHAPE, DEFAULT_SEED)
     settings["mission"] |= {"state_dir": str(state)}
     with Stack(tmp_path, door=free_door()) as stack:
         stack.start("hub")
+        # the hub listens before the observer connects (its start is slow on a loaded machine)
+        assert wait_until(lambda: not door_is_free(stack.door), 60.0, 0.1)
         obs = stack.observer()
         for name in DEMO_SERVICES[1:]:
             stack.start(name, **settings[name])

@@ -29,7 +29,7 @@ from bridgenav.msgs import (
     encode,
     keys,
 )
-from bridgenav.services.demo import Stack, free_door
+from bridgenav.services.demo import Stack, door_is_free, free_door
 from bridgenav.services.runner import zenoh_config
 
 
@@ -67,6 +67,7 @@ def test_the_running_mission_keeps_the_map_and_holds_its_state(
     door = free_door()
     with Stack(tmp_path, door=door) as stack:
         stack.start("hub")
+        assert wait_until(lambda: not door_is_free(door), 60.0, 0.1)  # before the observer
         stack.start("mission", services=[], autostart=False, state_dir=str(state))
         stack.wait_live(["hub", "mission"], timeout_s=60)
         session = zenoh.open(zenoh_config(ZenohSettings(mode="client", connect=(door,))))
@@ -127,6 +128,7 @@ def test_a_bridge_mode_mission_continues_its_record_and_ids_after_sigkill(
     goals: list[MissionGoalMsg] = []
     with Stack(tmp_path, door=door) as stack:
         stack.start("hub")
+        assert wait_until(lambda: not door_is_free(door), 60.0, 0.1)  # before the observer
         stack.start("mission", **settings)
         stack.wait_live(["hub", "mission"], timeout_s=60)
         session = zenoh.open(zenoh_config(ZenohSettings(mode="client", connect=(door,))))
