@@ -108,14 +108,15 @@ def surface_scan(
 
 
 def _holes(steel: shapely.Geometry, fraction: float, rng: np.random.Generator) -> shapely.Geometry:
-    """Round holes on the steel until their union covers ``fraction`` of its area."""
+    """Round holes on the steel until their union covers ``fraction`` of its area: drawn in
+    batches (each as many as would cover the rest without overlap), one union per batch."""
     x0, y0, x1, y1 = steel.bounds
     target = fraction * steel.area
     union = shapely.Polygon()
     while union.area < target:
-        c = rng.uniform([x0, y0], [x1, y1])
-        if not shapely.contains_xy(steel, c[0], c[1]):
-            continue
-        disc = shapely.Point(c).buffer(float(rng.uniform(0.02, 0.06)))
-        union = union.union(disc.intersection(steel))
+        n = max(1, int(np.ceil((target - union.area) / (np.pi * 0.04**2))))
+        c = rng.uniform([x0, y0], [x1, y1], size=(4 * n, 2))
+        c = c[shapely.contains_xy(steel, c[:, 0], c[:, 1])][:n]
+        discs = shapely.buffer(shapely.points(c), rng.uniform(0.02, 0.06, len(c)))
+        union = shapely.union_all([union, *discs]).intersection(steel)
     return union
