@@ -48,7 +48,8 @@ from bridgenav.pipeline import perceive
 from bridgenav.postman import inspection_route
 from bridgenav.robot import RobotModel
 from bridgenav.rrt import PlannerOptions, plan_path
-from bridgenav.services.demo import Observer, Stack, free_door
+from bridgenav.services.launcher import Stack, free_door
+from bridgenav.services.observer import Observer
 from bridgenav.services.runner import zenoh_config
 from bridgenav.sim.camera import DepthCamera
 from bridgenav.sim.structures import make_structure

@@ -3,6 +3,11 @@
 :data:`SERVICES` is the registry ``bridgenav run NAME`` reads: a name -> the ``run(settings)``
 function and the settings class, both as ``"module:attribute"`` strings imported only when
 that service starts (so importing this package stays light and transport-free).
+
+Beside the processes: :mod:`~bridgenav.services.launcher` starts them (process handles,
+ports, generated settings files), :mod:`~bridgenav.services.observer` watches a running
+stack through its door, and :mod:`~bridgenav.services.demo` with
+:mod:`~bridgenav.services.report` is the demo mission.
 """
 
 from __future__ import annotations

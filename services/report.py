@@ -37,7 +37,7 @@ from bridgenav.rrt import path_length_m
 from bridgenav.sim.structures import SteelStructure, make_structure
 
 if TYPE_CHECKING:
-    from bridgenav.services.demo import Observer
+    from bridgenav.services.observer import Observer
 
 __all__ = ["build_report", "summary", "write_figure"]
 

@@ -28,9 +28,10 @@ What is made, and why it is safe on a shared machine:
 - each namespace's loopback is up and private: every namespace can use the deployed door
   ``tcp/127.0.0.1:7447`` without clashing with the host or another test.
 
-Processes run with ``ip netns exec NS argv…`` (which ``exec``s: the pid is the program's), in
-their own session, output to files in the test's directory, with ``PR_SET_PDEATHSIG`` set so
-that they get SIGTERM if the test process dies without cleaning up. :meth:`NetnsPair.close` sends
+Processes run with ``ip netns exec NS argv…`` (which ``exec``s: the pid is the program's),
+started by :func:`bridgenav.services.launcher.spawn` like every other child: in their own
+session, output to files in the test's directory, with ``PR_SET_PDEATHSIG`` set so that they
+get SIGTERM if the test process dies without cleaning up. :meth:`NetnsPair.close` sends
 SIGTERM to every process group, SIGKILL after a grace period, then SIGKILL to any pid still
 inside the namespaces (``ip netns pids``), then deletes the namespaces (which destroys the
 veth). It runs from ``__exit__`` whatever ended the block (an assertion, KeyboardInterrupt,
@@ -38,18 +39,9 @@ SIGTERM, which is turned into KeyboardInterrupt while a pair is open) and from `
 a backstop; at the start, namespaces of this naming scheme left by a
 run whose pid is dead are cleaned the same way.
 
-The same file is also a small command-line tool run *inside* a namespace (the test process
-itself lives in the host's namespace and cannot reach the namespaces' loopback doors)::
-
-    python tests/_netns.py record --config Z.json5 --out rec.jsonl pose cmd_vel
-    python tests/_netns.py publish --config Z.json5 --key bridgenav/ara1/x
-    python tests/_netns.py watch-status --connect tcp/10.213.0.1:7447 --out status.jsonl
-    python tests/_netns.py live --config Z.json5
-
-``record`` writes one JSON line per sample (receive time, key, the decoded fields that the
-tests measure), ``watch-status`` one per ``hub.live_services`` query (what ``bridgenav
-status`` calls); :class:`Recording` reads such a file back as it grows. ``live`` prints who
-is alive once, asking with a config file (credentials included, for the secure configs).
+What runs inside a namespace to watch or publish there is :mod:`_nstool`; its recordings
+are read back with :mod:`_recording`; the Zenoh configs are :mod:`_zenoh_configs`'s and
+the process handles :mod:`_procs`'s.
 
 >>> ROBOT_ADDR, BASE_ADDR
 ('10.213.0.1', '10.213.0.2')
@@ -59,7 +51,6 @@ is alive once, asking with a config file (credentials included, for the secure c
 
 from __future__ import annotations
 
-import argparse
 import atexit
 import contextlib
 import json
@@ -70,24 +61,46 @@ import signal
 import subprocess
 import sys
 import threading
-import time
-from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, ClassVar, Literal
+from typing import Any
+
+from _procs import NsProc, Side, common_env
+from _recording import Recording
+from _zenoh_configs import (
+    BASE_ADDR,
+    LOCAL_DOOR,
+    PREFIX_LEN,
+    ROBOT_ADDR,
+    ROBOT_LINK_DOOR,
+    Role,
+    deploy_configs,
+    secure_configs,
+)
+
+from bridgenav.services.launcher import (
+    ONE_THREAD_ENV,
+    bridgenav_argv,
+    child_env,
+    spawn,
+    stop_all,
+    toml_text,
+    wait_until,
+)
+
+__all__ = [
+    "BASE_ADDR",
+    "ROBOT_ADDR",
+    "NetnsPair",
+    "ns_names",
+    "remove_stale",
+    "require_netns",
+    "unavailable_reason",
+]
 
 IP = shutil.which("ip") or "/usr/sbin/ip"
-ROBOT_ADDR = "10.213.0.1"
-BASE_ADDR = "10.213.0.2"
-PREFIX_LEN = 30
-#: The door inside each namespace (its own private loopback), as deployed.
-LOCAL_DOOR = "tcp/127.0.0.1:7447"
-#: The robot hub's endpoint on the link, which the base station's hub connects to.
-ROBOT_LINK_DOOR = f"tcp/{ROBOT_ADDR}:7447"
-
-Side = Literal["robot", "base"]
 _NS_RX = re.compile(r"^bnav(\d+)x(\d+)[rb]$")
-_CLEAN_ENV_PREFIXES = ("BRIDGENAV_", "NOTIFY_SOCKET", "WATCHDOG_", "JOURNAL_STREAM")
+_NSTOOL = Path(__file__).resolve().with_name("_nstool.py")
 _counter = 0
 _counter_lock = threading.Lock()
 _open_pairs: list[NetnsPair] = []
@@ -96,18 +109,6 @@ _open_pairs: list[NetnsPair] = []
 def ns_names(pid: int, n: int) -> tuple[str, str]:
     """The robot and base namespace names of pair ``n`` of test run ``pid``."""
     return f"bnav{pid}x{n}r", f"bnav{pid}x{n}b"
-
-
-def wait_until(predicate: Callable[[], Any], timeout_s: float, interval_s: float = 0.01) -> Any:
-    """Poll ``predicate`` until it returns something truthy; that value, or None on timeout."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() >= deadline:
-            return None
-        time.sleep(interval_s)
 
 
 def _ip(*args: str, check: bool = True) -> subprocess.CompletedProcess[str]:
@@ -194,72 +195,6 @@ def remove_stale(names: Sequence[str] = ()) -> list[str]:
     return removed
 
 
-@dataclass
-class LoggedProc:
-    """A launched process, its output in files: the handle of :meth:`NetnsPair.start`
-    (:class:`NsProc`) and of ``conftest.py``'s ``launch`` fixture."""
-
-    argv: list[str]
-    popen: subprocess.Popen[bytes]
-    stdout_path: Path
-    stderr_path: Path
-    started: float = field(default_factory=time.monotonic)
-    default_log_timeout_s: ClassVar[float] = 15.0
-
-    @property
-    def label(self) -> str:
-        """How a failure message names the process."""
-        return repr(self.argv[:3])
-
-    @property
-    def pid(self) -> int:
-        return self.popen.pid
-
-    def alive(self) -> bool:
-        return self.popen.poll() is None
-
-    def stderr(self) -> str:
-        return self.stderr_path.read_text(errors="replace")
-
-    def stdout(self) -> str:
-        return self.stdout_path.read_text(errors="replace")
-
-    def wait_for_log(self, pattern: str, timeout_s: float | None = None) -> re.Match[str]:
-        """Wait for ``pattern`` in stderr; fail with the output when it never comes."""
-        import pytest
-
-        rx = re.compile(pattern)
-        timeout = self.default_log_timeout_s if timeout_s is None else timeout_s
-        wait_until(lambda: rx.search(self.stderr()) or not self.alive(), timeout, 0.02)
-        m = rx.search(self.stderr())
-        if m is None:
-            state = f"exited {self.popen.returncode}" if not self.alive() else "timed out"
-            pytest.fail(f"{self.label} {state} waiting for {pattern!r}\n"
-                        f"--- stderr ---\n{self.stderr()[-4000:]}")
-        return m
-
-    def signal(self, sig: int) -> None:
-        if self.alive():
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(self.popen.pid, sig)
-
-    def wait(self, timeout_s: float = 10.0) -> int:
-        return self.popen.wait(timeout=timeout_s)
-
-
-@dataclass(kw_only=True)
-class NsProc(LoggedProc):
-    """A process running inside one namespace, its output in files."""
-
-    side: Side
-    name: str
-    default_log_timeout_s: ClassVar[float] = 20.0
-
-    @property
-    def label(self) -> str:
-        return f"{self.side}/{self.name}"
-
-
 class NetnsPair:
     """A robot namespace and a base namespace joined by a veth pair (see the module doc).
 
@@ -331,19 +266,7 @@ class NetnsPair:
         if self._closed:
             return
         self._closed = True
-        for p in self.procs:
-            if p.alive():
-                with contextlib.suppress(ProcessLookupError, PermissionError):
-                    os.killpg(p.pid, signal.SIGTERM)
-        deadline = time.monotonic() + 5.0
-        for p in self.procs:
-            try:
-                p.popen.wait(timeout=max(deadline - time.monotonic(), 0.01))
-            except subprocess.TimeoutExpired:
-                with contextlib.suppress(ProcessLookupError, PermissionError):
-                    os.killpg(p.pid, signal.SIGKILL)
-                with contextlib.suppress(subprocess.TimeoutExpired):
-                    p.popen.wait(timeout=5)
+        stop_all(self.procs)
         for ns in self.netns.values():
             _kill_ns_and_delete(ns)
         with contextlib.suppress(ValueError):
@@ -376,16 +299,11 @@ class NetnsPair:
         """
         if self._closed:
             raise RuntimeError("the namespace pair is closed")
-        base = {k: v for k, v in os.environ.items() if not k.startswith(_CLEAN_ENV_PREFIXES)}
-        base["PYTHONUNBUFFERED"] = "1"
         tag = f"{side}-{name or f'proc{len(self.procs)}'}"
-        out, err = self.workdir / f"{tag}.stdout", self.workdir / f"{tag}.stderr"
-        full = [sys.executable, "-c", _DIE_WITH_PARENT, str(os.getpid()),
-                IP, "netns", "exec", self.netns[side], *argv]
-        with out.open("wb") as fo, err.open("wb") as fe:
-            popen = subprocess.Popen(full, stdout=fo, stderr=fe, stdin=subprocess.DEVNULL,
-                                     env={**base, **(env or {})}, start_new_session=True)
-        proc = NsProc(full, popen, out, err, side=side, name=name or tag)
+        proc = spawn(argv, stdout_path=self.workdir / f"{tag}.stdout",
+                     stderr_path=self.workdir / f"{tag}.stderr", env=env,
+                     prefix=self.ip_exec_prefix(side), name=name or tag, handle=NsProc,
+                     side=side)
         self.procs.append(proc)
         return proc
 
@@ -396,10 +314,9 @@ class NetnsPair:
     def run(self, side: Side, argv: Sequence[str], *, timeout_s: float = 30.0,
             env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
         """Run ``argv`` to completion inside ``side``'s namespace (e.g. ``bridgenav status``)."""
-        base = {k: v for k, v in os.environ.items() if not k.startswith(_CLEAN_ENV_PREFIXES)}
-        return subprocess.run([IP, "netns", "exec", self.netns[side], *argv],
-                              capture_output=True, text=True, timeout=timeout_s,
-                              env={**base, **(env or {})}, stdin=subprocess.DEVNULL)
+        return subprocess.run([*self.ip_exec_prefix(side), *argv], capture_output=True,
+                              text=True, timeout=timeout_s, env=child_env(env),
+                              stdin=subprocess.DEVNULL)
 
     # -- the deployed pattern: a hub per side, joined over the link; services connect ------
     def door(self, side: Side) -> str:
@@ -430,7 +347,7 @@ class NetnsPair:
             env, name = self.zenoh_env("robot-hub", **insecure), "hub"
         else:
             env, name = self.zenoh_env("base-hub", BRIDGENAV_INSTANCE="hub_base"), "hub_base"
-        hub = self.start(side, [*bridgenav_cmd(), "run", "hub"], env=env, name=name)
+        hub = self.start(side, [*bridgenav_argv(), "run", "hub"], env=env, name=name)
         hub.wait_for_log(rf"ready: bridgenav/\w+/health/{name}")
         return hub
 
@@ -438,7 +355,7 @@ class NetnsPair:
                       env: dict[str, str] | None = None) -> NsProc:
         """``bridgenav run NAME`` (or ``argv``) on ``side`` with that side's deployed config."""
         role: Role = "robot-service" if side == "robot" else "base-service"
-        return self.start(side, list(argv) if argv else [*bridgenav_cmd(), "run", name],
+        return self.start(side, list(argv) if argv else [*bridgenav_argv(), "run", name],
                           env=self.zenoh_env(role, **(env or {})), name=name)
 
     def start_stack(self, placement: dict[str, Side], *, shape: str = "cross", seed: int = 0,
@@ -455,7 +372,7 @@ class NetnsPair:
         ValueError : a hub placed on the wrong side, or base-station services placed without
             ``hub_base`` while the pair has a base hub (they would wait for it for ever).
         """
-        from bridgenav.services.demo import demo_settings, toml_text
+        from bridgenav.services.demo import demo_settings
 
         on_base = [n for n, side in placement.items() if side == "base" and n != "hub_base"]
         if self.base_hub and on_base and "hub_base" not in placement:
@@ -479,13 +396,13 @@ class NetnsPair:
                 values["insecure"] = True  # the lab door of deploy_configs, on purpose
             toml = self.workdir / f"{side}-{name}.toml"
             toml.write_text(toml_text(values))
-            procs[name] = self.start(side, [*bridgenav_cmd(), "run", service, "--config",
-                                            str(toml)], env=dict(_ONE_THREAD), name=name)
+            procs[name] = self.start(side, [*bridgenav_argv(), "run", service, "--config",
+                                            str(toml)], env=dict(ONE_THREAD_ENV), name=name)
         return procs
 
     def _tool(self, side: Side, args: Sequence[str], name: str) -> NsProc:
         role: Role = "robot-service" if side == "robot" else "base-service"
-        return self.start(side, [sys.executable, str(Path(__file__).resolve()), *args,
+        return self.start(side, [sys.executable, str(_NSTOOL), *args,
                                  "--config", str(self.configs[role])], name=name)
 
     def record(self, side: Side, topics: Sequence[str], *, name: str = "recorder",
@@ -514,7 +431,7 @@ class NetnsPair:
     def watch_status(self, side: Side, *, name: str = "status-watch") -> Recording:
         """Poll the door from ``side`` as ``bridgenav status`` does (rows of topic status)."""
         out = self.workdir / f"{side}-{name}.jsonl"
-        proc = self.start(side, [sys.executable, str(Path(__file__).resolve()), "watch-status",
+        proc = self.start(side, [sys.executable, str(_NSTOOL), "watch-status",
                                  "--connect", self.door(side), "--out", str(out)], name=name)
         proc.wait_for_log(r"watching status ")
         return Recording(out, proc)
@@ -523,7 +440,7 @@ class NetnsPair:
         """The live services' names, queried inside ``side`` with its service config (the
         secure configs' credentials included), through its door."""
         role: Role = "robot-service" if side == "robot" else "base-service"
-        r = self.run(side, [sys.executable, str(Path(__file__).resolve()), "live",
+        r = self.run(side, [sys.executable, str(_NSTOOL), "live",
                             "--config", str(self.configs[role])])
         if r.returncode != 0:
             raise AssertionError(f"liveliness query failed in {side}: {r.stderr}")
@@ -531,7 +448,7 @@ class NetnsPair:
 
     def status(self, side: Side) -> list[str]:
         """The names ``bridgenav status --json`` lists, run inside ``side`` through its door."""
-        r = self.run(side, [*bridgenav_cmd(), "status", "--connect", self.door(side),
+        r = self.run(side, [*bridgenav_argv(), "status", "--connect", self.door(side),
                             "--json", "--timeout-s", "3"])
         if r.returncode != 0:
             raise AssertionError(f"bridgenav status failed in {side}: {r.stderr}")
@@ -544,15 +461,6 @@ def _close_leftovers() -> None:  # pragma: no cover - only when a test process d
         pair.close()
 
 
-#: Run in each child before it execs ``ip netns exec …``: SIGTERM when the test process
-#: dies, however it dies (PR_SET_PDEATHSIG survives exec), and exit at once if it already
-#: has. A wrapper rather than ``preexec_fn``, which is unsafe in a process with threads.
-_DIE_WITH_PARENT = (
-    "import ctypes, os, signal, sys\n"
-    "ctypes.CDLL(None).prctl(1, signal.SIGTERM)\n"
-    "if os.getppid() != int(sys.argv[1]): sys.exit(0)\n"
-    "os.execv(sys.argv[2], sys.argv[2:])\n"
-)
 _sigterm: dict[str, Any] = {}  # "previous": the handler replaced while pairs are open
 
 
@@ -572,450 +480,3 @@ def _catch_sigterm() -> None:
 def _release_sigterm() -> None:
     if "previous" in _sigterm and threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _sigterm.pop("previous"))
-
-
-# ---------------------------------------------------------------------------------------
-# Zenoh settings for the two sides (as deployed: a hub per machine, joined over the link)
-# ---------------------------------------------------------------------------------------
-
-
-_ONE_THREAD = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-
-#: The deployed Zenoh configurations (``deploy/zenoh/``) and the documentation address
-#: (RFC 5737) they use for the robot, replaced by :data:`ROBOT_ADDR` in the test copies.
-DEPLOY_ZENOH = Path(__file__).resolve().parent.parent / "deploy" / "zenoh"
-DOC_ROBOT_ADDR = "192.0.2.10"
-Role = Literal["robot-hub", "robot-service", "base-service", "base-hub"]
-
-
-def deploy_configs(workdir: Path, *, base_hub: bool = True) -> dict[Role, Path]:
-    """The Zenoh configs of the deployment, as the test uses them.
-
-    - ``robot-service`` is the deployed file as it is; ``robot-hub`` the deployed file with
-      its loopback door opened on every address (``tcp/0.0.0.0:7447``: inside the robot
-      namespace, its loopback and its end of the link), which the hub accepts only when told
-      it is insecure on purpose.
-    - ``base-hub`` is the deployed file with the robot's documentation address replaced by
-      :data:`ROBOT_ADDR`: it listens on the base's own loopback and joins the robot's door.
-    - ``base-service`` is the deployed file, a client of the base's loopback door (with
-      ``base_hub=False``: of the robot's door across the link instead, the pattern the base
-      hub replaced, kept to measure against).
-
-    Every base-station file gets shared memory off: both namespaces share this machine's
-    ``/dev/shm``, so Zenoh would otherwise negotiate shared memory across the "radio link",
-    and large payloads would not travel over the veth as they must between two machines.
-
-    Raises
-    ------
-    FileNotFoundError : a deployed config is missing.
-    ValueError : ``base-hub.json5`` does not connect to the documentation address, or
-        ``base-service.json5`` connects anywhere but the base's loopback door.
-    """
-    import zenoh
-
-    paths: dict[Role, Path] = {r: DEPLOY_ZENOH / f"{r}.json5"
-                               for r in ("robot-hub", "robot-service", "base-hub", "base-service")}
-    for path in paths.values():
-        if not path.is_file():
-            raise FileNotFoundError(f"deployed Zenoh config {path} is missing")
-    workdir = Path(workdir)
-    hub_text = paths["base-hub"].read_text()
-    if DOC_ROBOT_ADDR not in hub_text:
-        raise ValueError(f"{paths['base-hub']} does not connect to {DOC_ROBOT_ADDR}")
-    hub_file = workdir / "base-hub.addr.json5"
-    hub_file.write_text(hub_text.replace(DOC_ROBOT_ADDR, ROBOT_ADDR))
-    service = zenoh.Config.from_file(str(paths["base-service"]))
-    if json.loads(service.get_json("connect/endpoints")) != [LOCAL_DOOR]:
-        raise ValueError(f"{paths['base-service']} must connect to {LOCAL_DOOR} only")
-    if not base_hub:
-        service.insert_json5("connect/endpoints", json.dumps([ROBOT_LINK_DOOR]))
-    # The deployed robot hub listens on loopback only (it has no TLS and no login); across
-    # the test's link it opens the door on every address, as a lab bench would, explicitly
-    # insecure (the hub refuses otherwise: start_hub sets BRIDGENAV_INSECURE).
-    robot_hub = workdir / "robot-hub.lab.json5"
-    robot_hub.write_text(paths["robot-hub"].read_text().replace(
-        '"tcp/127.0.0.1:7447"', '"tcp/0.0.0.0:7447"'))
-    out: dict[Role, Path] = {"robot-hub": robot_hub,
-                             "robot-service": paths["robot-service"]}
-    for role, conf in (("base-hub", zenoh.Config.from_file(str(hub_file))),
-                       ("base-service", service)):
-        conf.insert_json5("transport/shared_memory/enabled", "false")
-        out[role] = workdir / f"{role}.json5"
-        out[role].write_text(str(conf))  # the full configuration, as JSON
-    return out
-
-
-def make_certificates(tls_dir: Path) -> dict[str, str]:
-    """A throw-away CA, the two certificates the secure configs name and both users files,
-    in ``tls_dir``, by ``bridgenav certs`` (:func:`bridgenav.certs.write_certificates`):
-    ``robot-cert.pem`` with the robot's link address as its subjectAltName (the base hub
-    verifies it), ``base-cert.pem`` with common name ``bridgenav-base`` (the robot's access
-    control matches it). Valid for a day. Returns user -> password."""
-    from bridgenav.certs import write_certificates
-
-    return write_certificates(tls_dir, ROBOT_ADDR, days=1).passwords
-
-
-#: The user each secure config logs in as (its ``change-me`` is that user's password).
-SECURE_USERS = {"robot-service": "robot", "base-hub": "base", "base-service": "base-service"}
-
-
-def secure_configs(workdir: Path) -> dict[Role, Path]:
-    """The deployed ``*.secure.json5`` configs, as the test uses them.
-
-    The files as they are, except what a deployment replaces too: the robot's documentation
-    address by :data:`ROBOT_ADDR`, ``/etc/bridgenav/tls/`` by certificates made here
-    (:func:`make_certificates`), each machine's ``zenoh-users.txt`` by the users file made
-    with them, and ``change-me`` by the password of the config's user (:data:`SECURE_USERS`).
-    Base-station files get shared memory off, as in :func:`deploy_configs`.
-
-    Raises
-    ------
-    FileNotFoundError : a deployed secure config is missing.
-    """
-    import zenoh
-
-    workdir = Path(workdir)
-    tls_dir = workdir / "tls"
-    passwords = make_certificates(tls_dir)
-    users = {"robot": tls_dir / "robot-users.txt", "base": tls_dir / "base-users.txt"}
-    out: dict[Role, Path] = {}
-    for role in ("robot-hub", "robot-service", "base-hub", "base-service"):
-        path = DEPLOY_ZENOH / f"{role}.secure.json5"
-        if not path.is_file():
-            raise FileNotFoundError(f"deployed Zenoh config {path} is missing")
-        side = role.split("-")[0]
-        text = (path.read_text().replace(DOC_ROBOT_ADDR, ROBOT_ADDR)
-                .replace("/etc/bridgenav/tls/", f"{tls_dir}/")
-                .replace("/etc/bridgenav/zenoh-users.txt", str(users[side])))
-        if role in SECURE_USERS:
-            text = text.replace('"change-me"', json.dumps(passwords[SECURE_USERS[role]]))
-        out[role] = workdir / f"{role}.secure.json5"
-        out[role].write_text(text)
-        if side == "base":
-            conf = zenoh.Config.from_file(str(out[role]))
-            conf.insert_json5("transport/shared_memory/enabled", "false")
-            out[role].write_text(str(conf))
-    return out
-
-
-def common_env(**extra: str) -> dict[str, str]:
-    return {"BRIDGENAV_LOG_FORMAT": "plain", "BRIDGENAV_ROBOT_ID": "ara1", **extra}
-
-
-def idle_service_argv(name: str) -> list[str]:
-    """A runner-based process that only holds its liveliness token, named ``name``."""
-    return [sys.executable, "-c", _IDLE_SERVICE, name]
-
-
-_IDLE_SERVICE = """
-import sys
-from bridgenav.config import ServiceSettings, load_settings
-from bridgenav.services import runner
-
-def run(settings):
-    with runner.service(settings) as svc:
-        svc.ready()
-        svc.wait()
-
-sys.exit(runner.run_function(run, load_settings(ServiceSettings, instance=sys.argv[1])))
-"""
-
-
-def bridgenav_cmd() -> list[str]:
-    """The argv prefix that runs the ``bridgenav`` command line of this environment."""
-    script = Path(sys.executable).with_name("bridgenav")
-    if script.is_file():
-        return [str(script)]
-    return [sys.executable, "-c", "from bridgenav.cli import main; main()"]
-
-
-# ---------------------------------------------------------------------------------------
-# Recording, read back by the tests
-# ---------------------------------------------------------------------------------------
-
-
-class Recording:
-    """The JSON lines a ``record`` process writes, re-read as the file grows."""
-
-    def __init__(self, path: Path, proc: NsProc | None = None) -> None:
-        self.path = path
-        self.proc = proc
-        self._rows: list[dict[str, Any]] = []
-        self._offset = 0
-        self._partial = b""
-
-    def rows(self, topic: str | None = None) -> list[dict[str, Any]]:
-        """All rows so far (of ``topic`` when given), in receive order."""
-        if self.path.exists():
-            with self.path.open("rb") as f:
-                f.seek(self._offset)
-                chunk = f.read()
-            self._offset += len(chunk)
-            data = self._partial + chunk
-            *lines, self._partial = data.split(b"\n")
-            self._rows.extend(json.loads(line) for line in lines if line.strip())
-        return [r for r in self._rows if topic is None or r["topic"] == topic]
-
-    def wait_for(self, predicate: Callable[[dict[str, Any]], bool], topic: str,
-                 timeout_s: float, *, after_ns: int = 0,
-                 alive: Iterable[NsProc] = ()) -> dict[str, Any] | None:
-        """The first row of ``topic`` received after ``after_ns`` satisfying ``predicate``.
-
-        None at the deadline. Fails at once, with its log, when one of the ``alive``
-        processes exits meanwhile (no point waiting for a mission whose robot died).
-        """
-        import pytest
-
-        watched = list(alive)
-
-        def find() -> dict[str, Any] | None:
-            for p in watched:
-                if not p.alive():
-                    pytest.fail(f"{p.side}/{p.name} exited with {p.popen.returncode} while "
-                                f"waiting on {topic}\n--- stderr ---\n{p.stderr()[-3000:]}")
-            for r in self.rows(topic):
-                if r["recv_ns"] > after_ns and predicate(r):
-                    return r
-            return None
-
-        return wait_until(find, timeout_s, 0.02)
-
-
-def gone_after_s(rows: list[dict[str, Any]], name: str, kill_ns: int) -> float | None:
-    """Seconds from the kill to the end of the first query, started after it, without ``name``.
-
-    None when every query after the kill still lists it. A later query listing it again
-    would be a resurrection: asserted separately.
-    """
-    for r in rows:
-        if r["t0_ns"] > kill_ns and r["services"] is not None and name not in r["services"]:
-            return (r["recv_ns"] - kill_ns) / 1e9
-    return None
-
-
-def listed_again(rows: list[dict[str, Any]], name: str, gone_ns: int) -> bool:
-    """True when a query started after ``gone_ns`` lists ``name`` again."""
-    return any(r["t0_ns"] > gone_ns and name in (r["services"] or []) for r in rows)
-
-
-def _summary(topic: str, payload: bytes) -> dict[str, Any]:
-    if topic == "raw":
-        return {"payload": payload.decode(errors="replace")[:200]}
-    from bridgenav.msgs import (
-        ControlProgressMsg,
-        ErrorEventMsg,
-        MissionGoalMsg,
-        MissionStatusMsg,
-        PathMsg,
-        RobotPoseMsg,
-        RouteMsg,
-        StructureMsg,
-        TrajectoryMsg,
-        VelocityCommandMsg,
-        decode,
-    )
-
-    kind = {"pose": RobotPoseMsg, "truth_pose": RobotPoseMsg, "cmd_vel": VelocityCommandMsg,
-            "path": PathMsg, "route": RouteMsg,
-            "status": MissionStatusMsg, "structure": StructureMsg, "trajectory": TrajectoryMsg,
-            "progress": ControlProgressMsg, "events": ErrorEventMsg, "goal": MissionGoalMsg}[topic]
-    msg: Any = decode(payload, kind)
-    row: dict[str, Any] = {"stamp_ns": msg.header.stamp_ns, "seq": msg.header.seq}
-    if topic in ("pose", "truth_pose"):
-        row.update(x_m=msg.x_m, y_m=msg.y_m, yaw_rad=msg.yaw_rad, v_mps=msg.v_mps,
-                   omega_radps=msg.omega_radps)
-    elif topic == "cmd_vel":
-        row.update(v_mps=msg.v_mps, omega_radps=msg.omega_radps, expires_ns=msg.expires_ns,
-                   plan_id=msg.plan_id)
-    elif topic in ("path", "route", "trajectory"):
-        row.update(plan_id=msg.plan_id)
-    elif topic == "events":
-        row.update(service=msg.service, error_type=msg.error_type, message=msg.message)
-    elif topic == "progress":
-        row.update(plan_id=msg.plan_id, state=msg.state, elapsed_s=msg.elapsed_s,
-                   duration_s=msg.duration_s, message=msg.message)
-    elif topic == "status":
-        row.update(state=str(msg.state), progress=msg.progress, goal_id=msg.goal_id,
-                   message=msg.message,
-                   inspected=[c.bar_id for c in msg.coverage if c.inspected],
-                   bars=[c.bar_id for c in msg.coverage])
-    return row
-
-
-#: What ``record`` can subscribe to: a topic name -> the key under ``bridgenav/<robot>/``.
-RECORDABLE = {
-    "pose": "state/pose", "truth_pose": "sim/truth_pose", "cmd_vel": "control/cmd_vel",
-    "path": "plan/path",
-    "route": "plan/route", "status": "mission/status", "structure": "perception/structure",
-    "trajectory": "control/trajectory", "progress": "control/progress", "events": "events/*",
-    "goal": "mission/goal",
-}
-
-
-def _connect_config(path: str) -> Any:
-    import zenoh
-
-    return zenoh.Config.from_file(path)
-
-
-def _record(args: argparse.Namespace) -> int:
-    import zenoh
-
-    if set(args.topics) - {"raw"}:
-        # Imported before subscribing: done in the first callback, the import would hold
-        # every sample behind it for most of a second (their rows written late).
-        import bridgenav.msgs  # noqa: F401
-    lock = threading.Lock()
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
-    # The session closes (no more callbacks) before the file does.
-    with Path(args.out).open("a", buffering=1) as out, \
-            zenoh.open(_connect_config(args.config)) as session:
-
-        def writer(topic: str) -> Callable[[Any], None]:
-            def on_sample(sample: Any) -> None:
-                recv_ns = time.time_ns()
-                try:
-                    row = _summary(topic, sample.payload.to_bytes())
-                except Exception as err:  # a recorder reports what it cannot read, goes on
-                    row = {"error": f"{type(err).__name__}: {err}"[:300]}
-                row.update(topic=topic, key=str(sample.key_expr), recv_ns=recv_ns)
-                with lock:
-                    out.write(json.dumps(row) + "\n")
-
-            return on_sample
-
-        subs = []
-        for topic in args.topics:
-            key = args.key if topic == "raw" else f"bridgenav/{args.robot}/{RECORDABLE[topic]}"
-            subs.append(session.declare_subscriber(key, writer(topic)))
-        print(f"recording {args.topics} ({args.config})", file=sys.stderr, flush=True)
-        stop.wait()
-        for s in subs:
-            s.undeclare()
-    return 0
-
-
-def _publish(args: argparse.Namespace) -> int:
-    import zenoh
-
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
-    with zenoh.open(_connect_config(args.config)) as session:
-        pub = session.declare_publisher(args.key)
-        print(f"publishing on {args.key} ({args.config})", file=sys.stderr, flush=True)
-        n = 0
-        while not stop.wait(1.0 / args.rate_hz):
-            pub.put(f"{n} {time.time_ns()}".encode())
-            n += 1
-    return 0
-
-
-def _goal(args: argparse.Namespace) -> int:
-    """Publish one mission goal (as an operator would), wait for its route."""
-    import zenoh
-
-    from bridgenav.msgs import Header, MissionGoalMsg, Pose2DMsg, RouteMsg, decode, encode, keys
-
-    with zenoh.open(_connect_config(args.config)) as session:
-        routes = session.declare_subscriber(keys.route(args.robot),
-                                            zenoh.handlers.FifoChannel(64))
-        pub = session.declare_publisher(keys.goal(args.robot),
-                                        congestion_control=zenoh.CongestionControl.BLOCK)
-        if not wait_until(lambda: pub.matching_status.matching, args.timeout_s):
-            print("no subscriber of the goal key", file=sys.stderr, flush=True)
-            return 1
-        pub.put(encode(MissionGoalMsg(
-            header=Header(stamp_ns=time.time_ns(), frame_id="map", seq=0),
-            goal_id=args.goal_id, start=Pose2DMsg(x_m=args.x, y_m=args.y, yaw_rad=args.yaw),
-            end="farthest", request_frame=True)))
-        print(f"goal {args.goal_id} published", file=sys.stderr, flush=True)
-        deadline = time.monotonic() + args.timeout_s
-        while time.monotonic() < deadline:
-            sample = routes.try_recv()
-            if sample is None:
-                time.sleep(0.01)
-                continue
-            if decode(sample.payload.to_bytes(), RouteMsg).plan_id == args.goal_id:
-                print(f"route of goal {args.goal_id} seen", file=sys.stderr, flush=True)
-                return 0
-    print(f"no route of goal {args.goal_id} within {args.timeout_s} s", file=sys.stderr)
-    return 1
-
-
-def _watch_status(args: argparse.Namespace) -> int:
-    """Ask the door who is alive, again and again, exactly as ``bridgenav status`` does."""
-    from bridgenav.services.hub import live_services
-
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
-    print(f"watching status through {args.connect}", file=sys.stderr, flush=True)
-    with Path(args.out).open("a", buffering=1) as out:
-        while not stop.is_set():
-            t0 = time.time_ns()
-            try:
-                report = live_services(args.connect, timeout_s=2.0)
-                row: dict[str, Any] = {"services": [s.name for s in report.services],
-                                       "errors": list(report.errors)}
-            except Exception as err:  # an unreachable door is a row too
-                row = {"services": None, "errors": [f"{type(err).__name__}: {err}"[:300]]}
-            row.update(topic="status", t0_ns=t0, recv_ns=time.time_ns())
-            out.write(json.dumps(row) + "\n")
-            stop.wait(args.period_s)
-    return 0
-
-
-def _live(args: argparse.Namespace) -> int:
-    """Print the names of the live services as a JSON list, asked with a config file."""
-    import zenoh
-
-    with zenoh.open(_connect_config(args.config)) as session:
-        names = sorted({str(r.ok.key_expr).rsplit("/", 1)[1]
-                        for r in session.liveliness().get(f"bridgenav/{args.robot}/health/*",
-                                                          timeout=args.timeout_s)
-                        if r.ok is not None})
-    print(json.dumps(names))
-    return 0
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """The in-namespace tool: ``record``, ``publish``, ``watch-status``, ``goal``, ``live``."""
-    parser = argparse.ArgumentParser(prog="_netns.py")
-    sub = parser.add_subparsers(dest="cmd", required=True)
-    rec = sub.add_parser("record", help="write received samples as JSON lines")
-    rec.add_argument("--config", required=True, help="Zenoh JSON5 config file")
-    rec.add_argument("--robot", default="ara1")
-    rec.add_argument("--out", required=True)
-    rec.add_argument("--key", default="bridgenav/**", help="the key of the 'raw' topic")
-    rec.add_argument("topics", nargs="+", choices=[*RECORDABLE, "raw"])
-    pub = sub.add_parser("publish", help="publish '<n> <time_ns>' at a fixed rate")
-    pub.add_argument("--config", required=True, help="Zenoh JSON5 config file")
-    pub.add_argument("--key", required=True)
-    pub.add_argument("--rate-hz", type=float, default=20.0)
-    watch = sub.add_parser("watch-status", help="poll the door's live services as JSON lines")
-    watch.add_argument("--connect", required=True)
-    watch.add_argument("--out", required=True)
-    watch.add_argument("--period-s", type=float, default=0.02)
-    live = sub.add_parser("live", help="print the live services' names (a JSON list)")
-    live.add_argument("--config", required=True, help="Zenoh JSON5 config file")
-    live.add_argument("--robot", default="ara1")
-    live.add_argument("--timeout-s", type=float, default=3.0)
-    goal = sub.add_parser("goal", help="publish one mission goal and wait for its route")
-    goal.add_argument("--config", required=True, help="Zenoh JSON5 config file")
-    goal.add_argument("--robot", default="ara1")
-    goal.add_argument("--goal-id", type=int, required=True)
-    for name in ("x", "y", "yaw"):
-        goal.add_argument(f"--{name}", type=float, required=True)
-    goal.add_argument("--timeout-s", type=float, default=60.0)
-    args = parser.parse_args(argv)
-    tools = {"record": _record, "publish": _publish, "watch-status": _watch_status,
-             "goal": _goal, "live": _live}
-    return tools[args.cmd](args)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

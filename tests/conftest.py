@@ -18,37 +18,27 @@ Waits are on events with deadlines, never fixed sleeps.
 
 from __future__ import annotations
 
-import contextlib
 import json
-import os
-import signal
-import socket
-import subprocess
 import threading
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import _netns  # the process handle, the polling wait and the clean environment are shared
 import pytest
-from _netns import LoggedProc
+from _procs import LoggedProc
 
-
-def _free_tcp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+from bridgenav.services import launcher
 
 
 @pytest.fixture
 def free_port() -> Callable[[], int]:
-    return _free_tcp_port
+    return launcher.free_port
 
 
 @pytest.fixture
 def wait_until() -> Callable[..., Any]:
-    return _netns.wait_until
+    return launcher.wait_until
 
 
 @pytest.fixture
@@ -96,48 +86,29 @@ def hub(open_session: Callable[..., Any], free_port: Callable[[], int]) -> Door:
     return Door(endpoint, open_session(mode="router", listen=[endpoint]))
 
 
-class Proc(LoggedProc):
-    """A launched process with its output in files (``_netns.LoggedProc``)."""
-
-
 @pytest.fixture
-def launch(tmp_path: Path) -> Iterator[Callable[..., Proc]]:
-    procs: list[Proc] = []
+def launch(tmp_path: Path) -> Iterator[Callable[..., LoggedProc]]:
+    """Start processes with :func:`bridgenav.services.launcher.spawn`; stopped after."""
+    procs: list[LoggedProc] = []
 
     def start(argv: Sequence[str], *, env: dict[str, str] | None = None,
-              name: str | None = None, cwd: Path | None = None) -> Proc:
-        base = {k: v for k, v in os.environ.items() if not k.startswith(_netns._CLEAN_ENV_PREFIXES)}
-        base["PYTHONUNBUFFERED"] = "1"
+              name: str | None = None, cwd: Path | None = None) -> LoggedProc:
         tag = name or f"proc{len(procs)}"
-        out, err = tmp_path / f"{tag}.stdout", tmp_path / f"{tag}.stderr"
-        with out.open("wb") as fo, err.open("wb") as fe:
-            popen = subprocess.Popen(
-                list(argv), stdout=fo, stderr=fe, stdin=subprocess.DEVNULL,
-                env={**base, **(env or {})}, cwd=cwd, start_new_session=True,
-            )
-        proc = Proc(list(argv), popen, out, err)
+        proc = launcher.spawn(argv, stdout_path=tmp_path / f"{tag}.stdout",
+                              stderr_path=tmp_path / f"{tag}.stderr", env=env, cwd=cwd,
+                              name=tag, handle=LoggedProc)
         procs.append(proc)
         return proc
 
     try:
         yield start
     finally:
-        for p in procs:
-            if p.popen.poll() is None:
-                with contextlib.suppress(ProcessLookupError, PermissionError):
-                    os.killpg(p.popen.pid, signal.SIGTERM)
-        for p in procs:
-            try:
-                p.popen.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                with contextlib.suppress(ProcessLookupError, PermissionError):
-                    os.killpg(p.popen.pid, signal.SIGKILL)
-                p.popen.wait(timeout=5)
+        launcher.stop_all(procs)
 
 
 @pytest.fixture
 def bridgenav_cmd() -> list[str]:
-    return _netns.bridgenav_cmd()
+    return launcher.bridgenav_argv()
 
 
 @pytest.fixture

@@ -21,7 +21,8 @@ import pytest
 from typer.testing import CliRunner
 
 from bridgenav.cli import app
-from bridgenav.services.demo import DemoError, door_is_free, free_door, run_demo, toml_text
+from bridgenav.services.demo import DemoError, run_demo
+from bridgenav.services.launcher import door_is_free, free_door, toml_text
 
 
 def _gone(pid: int) -> bool:
@@ -109,7 +110,8 @@ class TestSettingsFiles:
     def test_the_generated_files_load_as_each_service_settings(self, tmp_path: Path) -> None:
         from bridgenav.config import load_settings
         from bridgenav.services import SERVICES
-        from bridgenav.services.demo import DEMO_SERVICES, Stack, demo_settings
+        from bridgenav.services.demo import DEMO_SERVICES, demo_settings
+        from bridgenav.services.launcher import Stack
         from bridgenav.services.runner import _resolve
 
         stack = Stack(tmp_path, door="tcp/127.0.0.1:7999")
@@ -124,7 +126,7 @@ class TestSettingsFiles:
 
     def test_unknown_service(self, tmp_path: Path) -> None:
         from bridgenav.errors import InvalidInputError
-        from bridgenav.services.demo import Stack
+        from bridgenav.services.launcher import Stack
 
         with pytest.raises(InvalidInputError, match="unknown service 'nope'"):
             Stack(tmp_path).start("nope")

@@ -50,7 +50,8 @@ from typing import Any
 
 import numpy as np
 import pytest
-from _netns import NetnsPair, idle_service_argv, require_netns
+from _netns import NetnsPair, require_netns
+from _procs import idle_service_argv
 
 pytestmark = [pytest.mark.integration, pytest.mark.netns]
 

@@ -12,7 +12,9 @@ from pathlib import Path
 import pytest
 
 from bridgenav.msgs import MissionState
-from bridgenav.services.demo import DEMO_SERVICES, Observer, Stack, demo_settings, free_door
+from bridgenav.services.demo import DEMO_SERVICES, demo_settings
+from bridgenav.services.launcher import Stack, free_door
+from bridgenav.services.observer import Observer
 
 _FINAL = {MissionState.DONE, MissionState.FAILED, MissionState.STOPPED}
 

@@ -22,19 +22,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _netns import (
-    BASE_ADDR,
-    ROBOT_ADDR,
-    NetnsPair,
-    gone_after_s,
-    idle_service_argv,
-    remove_stale,
-    require_netns,
-    wait_until,
-)
+from _netns import NetnsPair, remove_stale, require_netns
+from _procs import idle_service_argv
+from _recording import gone_after_s
+from _zenoh_configs import BASE_ADDR, ROBOT_ADDR
 
 from bridgenav.pibc import poses_safe
 from bridgenav.robot import RobotModel
+from bridgenav.services.launcher import wait_until
 from bridgenav.sim.structures import make_structure
 
 pytestmark = [pytest.mark.integration, pytest.mark.netns]

@@ -24,20 +24,16 @@ import time
 from pathlib import Path
 
 import pytest
-from _netns import (
-    ROBOT_ADDR,
-    NetnsPair,
-    NsProc,
-    idle_service_argv,
-    require_netns,
-    wait_until,
-)
+from _netns import NetnsPair, require_netns
+from _procs import NsProc, idle_service_argv
+from _zenoh_configs import ROBOT_ADDR
 
 from bridgenav.certs import write_certificates
+from bridgenav.services.launcher import wait_until
 
 pytestmark = [pytest.mark.integration, pytest.mark.netns]
 
-TOOL = str(Path(__file__).with_name("_netns.py"))
+TOOL = str(Path(__file__).with_name("_nstool.py"))
 TLS_DOOR = f"tls/{ROBOT_ADDR}:7448"
 K = "bridgenav/ara1/"
 #: The robot's own publications for the read checks go under another robot id, so the

@@ -21,7 +21,7 @@ from bridgenav.msgs import (
     keys,
 )
 from bridgenav.postman import inspection_route
-from bridgenav.services.demo import Stack, free_door
+from bridgenav.services.launcher import Stack, free_door
 from bridgenav.services.recorder import RAW_ENCODING, iter_recording
 from bridgenav.sim.structures import make_structure
 

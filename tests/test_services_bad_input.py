@@ -48,7 +48,7 @@ from bridgenav.msgs import (
     encode,
     keys,
 )
-from bridgenav.services.demo import Stack, free_door
+from bridgenav.services.launcher import Stack, free_door
 from bridgenav.services.runner import zenoh_config
 from bridgenav.sim.camera import DepthCamera
 from bridgenav.sim.structures import make_structure
@@ -134,7 +134,10 @@ def bench(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Bench]:
             stack.start(name)
         stack.start("path_planner", structure_wait_s=1.0)
         stack.start("sim_robot", robot_id=SIM, shape="cross", cloud_rate_hz=0.0)
-        stack.start("mission", robot_id=SOLO, services=[], frame_timeout_s=2.0)
+        # the mission waits for the pose TestMission sends when its turn comes, however long
+        # the tests before it take on a loaded machine (the default is 30 s)
+        stack.start("mission", robot_id=SOLO, services=[], frame_timeout_s=2.0,
+                    services_timeout_s=600.0)
         stack.wait_live(stack.procs, timeout_s=60.0)
         session = zenoh.open(zenoh_config(ZenohSettings(mode="client", connect=(door,))))
         b = Bench(stack, session)

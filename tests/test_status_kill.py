@@ -24,16 +24,11 @@ import time
 from pathlib import Path
 
 import pytest
-from _netns import (
-    NetnsPair,
-    Recording,
-    bridgenav_cmd,
-    gone_after_s,
-    idle_service_argv,
-    listed_again,
-    require_netns,
-    wait_until,
-)
+from _netns import NetnsPair, require_netns
+from _procs import idle_service_argv
+from _recording import Recording, gone_after_s, listed_again
+
+from bridgenav.services.launcher import bridgenav_argv, wait_until
 
 GONE_WITHIN_S = 2.0
 #: With the link cut nothing closes: the deployed ~1 s lease removes the token.
@@ -41,7 +36,7 @@ LEASE_GONE_WITHIN_S = 2.5
 
 
 def _cli_status(door: str) -> list[str]:
-    r = subprocess.run([*bridgenav_cmd(), "status", "--connect", door, "--json",
+    r = subprocess.run([*bridgenav_argv(), "status", "--connect", door, "--json",
                         "--timeout-s", "3"], capture_output=True, text=True, timeout=30)
     assert r.returncode == 0, r.stderr
     return sorted(s["name"] for s in json.loads(r.stdout)["services"])
@@ -82,12 +77,12 @@ def test_killed_service_leaves_status_on_loopback(launch, free_port) -> None:
     door = f"tcp/127.0.0.1:{free_port()}"
     env = {"BRIDGENAV_LOG_FORMAT": "plain", "BRIDGENAV_ZENOH__CONNECT": json.dumps([door]),
            "OMP_NUM_THREADS": "1"}
-    hub = launch([*bridgenav_cmd(), "run", "hub"], name="hub",
+    hub = launch([*bridgenav_argv(), "run", "hub"], name="hub",
                  env={**env, "BRIDGENAV_ZENOH__LISTEN": json.dumps([door])})
     hub.wait_for_log(r"ready: bridgenav/ara1/health/hub")
     # Two real services: one is killed, the other must stay listed.
     killed, kept = "route_planner", "path_planner"
-    procs = {n: launch([*bridgenav_cmd(), "run", n], env=env, name=n) for n in (killed, kept)}
+    procs = {n: launch([*bridgenav_argv(), "run", n], env=env, name=n) for n in (killed, kept)}
     for p in procs.values():
         p.wait_for_log(r"ready: bridgenav/ara1/health/", 30)
     assert _cli_status(door) == ["hub", kept, killed]

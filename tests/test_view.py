@@ -22,7 +22,7 @@ from _foxglove_schema import validate
 
 from bridgenav.msgs import Header, MissionGoalMsg, encode, keys
 from bridgenav.msgs.foxglove import FoxgloveConverter
-from bridgenav.services.demo import Stack, free_door
+from bridgenav.services.launcher import Stack, free_door
 
 RID = "ara1"
 SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
