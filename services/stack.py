@@ -30,7 +30,8 @@ from typing import Any, Literal
 
 from bridgenav.config import DOOR
 from bridgenav.errors import InvalidInputError
-from bridgenav.services.demo import DEMO_SERVICES, Stack
+from bridgenav.services.demo import DEMO_SERVICES
+from bridgenav.services.launcher import Stack
 
 __all__ = ["ROLES", "run_stack"]
 

@@ -23,7 +23,8 @@ from mcap.reader import make_reader
 
 from bridgenav.config import ZenohSettings
 from bridgenav.msgs import decode, keys
-from bridgenav.services.demo import free_door, run_demo
+from bridgenav.services.demo import run_demo
+from bridgenav.services.launcher import free_door
 from bridgenav.services.recorder import LIVELINESS_ENCODING, RAW_ENCODING, iter_recording
 from bridgenav.services.runner import QOS, zenoh_config
 

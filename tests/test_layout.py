@@ -219,7 +219,8 @@ class TestDemoLayout:
 
     @pytest.mark.integration
     def test_the_demo_runs_on_a_layout_file(self, tmp_path: Path) -> None:
-        from bridgenav.services.demo import free_door, run_demo
+        from bridgenav.services.demo import run_demo
+        from bridgenav.services.launcher import free_door
 
         # The demo's T (seed 1), drawn as a layout file of one's own.
         data = structure_to_layout(make_structure("T", seed=1))

@@ -44,7 +44,8 @@ from bridgenav.msgs import (
 )
 from bridgenav.pibc import poses_safe
 from bridgenav.robot import RobotModel
-from bridgenav.services.demo import DEMO_SERVICES, Stack, demo_settings, free_door
+from bridgenav.services.demo import DEMO_SERVICES, demo_settings
+from bridgenav.services.launcher import Stack, free_door
 from bridgenav.sim.structures import make_structure
 
 pytestmark = pytest.mark.integration

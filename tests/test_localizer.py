@@ -38,7 +38,7 @@ from bridgenav.msgs import (
     encode,
     keys,
 )
-from bridgenav.services.demo import Stack, free_door
+from bridgenav.services.launcher import Stack, free_door
 from bridgenav.services.runner import zenoh_config
 from bridgenav.sim.camera import DepthCamera
 from bridgenav.sim.structures import make_structure

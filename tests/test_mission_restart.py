@@ -17,16 +17,9 @@ import pytest
 
 from bridgenav.mission_store import MissionStore
 from bridgenav.msgs import MissionState
-from bridgenav.services.demo import (
-    DEFAULT_SEED,
-    DEFAULT_SHAPE,
-    DEMO_SERVICES,
-    Observer,
-    Stack,
-    demo_settings,
-    door_is_free,
-    free_door,
-)
+from bridgenav.services.demo import DEFAULT_SEED, DEFAULT_SHAPE, DEMO_SERVICES, demo_settings
+from bridgenav.services.launcher import Stack, door_is_free, free_door
+from bridgenav.services.observer import Observer
 
 _FINAL = {MissionState.DONE, MissionState.FAILED, MissionState.STOPPED}
 

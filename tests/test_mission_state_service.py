@@ -29,7 +29,7 @@ from bridgenav.msgs import (
     encode,
     keys,
 )
-from bridgenav.services.demo import Stack, door_is_free, free_door
+from bridgenav.services.launcher import Stack, door_is_free, free_door
 from bridgenav.services.runner import zenoh_config
 
 
