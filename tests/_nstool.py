@@ -28,8 +28,6 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from bridgenav.services.launcher import wait_until
-
 
 def _summary(topic: str, payload: bytes) -> dict[str, Any]:
     if topic == "raw":
@@ -151,6 +149,7 @@ def _goal(args: argparse.Namespace) -> int:
     import zenoh
 
     from bridgenav.msgs import Header, MissionGoalMsg, Pose2DMsg, RouteMsg, decode, encode, keys
+    from bridgenav.services.launcher import wait_until
 
     with zenoh.open(_connect_config(args.config)) as session:
         routes = session.declare_subscriber(keys.route(args.robot),
