@@ -18,13 +18,9 @@ from bridgenav.coverage import inspected_segments, segments_from_graph
 from bridgenav.executive import Phase
 from bridgenav.msgs import MissionStatusMsg, RobotPoseMsg, StructureMsg, decode, keys
 from bridgenav.pibc import poses_safe, prepare_steel
+from bridgenav.services.launcher import Stack, free_door
 from bridgenav.services.runner import zenoh_config
 from bridgenav.sim.structures import make_structure
-
-try:
-    from bridgenav.services.launcher import Stack, free_door
-except ImportError:  # before the demo's split
-    from bridgenav.services.demo import Stack, free_door  # type: ignore[no-redef]
 
 SHAPE, SEED = "I", 1
 START = (1.06, -0.45, -np.pi / 2)  # on one flange of the I, facing its free end: one frame
