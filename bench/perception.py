@@ -44,9 +44,15 @@ edge cuts bars at every angle and a 0.1 m shift of that edge changes the truth.
 A last table times the whole pipeline on one raw frame of about 400 000 points (the I-shape
 from a higher-resolution camera with the same field of view), preprocessing included.
 
-Usage: ``python bench/perception.py [--quick] [--seeds N] [--seed0 S]``.
+Two sweeps (issue 13): the paper shapes as sparse scans at 0.4, 1, 2 and 5 cm between points,
+without and with 10 % holes (``bridgenav.sim.scan``); and a main bar with an arm leaving it
+at 30-90 degrees, the junction vertex against where the centrelines meet.
+
+Usage: ``python bench/perception.py [--quick] [--seeds N] [--seed0 S] [--only SECTIONS]``.
 Targets (issue 3), default noise: topology 100 % on the five paper shapes and >= 90 % on the
 combined structures; mean IoU >= 0.90; the 400k-point frame in < 250 ms median on 2 cores.
+Issue 13: topology 100 % on the paper shapes at every density of the sweep; junction vertex
+error < 3 cm at every angle from 30 to 90 degrees.
 """
 
 from __future__ import annotations
@@ -381,16 +387,109 @@ def bench_big_frame(repeat: int, seed: int, target_points: int = 400_000) -> Non
               + " | ".join(f"{1e3 * statistics.median(v):.0f}" for v in stages.values()) + " |")
 
 
+# ------------------------------------------------------------------------ density / acute
+
+SPACINGS_M = (0.004, 0.01, 0.02, 0.05)
+HOLES = (0.0, 0.1)
+ANGLES_DEG = (30, 40, 45, 50, 60, 75, 90)
+
+
+def density_sweep(seeds: Sequence[int]) -> None:
+    """The paper shapes as sparse scans (bridgenav.sim.scan: a jittered grid of the given
+    pitch on the steel top, 3 mm noise, optionally 10 % of it in round holes 2-6 cm in
+    radius), perceived in map with the default (density-adaptive) configuration."""
+    from bridgenav.sim.scan import surface_scan
+
+    print("\n## Density sweep: paper shapes scanned at a given point spacing (whole shape, "
+          "map frame, identity transform)\n")
+    print("| spacing cm | holes % | shape | frames | topology % | IoU | vtx err cm | cell cm "
+          "| ms | fail |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for spacing in SPACINGS_M:
+        for holes in HOLES:
+            for shape in PAPER_SHAPES:
+                scores, cells, fails = [], [], 0
+                for seed in seeds:
+                    structure = make_structure(shape, seed=seed)
+                    pts = surface_scan(structure, spacing_m=spacing, hole_fraction=holes,
+                                       seed=seed)
+                    truth = frame_truth(structure, structure.steel.buffer(1.0))
+                    try:
+                        st = perceive(pts)
+                    except BridgenavError:
+                        fails += 1
+                        continue
+                    scores.append(score(st, truth))
+                    cells.append(st.diagnostics.cell_m)
+                n = len(seeds)
+                if not scores:
+                    print(f"| {100 * spacing:g} | {100 * holes:.0f} | {shape} | {n} | 0 | - | - "
+                          f"| - | - | {fails} |")
+                    continue
+                topo = 100.0 * sum(x.topology_ok for x in scores) / n
+                iou = statistics.fmean([x.mean_iou for x in scores] + [0.0] * fails)
+                errs = [e for x in scores for e in x.vertex_err_m]
+                ms = statistics.median(1e3 * x.timings_s["total"] for x in scores)
+                print(f"| {100 * spacing:g} | {100 * holes:.0f} | {shape} | {n} | {topo:.0f} | "
+                      f"{iou:.3f} | {100 * statistics.median(errs):.1f} | "
+                      f"{100 * statistics.median(cells):g} | {ms:.0f} | {fails} |", flush=True)
+
+
+def acute_sweep(seeds: Sequence[int]) -> None:
+    """A main bar with one arm leaving it at an angle, seen by the depth camera from its view
+    pose: the junction vertex against the node where the centrelines meet."""
+    from bridgenav.sim.structures import StructureLayout, build_structure
+
+    print("\n## Acute-junction sweep: main bar + one arm at the angle (depth camera, default "
+          "noise); vertex error = junction vertex to the centrelines' meeting point\n")
+    print("| angle deg | frames | topology % | IoU | junction err cm (median / max) | ms | fail |")
+    print("|---|---|---|---|---|---|---|")
+    camera = DepthCamera(CameraConfig())
+    for angle in ANGLES_DEG:
+        scores, errs, fails = [], [], 0
+        for seed in seeds:
+            rng = np.random.default_rng(seed)
+            a = math.radians(angle)
+            w0, w1 = (float(v) for v in rng.uniform(0.50, 0.60, 2))
+            arm = float(rng.uniform(1.3, 1.5))
+            nodes = np.array([[-1.3, 0.0], [0.0, 0.0], [1.3, 0.0],
+                              [arm * math.cos(a), arm * math.sin(a)]])
+            layout = StructureLayout(nodes, ((0, 1, w0, 0), (1, 2, w0, 0), (1, 3, w1, 1)))
+            structure = build_structure(layout, name=f"acute{angle}", seed=seed)
+            shot = camera.capture(structure, structure.view_pose, seed=seed)
+            view = _footprint_map(camera, np.asarray(structure.view_pose))
+            try:
+                st = perceive(np.asarray(shot.points), transform=shot.map_from_camera,
+                              view=view)
+            except BridgenavError:
+                fails += 1
+                continue
+            scores.append(score(st, frame_truth(structure, view)))
+            centres = np.array([c.centroid_xy for c in st.clusters if c.kind == "junction"])
+            node = structure.junctions[0].centre_xy
+            errs.append(float(np.hypot(*(centres - node).T).min()) if len(centres) else math.inf)
+        n = len(seeds)
+        topo = 100.0 * sum(x.topology_ok for x in scores) / n
+        iou = statistics.fmean([x.mean_iou for x in scores] + [0.0] * fails) if n else 0.0
+        ms = statistics.median(1e3 * x.timings_s["total"] for x in scores) if scores else 0.0
+        print(f"| {angle} | {n} | {topo:.0f} | {iou:.3f} | "
+              f"{100 * statistics.median(errs):.1f} / {100 * max(errs):.1f} | {ms:.0f} | "
+              f"{fails} |", flush=True)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true",
                     help="3 seeds, default noise only, paper rule on the paper shapes only")
     ap.add_argument("--seeds", type=int, default=None, help="seeds per case (default 10)")
     ap.add_argument("--seed0", type=int, default=1, help="first seed (0 = nominal shapes)")
+    ap.add_argument("--only", default=None,
+                    help="comma-separated sections: scoring, big, density, acute (default all)")
     args = ap.parse_args(argv)
     n_seeds = args.seeds if args.seeds is not None else (3 if args.quick else 10)
     seeds = list(range(args.seed0, args.seed0 + n_seeds))
     noises = {"default": 1.0} if args.quick else NOISE_LEVELS
+    only = set(args.only.split(",")) if args.only else {"scoring", "big", "density", "acute"}
     versions = ", ".join(
         f"{p} {importlib.metadata.version(p)}"
         for p in ("numpy", "scipy", "scikit-learn", "shapely", "contourpy", "networkx")
@@ -408,7 +507,7 @@ def main(argv: Sequence[str] | None = None) -> int:
          ["truss-end", "truss-mid", "grid-end", "grid-mid"], not args.quick),
     ]
     head = "| noise | rule | frames | topology % | IoU | class % | vtx err cm | ms | fail |"
-    for title, cases, with_paper in groups:
+    for title, cases, with_paper in groups if "scoring" in only else ():
         print(f"\n## {title}")
         for case in cases:
             print(f"\n### {case}\n\n{head}\n|---|---|---|---|---|---|---|---|---|")
@@ -418,7 +517,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                     cfg = PerceptionConfig(segmentation=SegmentationConfig(selection=rule))
                     scores, failures = run_case(frames, cfg)
                     print(row(noise_name, rule, scores, failures, len(frames)), flush=True)
-    bench_big_frame(5 if args.quick else 15, seeds[0])
+    if "big" in only:
+        bench_big_frame(5 if args.quick else 15, seeds[0])
+    if "density" in only:
+        density_sweep(seeds)
+    if "acute" in only:
+        acute_sweep(seeds)
     return 0
 
 
