@@ -21,8 +21,10 @@ frontier policy:
 - ``true``: true bars inspected / all (the inspection rule on the truth graph), ``off``:
   executed poses with a foot off the true steel.
 
-The runs are deterministic for a seed (the path planner's search ends on its iteration
-bound, not the clock); only the compute times vary with the machine.
+A run repeats for a seed while every leg's search ends on its iteration bound (3000) before
+its 60 s wall-time budget; on a heavily loaded machine some do not, and runs differ
+(measured: 68.1 m and 87.4 m for the truss with ``cheapest`` at load 18 and 13). The compute
+times always vary with the machine.
 
 Usage: ``python bench/mission.py [--quick] [--seed 1] [--shapes truss grid girders]
 [--policies nearest cheapest lookahead]``.
@@ -83,8 +85,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"# bench/mission.py  seed {args.seed}  cpus {os.cpu_count()}  python "
           f"{platform.python_version()}  numpy {np.__version__}  shapely {shapely.__version__}"
           f"  load {os.getloadavg()[0]:.1f}")
-    print("# deterministic for the seed but compute s (wall time on this machine); one run "
-          "per row")
+    print("# one run per row; compute s is wall time on this machine (see the module "
+          "docstring on repeatability)")
     for shape in shapes:
         structure = make_structure(shape, seed=args.seed)
         rows = []
