@@ -442,10 +442,11 @@ def acute_sweep(seeds: Sequence[int]) -> None:
 
     print("\n## Acute-junction sweep: main bar + one arm at the angle (depth camera, default "
           "noise); vertex error = junction vertex to the centrelines' meeting point\n")
-    print("| angle deg | frames | topology % | IoU | junction err cm (median / max) | ms | fail |")
-    print("|---|---|---|---|---|---|---|")
+    print("| angle deg | view | frames | topology % | IoU | junction err cm (median / max) | ms "
+          "| fail |")
+    print("|---|---|---|---|---|---|---|---|")
     camera = DepthCamera(CameraConfig())
-    for angle in ANGLES_DEG:
+    for angle, with_view in ((a, v) for a in ANGLES_DEG for v in (True, False)):
         scores, errs, fails = [], [], 0
         for seed in seeds:
             rng = np.random.default_rng(seed)
@@ -460,7 +461,7 @@ def acute_sweep(seeds: Sequence[int]) -> None:
             view = _footprint_map(camera, np.asarray(structure.view_pose))
             try:
                 st = perceive(np.asarray(shot.points), transform=shot.map_from_camera,
-                              view=view)
+                              view=view if with_view else None)
             except BridgenavError:
                 fails += 1
                 continue
@@ -472,7 +473,7 @@ def acute_sweep(seeds: Sequence[int]) -> None:
         topo = 100.0 * sum(x.topology_ok for x in scores) / n
         iou = statistics.fmean([x.mean_iou for x in scores] + [0.0] * fails) if n else 0.0
         ms = statistics.median(1e3 * x.timings_s["total"] for x in scores) if scores else 0.0
-        print(f"| {angle} | {n} | {topo:.0f} | {iou:.3f} | "
+        print(f"| {angle} | {'yes' if with_view else 'no'} | {n} | {topo:.0f} | {iou:.3f} | "
               f"{100 * statistics.median(errs):.1f} / {100 * max(errs):.1f} | {ms:.0f} | "
               f"{fails} |", flush=True)
 
