@@ -18,10 +18,15 @@ __all__ = ["SERVICES", "ServiceEntry"]
 
 
 class ServiceEntry(NamedTuple):
-    """Where a service's ``run(settings)`` and its settings class live."""
+    """Where a service's ``run(settings)`` and its settings class live.
+
+    ``daemon`` is False for the tools that run under the same runner but are started by hand
+    for a while (``bridgenav record``, ``replay``, ``view``): they have no systemd unit.
+    """
 
     target: str
     settings: str
+    daemon: bool = True
 
 
 SERVICES: dict[str, ServiceEntry] = {
@@ -38,9 +43,11 @@ SERVICES: dict[str, ServiceEntry] = {
                                       "bridgenav.config:MotionControllerSettings"),
     "mission": ServiceEntry("bridgenav.services.mission:run", "bridgenav.config:MissionSettings"),
     "recorder": ServiceEntry("bridgenav.services.recorder:run",
-                             "bridgenav.config:RecorderSettings"),
-    "replay": ServiceEntry("bridgenav.services.replay:run", "bridgenav.config:ReplaySettings"),
-    "view": ServiceEntry("bridgenav.services.view:run", "bridgenav.config:ViewSettings"),
+                             "bridgenav.config:RecorderSettings", daemon=False),
+    "replay": ServiceEntry("bridgenav.services.replay:run", "bridgenav.config:ReplaySettings",
+                           daemon=False),
+    "view": ServiceEntry("bridgenav.services.view:run", "bridgenav.config:ViewSettings",
+                         daemon=False),
     "localizer": ServiceEntry("bridgenav.services.localizer:run",
                               "bridgenav.config:LocalizerSettings"),
 }

@@ -121,7 +121,9 @@ class TestUnits:
         from bridgenav.services import SERVICES
 
         names = {v[0] for v in EXPECTED.values()}
-        assert set(SERVICES) <= names
+        daemons = {name for name, entry in SERVICES.items() if entry.daemon}
+        assert daemons <= names
+        assert {"hub", "mission", "localizer"} <= daemons
 
     @pytest.mark.skipif(shutil.which("systemd-analyze") is None,
                         reason="systemd-analyze is not installed; the parse tests stand")
