@@ -594,8 +594,9 @@ def _unexplained_strips(
     outline sides however little they overlap; without such a pair, across the two strips it
     joins when they are parallel (a web joins its flanges square on), else along its
     principal axis, as wide as the region is across that direction. Its run is the usual one
-    of full axis bins. A region on the view's edge is left alone: there the frame cut a bar
-    obliquely, and its cells join the strip they are least outside (step 4).
+    of full axis bins. A region on the view's edge with no facing pair of sides is left
+    alone: there the frame cut a bar obliquely, and its cells join the strip they are least
+    outside (step 4); with a pair it is a bar's piece like any other.
     """
     c = cfg.cell_m
     inside = np.zeros(len(local), dtype=bool)
@@ -616,9 +617,9 @@ def _unexplained_strips(
         if sel.sum() * c * c < cfg.min_width_m * cfg.min_piece_length_m:
             continue
         pts = local[sel]
-        if view.on_edge(pts).any():
-            continue
         pair = _side_pair(sides, pts, c, cfg)
+        if pair is None and view.on_edge(pts).any():
+            continue
         if pair is not None:
             d, lo, hi = pair
         else:
