@@ -298,7 +298,7 @@ def demo(
         help="a structure of your own instead of --shape: GeoJSON member centrelines with "
         "width_m (see `bridgenav synth --layout`)")] = None,
 ) -> None:
-    """Run one inspection mission: hub + six services as processes on loopback, a simulated
+    """Run one inspection mission: hub + seven services as processes on loopback, a simulated
     robot on a built-in structure; progress on stderr, report JSON and figure.
 
     Exit code 0 only when the mission is DONE with every bar inspected and no off-steel

@@ -1,4 +1,4 @@
-"""What the six services share: the latest-value reader, message <-> library conversions.
+"""What the services share: the latest-value reader, message <-> library conversions.
 
 Conversions only: the algorithms stay in ``bridgenav/``.
 """

@@ -1,6 +1,6 @@
 """The demo mission: ``bridgenav demo`` (:func:`run_demo`).
 
-It starts the hub (the door) and the six services as separate OS processes on loopback, each
+It starts the hub (the door) and the seven services as separate OS processes on loopback, each
 from a generated TOML settings file (:class:`bridgenav.services.launcher.Stack`), watches
 the mission through the door with an :class:`~bridgenav.services.observer.Observer`, prints
 progress on stderr, stops every process (SIGTERM, then SIGKILL after a grace period;

@@ -1,6 +1,6 @@
 """Each service against bad input on each of its input keys, as real processes over Zenoh.
 
-One stack for the module (hub + the six services on a free loopback port). Every case sends
+One stack for the module (hub + the seven services on a free loopback port). Every case sends
 something bad (a malformed payload, a message of the wrong kind, an empty or NaN cloud, an
 unreachable goal, an infeasible leg) and waits for the typed error on that service's events
 key, naming the input key; then a valid message, and the service's output proves it is
