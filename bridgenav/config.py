@@ -835,10 +835,3 @@ def load_settings(cls: type[S], config_file: Path | str | None = None, **overrid
         raise InvalidInputError(f"cannot read settings file {str(path)!r}: {err}") from err
     finally:
         _TOML_FILE.reset(token)
-
-
-def environment_names(cls: type[ServiceSettings]) -> list[str]:
-    """The top-level environment variable names of a settings class (for docs and checks)."""
-    prefix = cls.model_config.get("env_prefix", "")
-    return sorted(f"{prefix}{name}".upper() for name in cls.model_fields)
-
