@@ -153,6 +153,12 @@ def _connect_override(connect: str | None) -> dict[str, Any]:
     return {} if connect is None else {"zenoh": {"connect": [connect]}}
 
 
+def _given(**options: Any) -> dict[str, Any]:
+    """The options the user gave: an option left out must not override the settings file or
+    the environment (keyword arguments are the settings' highest source)."""
+    return {k: v for k, v in options.items() if v is not None}
+
+
 @app.command()
 @_exit_codes
 def record(
@@ -160,13 +166,16 @@ def record(
     connect: Annotated[
         str | None, typer.Option(help="the door, a Zenoh endpoint (default: the settings')")
     ] = None,
-    keys: Annotated[str, typer.Option(help="key expression to record")] = "bridgenav/**",
+    keys: Annotated[
+        str | None, typer.Option(help="key expression to record (default: bridgenav/**)")
+    ] = None,
     duration: Annotated[
         float | None, typer.Option(min=0.001, help="stop after this many seconds")
     ] = None,
     foxglove: Annotated[
-        bool, typer.Option(help="also write the Foxglove-schema channels for viewing")
-    ] = True,
+        bool | None,
+        typer.Option(help="also write the Foxglove-schema channels for viewing (default: yes)"),
+    ] = None,
     config: Annotated[
         Path | None, typer.Option("--config", help="TOML settings file (must exist)")
     ] = None,
@@ -177,8 +186,9 @@ def record(
     from bridgenav.config import RecorderSettings, load_settings
     from bridgenav.services import recorder, runner
 
-    settings = load_settings(RecorderSettings, config, out=out, keys=keys, duration_s=duration,
-                             foxglove=foxglove, **_connect_override(connect))
+    settings = load_settings(RecorderSettings, config, out=out,
+                             **_given(keys=keys, duration_s=duration, foxglove=foxglove),
+                             **_connect_override(connect))
     raise typer.Exit(runner.run_function(recorder.run, settings))
 
 
@@ -234,9 +244,12 @@ def view(
     connect: Annotated[
         str | None, typer.Option(help="the door, a Zenoh endpoint (default: the settings')")
     ] = None,
-    port: Annotated[int, typer.Option(min=0, max=65535, help="WebSocket port")] = 8765,
-    host: Annotated[str, typer.Option(help="address to bind (loopback by default)")] = (
-        "127.0.0.1"),
+    port: Annotated[
+        int | None, typer.Option(min=0, max=65535, help="WebSocket port (default: 8765)")
+    ] = None,
+    host: Annotated[
+        str | None, typer.Option(help="address to bind (default: loopback, 127.0.0.1)")
+    ] = None,
     robot: Annotated[str | None, typer.Option(help="robot id to show")] = None,
     config: Annotated[
         Path | None, typer.Option("--config", help="TOML settings file (must exist)")
@@ -261,7 +274,7 @@ def view(
         typer.echo(f"wrote {write_layout}")
         return
     extra: dict[str, Any] = {} if robot is None else {"robot_id": robot}
-    settings = load_settings(ViewSettings, config, port=port, host=host, **extra,
+    settings = load_settings(ViewSettings, config, **_given(port=port, host=host), **extra,
                              **_connect_override(connect))
     raise typer.Exit(runner.run_function(view_mod.run, settings))
 
