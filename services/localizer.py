@@ -31,6 +31,7 @@ without ``view_xy``), ``CodecError``. The pose is then odometry propagated from 
 from __future__ import annotations
 
 import multiprocessing
+import signal
 import threading
 import time
 from dataclasses import dataclass
@@ -129,6 +130,11 @@ def _frame_report(loc: Localizer, data: bytes, map_due: bool) -> _Report:
 
 def _worker(conn: Connection, config: dict[str, Any]) -> None:
     """The worker process: frames in, reports out, until the pipe closes."""
+    # A stop signal sent to the whole process group must stop the service, not this worker
+    # first: its death mid-shutdown made the frame thread fail and the service exit non-zero.
+    # The worker ends when the service closes the pipe (or exits: it is a daemon process).
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     loc = Localizer(LocalizerConfig(**config))
     while True:
         try:
