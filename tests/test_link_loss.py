@@ -81,13 +81,16 @@ def test_link_loss_stops_the_robot_and_only_a_fresh_plan_moves_it(tmp_path: Path
     require_netns()
     with NetnsPair(tmp_path) as net:
         procs = net.start_stack(LINK_LOSS, shape=SHAPE, seed=SEED)
-        rec = net.record("robot", ["pose", "cmd_vel", "path", "progress", "status"])
+        # The robot's own motion is judged on the simulator's true pose: state/pose is the
+        # localizer's estimate, which may still settle a blended correction while it stands.
+        rec = net.record("robot", ["pose", "truth_pose", "cmd_vel", "path", "progress",
+                                   "status"])
         watch = net.watch_status("robot")
 
         # -- driving, with the commands coming over the link --------------------------------
-        first = rec.wait_for(_moving, "pose", 150, alive=procs.values())
+        first = rec.wait_for(_moving, "truth_pose", 150, alive=procs.values())
         assert first is not None, {n: p.stderr()[-800:] for n, p in procs.items()}
-        assert rec.wait_for(_moving, "pose", 10, after_ns=first["recv_ns"] + 1_000_000_000)
+        assert rec.wait_for(_moving, "truth_pose", 10, after_ns=first["recv_ns"] + 1_000_000_000)
         cut_ns = time.time_ns()
         net.link_down()
 
@@ -101,7 +104,7 @@ def test_link_loss_stops_the_robot_and_only_a_fresh_plan_moves_it(tmp_path: Path
         # A second of poses after the lease: the robot stays stopped while the link is down.
         assert rec.wait_for(lambda r: True, "pose", 5, after_ns=gone["recv_ns"] + 1_000_000_000)
         up_ns = time.time_ns()
-        down_poses = [r for r in rec.rows("pose") if cut_ns < r["stamp_ns"] < up_ns]
+        down_poses = [r for r in rec.rows("truth_pose") if cut_ns < r["stamp_ns"] < up_ns]
         cmds_in = [c for c in rec.rows("cmd_vel") if c["recv_ns"] < up_ns]
         net.link_up()
 
@@ -118,9 +121,9 @@ def test_link_loss_stops_the_robot_and_only_a_fresh_plan_moves_it(tmp_path: Path
                              alive=procs.values())
         assert fresh is not None, (procs["mission"].stderr()[-1500:],
                                    procs["path_planner"].stderr()[-1500:])
-        moved = rec.wait_for(_moving, "pose", 30, after_ns=up_ns)
+        moved = rec.wait_for(_moving, "truth_pose", 30, after_ns=up_ns)
         assert moved is not None, procs["motion_controller"].stderr()[-1500:]
-        poses, cmds = rec.rows("pose"), rec.rows("cmd_vel")
+        poses, cmds = rec.rows("truth_pose"), rec.rows("cmd_vel")
 
     # -- the stop ----------------------------------------------------------------------
     last_cmd = max(cmds_in, key=lambda c: c["recv_ns"])
