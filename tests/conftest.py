@@ -14,6 +14,7 @@ Waits are on events with deadlines, never fixed sleeps.
 - ``bridgenav_cmd``: the argv prefix that runs the ``bridgenav`` command line.
 - ``service_env(endpoint)``: environment variables that point a service at a door.
 - ``tokens``: waits for liveliness tokens to appear or vanish.
+- ``recorded_demo``: the demo mission, recorded, run once per session (``_demo_run``).
 """
 
 from __future__ import annotations
@@ -26,9 +27,29 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from _demo_run import run_recorded_demo
 from _procs import LoggedProc
 
 from bridgenav.services import launcher
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Tests marked ``mission`` share one xdist group: ``make test`` runs on two workers, and
+    two stacks driving in real time at once would starve each other's control loops on the
+    two cores CI has, so they run one after another while the other worker takes the rest."""
+    for item in items:
+        if item.get_closest_marker("mission") is not None:
+            item.add_marker(pytest.mark.xdist_group("mission"))
+
+
+@pytest.fixture(scope="session")
+def recorded_demo(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
+    """One demo mission with a recording, for every test that judges it (``_demo_run``);
+    only tests marked ``mission`` may use it, so that on two xdist workers it still runs once."""
+    run = run_recorded_demo(tmp_path_factory.mktemp("demo-record"))
+    yield run
+    run["path"].unlink(missing_ok=True)  # hundreds of MB (1 Hz clouds): not kept
 
 
 @pytest.fixture

@@ -25,6 +25,7 @@ from bridgenav.sim.structures import make_structure
 SHAPE, SEED = "I", 1
 START = (1.06, -0.45, -np.pi / 2)  # on one flange of the I, facing its free end: one frame
                                    # shows a bar and a half; the rest is behind the camera
+MARGIN_M = 0.04  # the most this I allows: at 5 cm, simulate_mission on it does not complete
 
 
 class _Watch:
@@ -66,6 +67,7 @@ class _Watch:
 
 
 @pytest.mark.integration
+@pytest.mark.mission
 @pytest.mark.timeout(900)
 def test_a_structure_larger_than_one_view_is_inspected_frame_by_frame(tmp_path: Path) -> None:
     structure = make_structure(SHAPE, seed=SEED)
@@ -78,11 +80,12 @@ def test_a_structure_larger_than_one_view_is_inspected_frame_by_frame(tmp_path: 
             stack.start("sim_robot", shape=SHAPE, structure_seed=SEED, start_pose=list(START),
                         cloud_rate_hz=1.0, odometry_drift=True)
             for name in services[1:]:
-                # the map is built from drifting odometry registered frame by frame: a few cm
-                # from the truth, so the feet keep 3 cm inside the map's steel
-                stack.start(name, **({"planner": {"margin_m": 0.03}}
+                # the map is built from drifting odometry registered frame by frame: its edges
+                # were up to 2.6 cm off the true ones and the pose up to 2.0 cm off (three runs
+                # of this mission), so the feet keep MARGIN_M inside the map's steel
+                stack.start(name, **({"planner": {"margin_m": MARGIN_M}}
                                      if name == "path_planner" else {}))
-            stack.start("mission", mode="bridge", services=services, bridge_margin_m=0.03)
+            stack.start("mission", mode="bridge", services=services, bridge_margin_m=MARGIN_M)
             stack.wait_live(["hub", *services, "mission"], timeout_s=120)
             deadline = time.monotonic() + 600
             while time.monotonic() < deadline:

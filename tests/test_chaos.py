@@ -16,7 +16,7 @@ import pytest
 
 from bridgenav.services.demo import run_demo
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.mission]
 
 
 @pytest.mark.timeout(300)

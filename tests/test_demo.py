@@ -17,6 +17,7 @@ import time
 import tomllib
 from pathlib import Path
 
+import _demo_run
 import pytest
 from typer.testing import CliRunner
 
@@ -34,13 +35,21 @@ def _gone(pid: int) -> bool:
 
 
 @pytest.mark.integration
+@pytest.mark.mission
 @pytest.mark.parametrize(("shape", "seed"), [("L", 1), ("T", 1)])
-def test_full_mission(tmp_path: Path, shape: str, seed: int) -> None:
-    out = tmp_path / "out"
-    report = run_demo(shape=shape, seed=seed, door=free_door(), timeout_s=110.0,
-                      json_path=out / "demo.json", figure_path=out / "demo.png",
-                      workdir=tmp_path / "run", progress=(tmp_path / "progress.txt").open("w"))
-    progress = (tmp_path / "progress.txt").read_text()
+def test_full_mission(tmp_path: Path, request: pytest.FixtureRequest, shape: str,
+                      seed: int) -> None:
+    if (shape, seed) == (_demo_run.SHAPE, _demo_run.SEED):
+        # the recorded demo is this mission too: one run serves test_demo_record as well
+        run = request.getfixturevalue("recorded_demo")
+        report, out, progress = run["report"], run["out"], run["progress"]
+    else:
+        out = tmp_path / "out"
+        with (tmp_path / "progress.txt").open("w") as log:
+            report = run_demo(shape=shape, seed=seed, door=free_door(), timeout_s=110.0,
+                              json_path=out / "demo.json", figure_path=out / "demo.png",
+                              workdir=tmp_path / "run", progress=log)
+        progress = (tmp_path / "progress.txt").read_text()
     assert report["mission"]["state"] == "done", progress
     c = report["coverage"]
     n_bars = {"L": 2, "T": 3}[shape]
@@ -66,7 +75,8 @@ def test_full_mission(tmp_path: Path, shape: str, seed: int) -> None:
     assert (out / "demo.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert set(report["exit_codes"]) == {"hub", "sim_robot", "localizer", "perception",
                                          "route_planner", "path_planner", "motion_controller",
-                                         "mission"}
+                                         "mission", *(["recorder"] if "recording" in report
+                                                      else [])}
     assert all(code == 0 for code in report["exit_codes"].values()), report["exit_codes"]
     assert all(_gone(pid) for pid in report["pids"].values())
     assert "executing" in progress and "done" in progress

@@ -8,12 +8,13 @@ The independent subscriber is a client of the demo's door, opened before the dem
 its services (it connects as soon as the hub listens, and checks, when subscribed, that no
 service was live yet); the demo starts the recorder before the services and stops it after
 them, so both saw the same messages.
+
+The run is the ``recorded_demo`` fixture (``conftest.py``), which ``test_demo.py`` also
+judges as its full T mission: one demo mission serves both.
 """
 
 from __future__ import annotations
 
-import io
-import threading
 from collections import Counter
 
 import pytest
@@ -21,70 +22,15 @@ import zenoh
 from _foxglove_schema import validate
 from mcap.reader import make_reader
 
-from bridgenav.config import ZenohSettings
 from bridgenav.msgs import decode, keys
-from bridgenav.services.demo import run_demo
-from bridgenav.services.launcher import free_door
 from bridgenav.services.recorder import LIVELINESS_ENCODING, RAW_ENCODING, iter_recording
-from bridgenav.services.runner import QOS, zenoh_config
+from bridgenav.services.runner import QOS
 
 RID = "ara1"
 
 
-class IndependentCounter(threading.Thread):
-    """Counts every sample on ``bridgenav/**`` per key, through its own session."""
-
-    def __init__(self, door: str) -> None:
-        super().__init__(name="independent-counter", daemon=True)
-        self.door = door
-        self.counts: Counter[str] = Counter()
-        self.alive_when_subscribed: set[str] | None = None
-        self.subscribed = threading.Event()
-        self.done = threading.Event()
-        self.error: BaseException | None = None
-        self._lock = threading.Lock()
-
-    def _on(self, sample: zenoh.Sample) -> None:
-        if sample.kind == zenoh.SampleKind.PUT:
-            with self._lock:
-                self.counts[str(sample.key_expr)] += 1
-
-    def run(self) -> None:
-        try:  # blocks until the demo's hub listens (a client retries its endpoint)
-            with zenoh.open(zenoh_config(ZenohSettings(connect=(self.door,)))) as session:
-                sub = session.declare_subscriber("bridgenav/**", self._on)
-                self.alive_when_subscribed = {
-                    str(r.ok.key_expr) for r in session.liveliness().get(
-                        keys.health_all(None), timeout=5.0) if r.ok is not None}
-                self.subscribed.set()
-                self.done.wait()
-                sub.undeclare()
-        except BaseException as err:
-            self.error = err
-            self.subscribed.set()
-
-    def snapshot(self) -> Counter[str]:
-        with self._lock:
-            return Counter(self.counts)
-
-
-@pytest.fixture(scope="module")
-def recorded_demo(tmp_path_factory: pytest.TempPathFactory):
-    tmp = tmp_path_factory.mktemp("demo-record")
-    door = free_door()
-    counter = IndependentCounter(door)
-    counter.start()
-    out = tmp / "demo.mcap"
-    progress = io.StringIO()
-    report = run_demo(door=door, record_path=out, timeout_s=150.0, workdir=tmp / "run",
-                      progress=progress)
-    counter.done.set()
-    counter.join(30)
-    yield {"report": report, "path": out, "counter": counter, "progress": progress.getvalue()}
-    out.unlink(missing_ok=True)  # hundreds of MB (1 Hz clouds): not kept for the next runs
-
-
 @pytest.mark.integration
+@pytest.mark.mission
 class TestRecordedDemo:
     def test_the_recorder_and_the_counter_saw_the_mission_from_its_start(
             self, recorded_demo) -> None:

@@ -218,6 +218,7 @@ class TestDemoLayout:
         assert "feature 0: width_m = 2.5 m, outside 0.2-2 m" in out.output
 
     @pytest.mark.integration
+    @pytest.mark.mission
     def test_the_demo_runs_on_a_layout_file(self, tmp_path: Path) -> None:
         from bridgenav.services.demo import run_demo
         from bridgenav.services.launcher import free_door

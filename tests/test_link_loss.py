@@ -53,7 +53,7 @@ import pytest
 from _netns import NetnsPair, require_netns
 from _procs import idle_service_argv
 
-pytestmark = [pytest.mark.integration, pytest.mark.netns]
+pytestmark = [pytest.mark.integration, pytest.mark.netns, pytest.mark.mission]
 
 LINK_LOSS = {"hub": "robot", "sim_robot": "robot", "localizer": "robot", "perception": "robot",
              "mission": "robot",

@@ -214,6 +214,7 @@ def _cross_track(est: RobotPoseMsg, true: RobotPoseMsg) -> tuple[float, float, f
     return c * dx + s * dy, -s * dx + c * dy, math.degrees(dyaw)
 
 
+@pytest.mark.mission
 def test_truss_drive_with_drift(tmp_path: Path) -> None:
     door = free_door()
     start = (0.3, 0.0, 0.0)   # on the bottom chord, heading along it

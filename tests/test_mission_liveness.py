@@ -26,6 +26,7 @@ def _status_where(obs: Observer, pred, since_s: float):  # type: ignore[no-untyp
 
 
 @pytest.mark.integration
+@pytest.mark.mission
 @pytest.mark.timeout(150)
 def test_controller_killed_while_driving_pauses_then_resumes_to_done(tmp_path: Path) -> None:
     settings = demo_settings("L", 1)

@@ -31,6 +31,7 @@ def _status_where(obs: Observer, pred, since_s: float):  # type: ignore[no-untyp
 
 
 @pytest.mark.integration
+@pytest.mark.mission
 @pytest.mark.timeout(300)
 def test_a_mission_killed_mid_structure_continues_after_a_restart(
         tmp_path: Path, wait_until: Callable[..., Any]) -> None:

@@ -125,6 +125,7 @@ SHAPE, SEED = "cross", 0
 MISSION_TIMEOUT_S = 150.0
 
 
+@pytest.mark.mission
 class TestSplitMission:
     def test_mission_across_the_link(self, tmp_path: Path) -> None:
         require_netns()

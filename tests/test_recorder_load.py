@@ -52,6 +52,7 @@ def _publisher(session, key: str, kind: str):
 
 
 @pytest.mark.integration
+@pytest.mark.mission  # 300k-point clouds at 10 Hz take a core: not beside a mission
 def test_a_30_s_stream_of_300k_point_clouds_loses_nothing(
         tmp_path: Path, launch, bridgenav_cmd, hub, open_session, tokens,
         record_property) -> None:
