@@ -10,6 +10,7 @@ from __future__ import annotations
 import functools
 import json
 import logging
+import math
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -310,6 +311,13 @@ def demo(
     layout: Annotated[Path | None, typer.Option(
         help="a structure of your own instead of --shape: GeoJSON member centrelines with "
         "width_m (see `bridgenav synth --layout`)")] = None,
+    mode: Annotated[str | None, typer.Option(
+        help="frame: plan one perceived frame; bridge: frame after frame over the "
+        "localizer's steel map, no perception (default: bridge for truss, grid and girders, "
+        "frame for the paper shapes and layouts)")] = None,
+    start_pose: Annotated[str | None, typer.Option(
+        help="the robot's start 'x,y,yaw' in map [m, m, rad] (default the structure's view "
+        "pose)")] = None,
 ) -> None:
     """Run one inspection mission: hub + seven services as processes on loopback, a simulated
     robot on a built-in structure; progress on stderr, report JSON and figure.
@@ -324,12 +332,23 @@ def demo(
     def on_term(signum: int, frame: object) -> None:
         raise KeyboardInterrupt
 
+    overrides = None
+    if start_pose is not None:
+        try:
+            pose = [float(v) for v in start_pose.split(",")]
+        except ValueError:
+            pose = []
+        if len(pose) != 3 or not all(math.isfinite(v) for v in pose):
+            raise InvalidInputError(
+                f"--start-pose must be three finite numbers 'x,y,yaw', got {start_pose!r}")
+        overrides = {"sim_robot": {"start_pose": pose}}
     previous = signal.signal(signal.SIGTERM, on_term)
     try:
         result = demo_mod.run_demo(shape=shape, seed=seed, door=door, free_port=free_port,
                                    timeout_s=timeout_s, json_path=json_out,
                                    figure_path=figure, chaos=chaos, chaos_seed=chaos_seed,
-                                   record_path=record, layout=layout)
+                                   record_path=record, layout=layout, mode=mode,
+                                   overrides=overrides)
     except KeyboardInterrupt:
         typer.echo("demo interrupted; every process stopped", err=True)
         raise typer.Exit(130) from None

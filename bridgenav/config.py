@@ -459,6 +459,13 @@ class Segmentation(_LibraryDefaults):
         return dataclasses.replace(self._library(), **self.model_dump())
 
 
+def _systemd_state_directory() -> Path | None:
+    """``$STATE_DIRECTORY`` (set by systemd's ``StateDirectory=``; the first of several), or
+    None."""
+    first = os.environ.get("STATE_DIRECTORY", "").split(":", 1)[0]
+    return Path(first) if first else None
+
+
 class LocalizerSettings(ServiceSettings):
     """The localizer: odometry + frames -> the pose in map and the steel map.
 
@@ -490,6 +497,14 @@ class LocalizerSettings(ServiceSettings):
     blend_s: Annotated[float, Field(ge=0, le=10)] = Field(
         0.5, description="a frame's correction of T_map_odom is blended in over this long "
         "(0: at once)"
+    )
+    state_dir: Path | None = Field(
+        default_factory=_systemd_state_directory,
+        description="directory of the saved map and T_map_odom, so a restarted localizer "
+        "continues; default $STATE_DIRECTORY (systemd StateDirectory=); None: nothing kept"
+    )
+    save_period_s: Annotated[float, Field(ge=0, le=600)] = Field(
+        2.0, description="a changed map is saved at most this often (T_map_odom every frame)"
     )
 
 
@@ -629,13 +644,6 @@ class StagesGroup(_Group):
     def model(self) -> Stages:
         """The library's :class:`~bridgenav.executive.Stages`."""
         return Stages(**self.model_dump())
-
-
-def _systemd_state_directory() -> Path | None:
-    """``$STATE_DIRECTORY`` (set by systemd's ``StateDirectory=``; the first of several), or
-    None."""
-    first = os.environ.get("STATE_DIRECTORY", "").split(":", 1)[0]
-    return Path(first) if first else None
 
 
 class MissionSettings(ServiceSettings):

@@ -21,14 +21,24 @@ updates ``T_map_odom`` once per frame:
 The localizer is *dead-reckoning* after any frame that did not register (no plane, too
 little outline, far from the map, refused): the pose is then odometry propagated from the
 last good ``T_map_odom``.
+
+A localizer's state survives its process: :meth:`Localizer.save` writes the map
+(``steel_map.npz``, :meth:`SteelMap.save`) and ``T_map_odom`` with the drift since the last
+fix (``localizer.json``) into a directory, each file atomically, and
+:meth:`Localizer.restore` reads them back. Odometry runs on in the robot's driver while the
+localizer is down, so the restored ``T_map_odom`` still maps its poses into ``map``.
 """
 
 from __future__ import annotations
 
+import json
 import math
+import os
+import tempfile
 import time
 import warnings
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
@@ -51,6 +61,7 @@ __all__ = [
     "ImplausibleCorrectionError",
     "Localizer",
     "LocalizerConfig",
+    "LocalizerStateError",
     "PlaneFrame",
     "compose",
     "invert",
@@ -68,6 +79,15 @@ class ImplausibleCorrectionError(RegistrationError):
 # ---------------------------------------------------------------------------------------
 # SE(2)
 # ---------------------------------------------------------------------------------------
+
+
+class LocalizerStateError(InvalidInputError):
+    """A saved localizer state that cannot be read back (names the file and the problem)."""
+
+
+#: The files of a saved localizer state (:meth:`Localizer.save`).
+MAP_FILE, STATE_FILE = "steel_map.npz", "localizer.json"
+_STATE_FORMAT = "bridgenav.localizer/1"
 
 
 def compose(a: ArrayLike, b: ArrayLike) -> NDArray[np.float64]:
@@ -272,10 +292,76 @@ class Localizer:
         self.map_from_odom = np.zeros(3)
         self.mode: Literal["registered", "dead_reckoning"] = "dead_reckoning"
         self.last: FrameOutcome | None = None
-        self._fix_odom: NDArray[np.float64] | None = None  # odometry pose at the last fix
         self._travel = (0.0, 0.0)                           # metres, radians since the fix
         self._prev_odom: NDArray[np.float64] | None = None
         self._stamp_ns: int | None = None
+
+    def save(self, directory: str | os.PathLike[str], *, with_map: bool = True) -> None:
+        """Write the state into ``directory``: ``localizer.json`` (``T_map_odom``, the travel
+        since the last fix that bounds the next correction, the last odometry pose) and,
+        with ``with_map``, ``steel_map.npz``. Each file is replaced atomically, so a process
+        killed mid-write leaves the previous one. O(map tiles).
+
+        Raises
+        ------
+        OSError
+            The directory cannot be written.
+        """
+        d = Path(directory)
+        if with_map:
+            self.map.save(d / MAP_FILE)
+        state = {"format": _STATE_FORMAT, "map_from_odom": self.map_from_odom.tolist(),
+                 "travel": list(self._travel),
+                 "prev_odom": None if self._prev_odom is None else self._prev_odom.tolist()}
+        fd, tmp = tempfile.mkstemp(prefix=f".{STATE_FILE}.", dir=d)
+        try:
+            with os.fdopen(fd, "w") as f:
+                json.dump(state, f)
+            os.replace(tmp, d / STATE_FILE)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+
+    @classmethod
+    def restore(cls, directory: str | os.PathLike[str],
+                config: LocalizerConfig | None = None) -> Localizer | None:
+        """The localizer :meth:`save` left in ``directory``; None when it holds no state.
+        It is dead-reckoning until its next frame registers.
+
+        Raises
+        ------
+        LocalizerStateError
+            A state file that is corrupt, of another format, or without its map.
+        """
+        d = Path(directory)
+        state_path, map_path = d / STATE_FILE, d / MAP_FILE
+        if not state_path.exists():
+            return None
+        try:
+            state = json.loads(state_path.read_text())
+            if not isinstance(state, dict) or state.get("format") != _STATE_FORMAT:
+                raise ValueError(f"not a {_STATE_FORMAT!r} file")
+            t = np.array(state["map_from_odom"], dtype=np.float64)
+            travel = tuple(float(v) for v in state["travel"])
+            prev = (None if state["prev_odom"] is None
+                    else np.array(state["prev_odom"], dtype=np.float64))
+            given = [t, np.array(travel), *([] if prev is None else [prev])]
+            if (t.shape != (3,) or len(travel) != 2 or (prev is not None and prev.shape != (3,))
+                    or not all(np.isfinite(a).all() for a in given)):
+                raise ValueError("map_from_odom, travel or prev_odom malformed")
+        except (OSError, ValueError, KeyError, TypeError) as err:
+            raise LocalizerStateError(f"{str(state_path)!r}: {err}") from err
+        if not map_path.exists():
+            raise LocalizerStateError(f"{str(state_path)!r} has no {MAP_FILE} beside it")
+        try:
+            steel_map = SteelMap.load(map_path)
+        except (InvalidInputError, OSError) as err:
+            raise LocalizerStateError(str(err)) from err
+        out = cls(config, steel_map=steel_map)
+        out.map_from_odom = t
+        out._travel = (travel[0], travel[1])
+        out._prev_odom = prev
+        return out
 
     def map_pose(self, odom_pose: ArrayLike) -> NDArray[np.float64]:
         """The pose in ``map`` of an odometry pose: ``T_map_odom o odom_pose``."""

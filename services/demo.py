@@ -6,6 +6,11 @@ the mission through the door with an :class:`~bridgenav.services.observer.Observ
 progress on stderr, stops every process (SIGTERM, then SIGKILL after a grace period;
 children also get SIGTERM if the demo itself dies), and writes the report JSON and the
 figure (:mod:`bridgenav.services.report`).
+
+Two modes, as the mission has (:class:`~bridgenav.config.MissionSettings`): ``frame`` plans
+one perceived frame; ``bridge`` inspects the structure frame after frame over the localizer's
+steel map, without perception. The localizer and the mission keep their state in the
+workdir, so a process the chaos kills continues where it was.
 """
 
 from __future__ import annotations
@@ -16,7 +21,7 @@ import tempfile
 import time
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any, Literal, TextIO
 
 from bridgenav.config import DOOR, Robot
 from bridgenav.msgs import MissionState, MissionStatusMsg
@@ -25,10 +30,13 @@ from bridgenav.services.launcher import LaunchError, Stack, door_is_free, free_d
 from bridgenav.services.observer import Observer
 
 __all__ = [
+    "BRIDGE_MARGIN_M",
     "DEFAULT_SEED",
     "DEFAULT_SHAPE",
     "DEMO_SERVICES",
     "DemoError",
+    "default_mode",
+    "demo_services",
     "demo_settings",
     "run_demo",
 ]
@@ -56,8 +64,39 @@ class DemoError(LaunchError):
 # ---------------------------------------------------------------------------------------
 
 
-def demo_settings(shape: str, seed: int) -> dict[str, dict[str, Any]]:
-    """The settings of each demo service (beyond robot id, door and logging)."""
+#: Bridge mode's margin: the feet keep this far inside the map's steel, whose edges were up
+#: to 2.6 cm off the true ones with the pose up to 2.0 cm off (the multi-frame I of
+#: ``tests/test_bridge_mission.py``, three runs with drift on; at 3 cm a foot once left the
+#: true steel by 1 cm). 5 cm is too much for that I: ``simulate_mission`` does not complete.
+BRIDGE_MARGIN_M = 0.04
+
+Mode = Literal["frame", "bridge"]
+
+
+def default_mode(shape: str, *, layout: bool = False) -> Mode:
+    """``bridge`` for the whole-bridge shapes (truss, grid, girders: larger than a view),
+    ``frame`` for the paper shapes and layouts."""
+    from bridgenav.sim.structures import PAPER_SHAPES
+
+    return "frame" if layout or shape in PAPER_SHAPES else "bridge"
+
+
+def demo_services(mode: Mode = "frame") -> tuple[str, ...]:
+    """The processes of a demo of ``mode``, in start order: bridge mode has no perception
+    (the mission grows the bridge graph from the localizer's map)."""
+    return tuple(n for n in DEMO_SERVICES if mode == "frame" or n != "perception")
+
+
+def demo_settings(shape: str, seed: int, mode: Mode = "frame") -> dict[str, dict[str, Any]]:
+    """The settings of each service of a demo of ``mode`` (beyond robot id, door and
+    logging)."""
+    if mode == "bridge":
+        bridge = demo_settings(shape, seed)
+        del bridge["perception"]
+        bridge["path_planner"]["planner"] = {"margin_m": BRIDGE_MARGIN_M}
+        bridge["mission"] |= {"mode": "bridge", "services": list(demo_services(mode)[1:]),
+                              "bridge_margin_m": BRIDGE_MARGIN_M}
+        return bridge
     return {
         "hub": {},
         # Frames at 1 Hz while the robot drives: the localizer registers them against its map
@@ -92,6 +131,7 @@ def run_demo(
     chaos_seed: int = 0,
     record_path: Path | None = None,
     layout: Path | None = None,
+    mode: Mode | None = None,
 ) -> dict[str, Any]:
     """Run one demo mission end to end; the report (see :mod:`bridgenav.services.report`).
 
@@ -100,6 +140,8 @@ def run_demo(
     shape, seed : the simulated structure (``make_structure(shape, seed=seed)``).
     layout : a structure of the user's own instead (a GeoJSON layout,
         :func:`bridgenav.layout.load_layout`); ``shape`` is then ignored.
+    mode : ``frame`` (one perceived frame) or ``bridge`` (frame after frame over the map);
+        default ``bridge`` for the whole-bridge shapes (truss, grid, girders), else ``frame``.
     door : the hub's endpoint (``tcp/HOST:PORT``).
     free_port : when the door's port is taken, use a free port on the same host instead of
         failing.
@@ -131,6 +173,11 @@ def run_demo(
         shape = truth.name
     elif shape not in SHAPES:
         raise DemoError(f"unknown shape {shape!r}; expected one of {list(SHAPES)}")
+    if mode is None:
+        mode = default_mode(shape, layout=layout is not None)
+    if mode not in ("frame", "bridge"):
+        raise DemoError(f"unknown mode {mode!r}; expected 'frame' or 'bridge'")
+    services = demo_services(mode)
     out = progress if progress is not None else sys.stderr
     try:
         host, _ = host_port(door)
@@ -148,13 +195,14 @@ def run_demo(
     def say(text: str) -> None:
         print(f"[{time.monotonic() - t0:6.1f} s] {text}", file=out, flush=True)
 
-    say(f"demo: shape {shape}, seed {seed}, door {door}, logs in {wd}")
-    settings = demo_settings(shape, seed)
+    say(f"demo: shape {shape}, seed {seed}, {mode} mode, door {door}, logs in {wd}")
+    settings = demo_settings(shape, seed, mode)
     if layout is not None:
         settings["sim_robot"] = {**settings["sim_robot"], "layout": str(Path(layout).resolve())}
         del settings["sim_robot"]["shape"]
     # the mission's store in the workdir: a restarted mission continues the same mission
     settings["mission"] = {"state_dir": str(wd / "mission-state"), **settings["mission"]}
+    settings["localizer"] = {"state_dir": str(wd / "localizer-state"), **settings["localizer"]}
     for name, values in (overrides or {}).items():
         settings[name] = {**settings[name], **values}
     status: MissionStatusMsg | None = None
@@ -167,16 +215,16 @@ def run_demo(
             stack.start("recorder", out=str(record_path))
             stack.wait_live(["hub", "recorder"], timeout_s=min(60.0, timeout_s))
             say(f"recording into {record_path}")
-        for name in DEMO_SERVICES[1:]:
+        for name in services[1:]:
             stack.start(name, **settings[name])
-        stack.wait_live(DEMO_SERVICES, timeout_s=min(60.0, timeout_s))
-        say(f"all {len(DEMO_SERVICES)} processes live")
+        stack.wait_live(services, timeout_s=min(60.0, timeout_s))
+        say(f"all {len(services)} processes live")
         if chaos > 0:
             from bridgenav.services.chaos import Chaos
 
             # every process but the simulator, which is the robot itself (see Chaos)
             monkey = Chaos(stack, obs, settings, n=chaos, seed=chaos_seed,
-                           targets=tuple(n for n in DEMO_SERVICES if n != "sim_robot"),
+                           targets=tuple(n for n in services if n != "sim_robot"),
                            t0_s=t0, say=say).start()
         last_line, last_print = "", 0.0
         deadline = t0 + timeout_s

@@ -26,6 +26,12 @@ view does not overlap the known map), ``ImplausibleCorrectionError`` (a correcti
 than the drift explains: refused, the frame not fused), ``InvalidInputError`` (a cloud
 without ``view_xy``), ``CodecError``. The pose is then odometry propagated from the last good
 ``T_map_odom``.
+
+With ``state_dir`` set (default ``$STATE_DIRECTORY``), the worker saves its state there
+after every frame (:meth:`~bridgenav.localization.Localizer.save`; the map when it changed,
+at most every ``save_period_s``) and a restarted localizer continues from it: the same
+``T_map_odom`` from its first pose, the same map on ``map/steel`` at once. A state that
+cannot be read is a ``LocalizerStateError`` event, and the localizer starts afresh.
 """
 
 from __future__ import annotations
@@ -36,13 +42,21 @@ import threading
 import time
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
+from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 
 from bridgenav.config import LocalizerSettings
 from bridgenav.errors import BridgenavError, InvalidInputError
-from bridgenav.localization import Localizer, LocalizerConfig, PlaneFrame, compose, plane_frame
+from bridgenav.localization import (
+    Localizer,
+    LocalizerConfig,
+    LocalizerStateError,
+    PlaneFrame,
+    compose,
+    plane_frame,
+)
 from bridgenav.msgs import (
     CodecError,
     Header,
@@ -88,6 +102,16 @@ class _Report:
     log: str
 
 
+@dataclass(frozen=True)
+class _Start:
+    """What the worker answers first: the state it starts from."""
+
+    map_from_odom: tuple[float, float, float]
+    steel_map: SteelMapMsg | None        # a restored map
+    error: LocalizerStateError | None    # a saved state that could not be read
+    log: str
+
+
 def _frame_report(loc: Localizer, data: bytes, map_due: bool) -> _Report:
     """Decode one cloud, process it, and say what happened."""
     try:
@@ -128,20 +152,49 @@ def _frame_report(loc: Localizer, data: bytes, map_due: bool) -> _Report:
         out.error, steel, log)
 
 
-def _worker(conn: Connection, config: dict[str, Any]) -> None:
-    """The worker process: frames in, reports out, until the pipe closes."""
+def _worker(conn: Connection, config: dict[str, Any], state_dir: Path | None,
+            save_period_s: float) -> None:
+    """The worker process: its start state, then frames in, reports out, until the pipe
+    closes; with ``state_dir``, the state is saved after each frame."""
     # A stop signal sent to the whole process group must stop the service, not this worker
     # first: its death mid-shutdown made the frame thread fail and the service exit non-zero.
     # The worker ends when the service closes the pipe (or exits: it is a daemon process).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    loc = Localizer(LocalizerConfig(**config))
+    cfg = LocalizerConfig(**config)
+    loc, error = None, None
+    if state_dir is not None:
+        state_dir.mkdir(parents=True, exist_ok=True)
+        try:
+            loc = Localizer.restore(state_dir, cfg)
+        except LocalizerStateError as err:
+            error = err
+    if loc is None:
+        conn.send(_Start(tuple(np.zeros(3)), None, error,
+                         "no saved state: the first frame anchors map" if error is None
+                         else f"saved state unreadable, starting afresh: {error}"))
+        loc = Localizer(cfg)
+    else:
+        t = loc.map_from_odom
+        conn.send(_Start(tuple(float(v) for v in t),
+                         steel_map_message(loc.map, header=Header.now("map")), None,
+                         f"restored from {state_dir}: {loc.map.frames_fused} frames fused, "
+                         f"T_map_odom ({t[0]:.3f}, {t[1]:.3f}, {t[2]:.3f})"))
+    last_map_save = -np.inf
     while True:
         try:
             data, map_due = conn.recv()
         except EOFError:
             return
-        conn.send(_frame_report(loc, data, map_due))
+        report = _frame_report(loc, data, map_due)
+        if state_dir is not None:
+            now = time.monotonic()
+            with_map = (loc.last is not None and loc.last.fusion is not None
+                        and loc.last.fusion.n_changed > 0 and now - last_map_save >= save_period_s)
+            loc.save(state_dir, with_map=with_map or last_map_save == -np.inf)
+            if with_map or last_map_save == -np.inf:
+                last_map_save = now
+        conn.send(report)
 
 
 class _State:
@@ -152,11 +205,11 @@ class _State:
     as a smooth drift, not as a step it would chase.
     """
 
-    def __init__(self, blend_s: float) -> None:
+    def __init__(self, blend_s: float, map_from_odom: np.ndarray) -> None:
         self.lock = threading.Lock()
         self.blend_s = blend_s
-        self.map_from_odom = np.zeros(3)      # the newest, from the worker
-        self._from = np.zeros(3)              # what was in use when it arrived
+        self.map_from_odom = map_from_odom.copy()  # the newest, from the worker
+        self._from = map_from_odom.copy()          # what was in use when it arrived
         self._since_s = -np.inf
         self.last: _Report | None = None
         self.last_frame_s: float | None = None
@@ -207,11 +260,13 @@ def run(settings: LocalizerSettings) -> None:
               if getattr(settings, k) is not None}
     ours, theirs = multiprocessing.get_context("spawn").Pipe()
     worker = multiprocessing.get_context("spawn").Process(
-        target=_worker, args=(theirs, config), name="localizer-worker", daemon=True)
+        target=_worker, args=(theirs, config, settings.state_dir, settings.save_period_s),
+        name="localizer-worker", daemon=True)
     worker.start()
     theirs.close()
-    state = _State(settings.blend_s)
     try:
+        start: _Start = ours.recv()
+        state = _State(settings.blend_s, np.array(start.map_from_odom))
         with runner.service(settings) as svc:
             rid = svc.robot_id
             odoms = svc.subscriber(keys.odom(rid), RobotPoseMsg)
@@ -220,6 +275,11 @@ def run(settings: LocalizerSettings) -> None:
             status = svc.publisher(keys.localization(rid), LocalizationStatusMsg)
             maps = svc.publisher(keys.steel_map(rid), SteelMapMsg, latch=True)
             cloud_key = keys.cloud(rid)
+            svc.log.info("%s", start.log)
+            if start.error is not None:
+                svc.report(start.error, input_key=str(settings.state_dir))
+            if start.steel_map is not None:
+                maps.put(start.steel_map.model_copy(update={"header": maps.header("map")}))
 
             def frames() -> None:
                 last_map = -np.inf

@@ -60,7 +60,7 @@ class Observer:
         "perception/structure": StructureMsg, "plan/route": RouteMsg,
         "plan/path": PathMsg, "control/trajectory": TrajectoryMsg,
         "control/progress": ControlProgressMsg, "mission/goal": MissionGoalMsg,
-        "mission/status": MissionStatusMsg,
+        "mission/status": MissionStatusMsg, "mission/bridge": StructureMsg,
     }
     _TIMED: tuple[str, ...] = ("sensor/cloud", "control/cmd_vel")
 

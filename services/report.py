@@ -17,6 +17,10 @@ group; the report lists them under ``robot``). Coverage is reported twice: the m
 (over the perceived bars, from ``mission/status``) and the ground truth's (over the true
 members, from the true poses). ``localisation`` compares each ``state/pose`` (the
 localizer's, in ``map``) with the true pose of the same instant (the same stamp).
+
+In bridge mode there is no perception: the latencies and the route drawn are the first
+frame's, over the mission's first bridge graph (``mission/bridge``), and the structure drawn
+is its last; ``mission.goals`` counts the goals sent (one per frame and one per re-plan).
 """
 
 from __future__ import annotations
@@ -77,8 +81,12 @@ def build_report(obs: Observer, *, shape: str, seed: int, door: str, t0_s: float
     gid = goal.msg.goal_id if goal is not None else None
     cloud_t = next((t for t in obs.arrival_times("sensor/cloud") if t >= t_goal), None)
     goal_ns = goal.msg.header.stamp_ns if goal is not None else 0
+    # bridge mode has no perception: its first frame's structure is the mission's bridge graph
+    bridges = obs.received("mission/bridge")
     structure = _first_after(obs.received("perception/structure"), t_goal,
-                             lambda m: m.header.stamp_ns >= goal_ns)
+                             lambda m: m.header.stamp_ns >= goal_ns) or (
+        bridges[0] if bridges else None)
+    drawn = bridges[-1] if bridges else structure
     route = _first_after(obs.received("plan/route"), t_goal, lambda m: m.plan_id == gid)
     path = _first_after(obs.received("plan/path"), t_goal, lambda m: m.plan_id == gid)
     traj = _first_after(obs.received("control/trajectory"), t_goal, lambda m: m.plan_id == gid)
@@ -119,6 +127,7 @@ def build_report(obs: Observer, *, shape: str, seed: int, door: str, t0_s: float
             "message": last.msg.message if last is not None else "",
             "goal_id": gid,
             "time_s": gap(t_goal, t_of(final)),
+            "goals": len(goals),  # one per frame, and one per re-plan
             "timed_out": timed_out,
             "processes_died": dead,
         },
@@ -165,9 +174,9 @@ def build_report(obs: Observer, *, shape: str, seed: int, door: str, t0_s: float
         "geometry": {
             "truth_steel": [np.asarray(m.polygon.exterior.coords).round(4).tolist()
                             for m in (*truth.members, *truth.junctions)],
-            "perceived": [] if structure is None else [
+            "perceived": [] if drawn is None else [
                 {"id": c.id, "kind": c.kind, "polygon": np.asarray(c.polygon).round(4).tolist()}
-                for c in structure.msg.clusters],
+                for c in drawn.msg.clusters],
             "route_xy": [] if route is None or structure is None else _route_xy(
                 structure.msg, route.msg.walk),
             "path": [] if path is None else _decimate(np.asarray(path.msg.poses),

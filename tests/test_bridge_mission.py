@@ -12,20 +12,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
+from _scenarios import MULTI_FRAME_SEED, MULTI_FRAME_SHAPE, MULTI_FRAME_START
 
 from bridgenav.config import ZenohSettings
 from bridgenav.coverage import inspected_segments, segments_from_graph
 from bridgenav.executive import Phase
 from bridgenav.msgs import MissionStatusMsg, RobotPoseMsg, StructureMsg, decode, keys
 from bridgenav.pibc import poses_safe, prepare_steel
+from bridgenav.services.demo import BRIDGE_MARGIN_M
 from bridgenav.services.launcher import Stack, free_door
 from bridgenav.services.runner import zenoh_config
 from bridgenav.sim.structures import make_structure
 
-SHAPE, SEED = "I", 1
-START = (1.06, -0.45, -np.pi / 2)  # on one flange of the I, facing its free end: one frame
-                                   # shows a bar and a half; the rest is behind the camera
-MARGIN_M = 0.04  # the most this I allows: at 5 cm, simulate_mission on it does not complete
+SHAPE, SEED, START = MULTI_FRAME_SHAPE, MULTI_FRAME_SEED, MULTI_FRAME_START
 
 
 class _Watch:
@@ -80,12 +79,12 @@ def test_a_structure_larger_than_one_view_is_inspected_frame_by_frame(tmp_path: 
             stack.start("sim_robot", shape=SHAPE, structure_seed=SEED, start_pose=list(START),
                         cloud_rate_hz=1.0, odometry_drift=True)
             for name in services[1:]:
-                # the map is built from drifting odometry registered frame by frame: its edges
-                # were up to 2.6 cm off the true ones and the pose up to 2.0 cm off (three runs
-                # of this mission), so the feet keep MARGIN_M inside the map's steel
-                stack.start(name, **({"planner": {"margin_m": MARGIN_M}}
+                # the map is built from drifting odometry registered frame by frame: the feet
+                # keep the demo's bridge-mode margin inside its steel (see BRIDGE_MARGIN_M)
+                stack.start(name, **({"planner": {"margin_m": BRIDGE_MARGIN_M}}
                                      if name == "path_planner" else {}))
-            stack.start("mission", mode="bridge", services=services, bridge_margin_m=MARGIN_M)
+            stack.start("mission", mode="bridge", services=services,
+                        bridge_margin_m=BRIDGE_MARGIN_M)
             stack.wait_live(["hub", *services, "mission"], timeout_s=120)
             deadline = time.monotonic() + 600
             while time.monotonic() < deadline:

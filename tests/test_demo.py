@@ -106,6 +106,37 @@ class TestDoor:
     def test_free_door_is_free(self) -> None:
         assert door_is_free(free_door())
 
+    def test_unknown_mode(self) -> None:
+        result = CliRunner().invoke(app, ["demo", "--mode", "both", "--door", free_door()])
+        assert result.exit_code == 1 and "unknown mode 'both'" in result.output
+
+    @pytest.mark.parametrize("pose", ["1,2", "a,b,c", "1,2,nan", ""])
+    def test_bad_start_pose(self, pose: str) -> None:
+        result = CliRunner().invoke(app, ["demo", "--start-pose", pose, "--door", free_door()])
+        assert result.exit_code == 1 and "--start-pose must be three" in result.output
+
+
+class TestModes:
+    def test_whole_bridge_shapes_default_to_bridge_mode(self) -> None:
+        from bridgenav.services.demo import default_mode
+
+        assert [default_mode(s) for s in ("T", "I", "truss", "grid", "girders")] == [
+            "frame", "frame", "bridge", "bridge", "bridge"]
+        assert default_mode("my deck", layout=True) == "frame"
+
+    def test_bridge_mode_has_no_perception_and_the_bridge_margin(self) -> None:
+        from bridgenav.services.demo import BRIDGE_MARGIN_M, demo_services, demo_settings
+
+        frame, bridge = demo_settings("I", 1), demo_settings("I", 1, "bridge")
+        assert "perception" in frame and "perception" not in bridge
+        assert set(bridge) == set(demo_services("bridge"))
+        assert bridge["mission"]["mode"] == "bridge"
+        assert bridge["mission"]["services"] == [n for n in demo_services("bridge")
+                                                 if n != "hub"]
+        assert bridge["mission"]["bridge_margin_m"] == BRIDGE_MARGIN_M
+        assert bridge["path_planner"]["planner"] == {"margin_m": BRIDGE_MARGIN_M}
+        assert "mode" not in frame["mission"] and "planner" not in frame["path_planner"]
+
 
 class TestSettingsFiles:
     def test_toml_round_trip(self) -> None:

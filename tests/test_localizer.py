@@ -4,7 +4,9 @@
    cannot use are typed events and leave it dead-reckoning; a good frame anchors the map,
    which is published and served to queries; a frame whose odometry is off is registered and
    the next poses are corrected.
-2. With the simulated robot on the truss, odometry drifting (2 %, 0.5 deg/m): driven by
+2. Restarted (SIGKILL, then a new process on the same ``state_dir``): it continues with the
+   same map and ``T_map_odom``; a saved state it cannot read is an event, and it starts afresh.
+3. With the simulated robot on the truss, odometry drifting (2 %, 0.5 deg/m): driven by
    velocity commands along the bottom chord, through a junction and up a diagonal, every
    ``state/pose`` is scored against ``sim/truth_pose`` of the same stamp.
 """
@@ -12,6 +14,7 @@
 from __future__ import annotations
 
 import math
+import signal
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -200,6 +203,79 @@ class TestAlone:
         assert off < 0.01
         assert abs(math.degrees(p.yaw_rad - truth[2])) < 0.3
         assert stack.procs["localizer"].alive()
+
+
+def test_a_restarted_localizer_continues_its_map_and_correction(tmp_path: Path) -> None:
+    door, state_dir = free_door(), tmp_path / "localizer-state"
+    s, cam = make_structure("cross"), DepthCamera()
+    view, start = cam.view_xy(), np.asarray(s.view_pose)
+    truth = compose(start, [0.15, 0.0, 0.05])
+    odom = truth + np.array([0.03, -0.02, math.radians(0.6)])
+    pose_key, ev_key, status_key = (keys.pose(RID), keys.events(RID, "localizer"),
+                                    keys.localization(RID))
+
+    def pose_for(rec: Recorder, stamp: int) -> RobotPoseMsg:
+        probe = _odom(*odom, stamp, stamp)
+        got = rec.wait(lambda: rec.put(keys.odom(RID), probe) or [
+            p for p in rec.messages(pose_key, RobotPoseMsg) if p.header.stamp_ns == stamp], 20)
+        assert got, "no state/pose for the probe"
+        return got[0]
+
+    with Stack(tmp_path, door=door) as stack:
+        stack.start("hub")
+        stack.start("localizer", map_period_s=0.0, blend_s=0.0, state_dir=str(state_dir))
+        stack.wait_live(["hub", "localizer"], timeout_s=60.0)
+        rec = Recorder(door)
+        try:
+            for key in (pose_key, ev_key, status_key, keys.steel_map(RID)):
+                rec.record(key)
+            for seq, (pose, at) in enumerate(((start, start), (truth, odom))):
+                shot = cam.capture(s, pose, seed=seq + 1)
+                rec.put(keys.cloud(RID), _cloud(shot.points, at, shot.extrinsic, view, seq))
+                assert rec.wait(lambda n=seq + 1: [
+                    m for m in rec.messages(status_key, LocalizationStatusMsg)
+                    if m.frames_fused == n and m.mode == "registered"]), f"frame {seq}"
+            before = pose_for(rec, 1)
+            assert math.hypot(before.x_m - truth[0], before.y_m - truth[1]) < 0.01
+        finally:
+            rec.close()
+        stack.procs["localizer"].signal(signal.SIGKILL)
+        stack.procs["localizer"].wait(10.0)
+        assert {f.name for f in state_dir.iterdir()} >= {"steel_map.npz", "localizer.json"}
+
+        # the same state_dir: its first pose is corrected as before, its map is served at once
+        stack.start("localizer", map_period_s=0.0, blend_s=0.0, state_dir=str(state_dir))
+        stack.wait_live(["localizer"], timeout_s=60.0)
+        rec = Recorder(door)
+        try:
+            rec.record(pose_key)
+            after = pose_for(rec, 2)
+            assert (after.x_m, after.y_m, after.yaw_rad) == pytest.approx(
+                (before.x_m, before.y_m, before.yaw_rad), abs=1e-9)
+            replies = [r for r in rec.session.get(keys.steel_map(RID), timeout=10.0)
+                       if r.ok is not None]
+            assert replies and decode(replies[0].ok.payload.to_bytes(),
+                                      SteelMapMsg).frames_fused == 2
+        finally:
+            rec.close()
+        stack.procs["localizer"].signal(signal.SIGKILL)
+        stack.procs["localizer"].wait(10.0)
+
+        # a state it cannot read: an event, and a fresh start (T_map_odom the identity)
+        (state_dir / "localizer.json").write_text("{not json")
+        rec = Recorder(door)
+        try:
+            rec.record(pose_key)
+            rec.record(ev_key)
+            stack.start("localizer", map_period_s=0.0, blend_s=0.0, state_dir=str(state_dir))
+            stack.wait_live(["localizer"], timeout_s=60.0)
+            ev = rec.wait(lambda: [e for e in rec.messages(ev_key, ErrorEventMsg)
+                                   if e.error_type == "LocalizerStateError"])
+            assert ev and "localizer.json" in ev[0].message
+            fresh = pose_for(rec, 3)
+            assert (fresh.x_m, fresh.y_m, fresh.yaw_rad) == pytest.approx(tuple(odom), abs=1e-9)
+        finally:
+            rec.close()
 
 
 # ---------------------------------------------------------------------------------------
