@@ -18,7 +18,9 @@ from bridgenav.config import PerceptionSettings
 from bridgenav.msgs import (
     ClusterMsg,
     Header,
+    LocalizationStatusMsg,
     PointCloudMsg,
+    Pose2DMsg,
     StructureDiagnosticsMsg,
     StructureMsg,
     keys,
@@ -26,19 +28,23 @@ from bridgenav.msgs import (
 from bridgenav.pipeline import Structure as Perceived
 from bridgenav.pipeline import perceive
 from bridgenav.services import runner
+from bridgenav.services.common import Latest
 
 __all__ = ["run", "structure_message", "view_in_map"]
 
 
-def view_in_map(cloud: PointCloudMsg) -> shapely.Polygon | None:
-    """The cloud's view footprint (``view_xy``, ``base_link``) placed with its robot pose, in
-    the frame of :meth:`PointCloudMsg.map_from_camera`; None when the cloud carries none."""
+def view_in_map(cloud: PointCloudMsg,
+                map_from_odom: Pose2DMsg | None = None) -> shapely.Polygon | None:
+    """The cloud's view footprint (``view_xy``, ``base_link``) placed with its robot pose and
+    ``map_from_odom`` (as :meth:`PointCloudMsg.map_from_camera`); None when it carries none."""
     if cloud.view_xy is None:
         return None
-    p = cloud.robot_pose
-    c, s = np.cos(p.yaw_rad), np.sin(p.yaw_rad)
-    xy = np.asarray(cloud.view_xy, dtype=np.float64) @ np.array([[c, s], [-s, c]])
-    return shapely.Polygon(xy + np.array([p.x_m, p.y_m]))
+    xy = np.asarray(cloud.view_xy, dtype=np.float64)
+    poses = [cloud.robot_pose] + ([map_from_odom] if map_from_odom is not None else [])
+    for p in poses:
+        c, s = np.cos(p.yaw_rad), np.sin(p.yaw_rad)
+        xy = xy @ np.array([[c, s], [-s, c]]) + np.array([p.x_m, p.y_m])
+    return shapely.Polygon(xy)
 
 
 def structure_message(perceived: Perceived, *, header: Header) -> StructureMsg:
@@ -75,11 +81,16 @@ def run(settings: PerceptionSettings) -> None:
         clouds = svc.subscriber(keys.cloud(rid), PointCloudMsg)
         # latched: a restarted motion controller or driver fetches the steel it checks against
         out = svc.publisher(keys.structure(rid), StructureMsg, latch=True)
+        # The cloud's pose is odometry: the localizer's newest T_map_odom puts the frame in
+        # map, where the robot's pose and the plans live (none yet: map = odom).
+        localization = Latest(svc, keys.localization(rid), LocalizationStatusMsg)
         svc.ready()
 
         def handle(cloud: PointCloudMsg) -> None:
-            perceived = perceive(cloud.points, config, transform=cloud.map_from_camera(),
-                                 view=view_in_map(cloud))
+            localization.poll()
+            m = None if localization.value is None else localization.value.map_from_odom
+            perceived = perceive(cloud.points, config, transform=cloud.map_from_camera(m),
+                                 view=view_in_map(cloud, m))
             msg = structure_message(perceived,
                                     header=out.header("map", stamp_ns=cloud.header.stamp_ns))
             out.put(msg)
