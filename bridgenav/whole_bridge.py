@@ -25,6 +25,11 @@ planner) excludes the cluster it heads into for this frame, with the planner's m
 reason, and the frame is re-planned on the same map (at most ``max_replans`` times). A map
 that contradicts the bridge graph (a cluster where the map now sees no steel) is reported by
 :attr:`WholeBridge.contradictions`, for the service to publish as an event.
+
+A service the plan in flight needs that loses its liveliness token (a process killed, a hub
+restarted) voids the plan: the mission is PAUSED until every lost service is back (at most
+``Deadlines.services_back_s``), then re-plans the frame from the next map. Progress is
+geometric, so nothing driven before the pause is lost.
 """
 
 from __future__ import annotations
@@ -39,7 +44,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from bridgenav.bridge_graph import BridgeGraph, Progress, grow_bridge_graph, inspection_progress
 from bridgenav.errors import InvalidInputError, MapContradictionError, SegmentationError
-from bridgenav.executive import Deadlines, Phase
+from bridgenav.executive import Deadlines, Phase, Stages
 from bridgenav.frontier import FrontierPolicy, NextRoute, Unreachable, next_frame_route
 from bridgenav.pipeline import perceive_xy
 from bridgenav.robot import RobotModel, as_poses
@@ -118,6 +123,7 @@ class WholeBridge:
         much later, so it holds a frame the camera took from where the robot stopped (the
         camera streams; the localiser publishes the map when a frame changed it).
     next_id : the first stable cluster id (the store's counter).
+    stages : which process serves each stage (what a lost process means for the plan).
     """
 
     deadlines: Deadlines = field(default_factory=Deadlines)
@@ -128,6 +134,7 @@ class WholeBridge:
     max_replans: int = 8
     settle_s: float = 1.5
     max_idle_frames: int = 3
+    stages: Stages = field(default_factory=Stages)
     next_id: int = 0
     next_goal: int = 0
     phase: Phase = Phase.IDLE
@@ -146,6 +153,7 @@ class WholeBridge:
     _replans: int = 0
     _idle: int = 0
     _stamp_ns: int = 0
+    _lost: set[str] = field(default_factory=set)
 
     # -- inputs ------------------------------------------------------------------------
     def start(self, now_s: float, *, stamp_ns: int) -> None:
@@ -244,6 +252,30 @@ class WholeBridge:
         self._replans += 1
         return self._replan(now_s, pose)
 
+    def on_service_lost(self, now_s: float, name: str) -> bool:
+        """The liveliness token of service ``name`` is gone. When the plan in flight needs it
+        (the robot, the phase's stage and the later ones: :meth:`Stages.needed`), the plan is
+        void and the mission pauses until every lost service is back. True when the phase
+        changed."""
+        self._lost.add(name)
+        if self.phase is Phase.PAUSED or name not in self.stages.needed(self.phase):
+            return False
+        return self._enter(Phase.PAUSED, now_s, self.deadlines.services_back_s,
+                           f"{self._line()}: {name} lost (liveliness token gone); paused "
+                           "until it is back")
+
+    def on_service_back(self, now_s: float, name: str, *, stamp_ns: int) -> bool:
+        """The token of ``name`` is back (``stamp_ns``: now). When nothing lost is left, a
+        paused mission re-plans its frame from a map stamped ``settle_s`` after now. True when
+        the phase changed."""
+        self._lost.discard(name)
+        if self.phase is not Phase.PAUSED or self._lost:
+            return False
+        self._wait_for_frame(now_s, stamp_ns + round(self.settle_s * 1e9),
+                             f"{self._line()}: {name} back, every service live; re-planning "
+                             "from the next map")
+        return True
+
     def tick(self, now_s: float) -> bool:
         """Check the deadline: True when the phase changed."""
         if self.phase in (Phase.IDLE, Phase.DONE, Phase.FAILED, Phase.STOPPED):
@@ -251,7 +283,8 @@ class WholeBridge:
         if now_s <= self._deadline_s:
             return False
         waited = {Phase.WAITING_FOR_FRAME: "no map", Phase.PLANNING_ROUTE: "no route",
-                  Phase.PLANNING_PATH: "no path", Phase.EXECUTING: "execution not finished"}
+                  Phase.PLANNING_PATH: "no path", Phase.EXECUTING: "execution not finished",
+                  Phase.PAUSED: f"{', '.join(sorted(self._lost))} not back"}
         self._fail(f"{self._line()}: {waited.get(self.phase, 'timeout')} before the deadline")
         return True
 

@@ -66,8 +66,9 @@ class DemoError(LaunchError):
 
 #: Bridge mode's margin: the feet keep this far inside the map's steel, whose edges were up
 #: to 2.6 cm off the true ones with the pose up to 2.0 cm off (the multi-frame I of
-#: ``tests/test_bridge_mission.py``, three runs with drift on; at 3 cm a foot once left the
-#: true steel by 1 cm). 5 cm is too much for that I: ``simulate_mission`` does not complete.
+#: ``tests/test_chaos.py`` without chaos, three runs with drift on; at 3 cm a foot once left
+#: the true steel by 1 cm). 5 cm is too much for that I: ``simulate_mission`` does not
+#: complete.
 BRIDGE_MARGIN_M = 0.04
 
 Mode = Literal["frame", "bridge"]

@@ -418,6 +418,7 @@ class _BridgeMission:
                               tolerance_m=settings.bridge_tolerance_m,
                               max_replans=settings.bridge_max_replans,
                               settle_s=settings.bridge_settle_s,
+                              stages=settings.stages.model(),
                               next_id=ids.get("cluster", 0), next_goal=ids.get("goal", 0),
                               frames=ids.get("frame", 0))
         self.poses = svc.subscriber(keys.pose(rid), RobotPoseMsg, capacity=256)
@@ -490,6 +491,14 @@ class _BridgeMission:
             self.pose = pose.pose.as_array()
             self.wb.on_pose(self.pose)
             self._new_poses.append((pose.header.stamp_ns, self.pose))
+        for back, name in self.alive.changes():
+            if name == self.svc.name:
+                continue
+            if back:
+                self.changed |= self.wb.on_service_back(now, name, stamp_ns=time.time_ns())
+            else:
+                self.svc.log.warning("%s lost its liveliness token", name)
+                self.changed |= self.wb.on_service_lost(now, name)
         for sub, kind, handle in self.inputs:
             key = str(sub.key_expr)
             for msg in drain(self.svc, sub, kind):

@@ -1,5 +1,5 @@
 """Chaos (issue 11 item 7) on a structure larger than one view: the demo in bridge mode on
-the multi-frame I of ``test_bridge_mission``, odometry drifting, while four processes are
+an I whose first frame shows a bar and a half, odometry drifting, while four processes are
 SIGKILLed in turn (the motion controller, the hub, the localizer and the mission), each
 restarted about a second later; the mission still finishes with every bar inspected and no
 foot off the true steel.
@@ -38,7 +38,7 @@ def test_four_kills_during_a_multi_frame_mission(tmp_path: Path) -> None:
     assert all(k["restarted_s"] - k["killed_s"] < 3.0 and k["new_pid"] != k["pid"]
                for k in kills), kills
     assert result["mission"]["state"] == "done", log[-3000:]
-    assert result["mission"]["goals"] >= 2, "more than one frame was planned"
+    assert result["mission"]["goals"] >= 2 and "frontiers left" in log, "one frame only"
     cov = result["coverage"]
     assert cov["truth_bars_inspected"] == cov["truth_bars_total"] == 5, cov
     assert cov["perceived_bars_inspected"] == cov["perceived_bars_total"] == 5, cov

@@ -2,7 +2,8 @@
 
 The full mission runs on two paper shapes: every bar inspected (the mission's perceived bars
 and the ground truth's), the feet never off the steel (every received pose checked against
-the true steel), the mission DONE, every process stopped cleanly and none left behind.
+the true steel), the mission DONE, every process stopped cleanly and none left behind. The T
+is the recorded demo (``recorded_demo``); the L is given as a layout file (``--layout``).
 """
 
 from __future__ import annotations
@@ -22,8 +23,10 @@ import pytest
 from typer.testing import CliRunner
 
 from bridgenav.cli import app
+from bridgenav.layout import structure_to_layout
 from bridgenav.services.demo import DemoError, run_demo
 from bridgenav.services.launcher import door_is_free, free_door, toml_text
+from bridgenav.sim.structures import make_structure
 
 
 def _gone(pid: int) -> bool:
@@ -44,12 +47,19 @@ def test_full_mission(tmp_path: Path, request: pytest.FixtureRequest, shape: str
         run = request.getfixturevalue("recorded_demo")
         report, out, progress = run["report"], run["out"], run["progress"]
     else:
+        # drawn as a layout file of one's own (`demo --layout`): the same structure, and the
+        # report and the simulator name the layout
+        layout = tmp_path / f"my-{shape}.geojson"
+        layout.write_text(json.dumps(
+            structure_to_layout(make_structure(shape, seed=seed)) | {"name": f"my-{shape}"}))
         out = tmp_path / "out"
         with (tmp_path / "progress.txt").open("w") as log:
-            report = run_demo(shape=shape, seed=seed, door=free_door(), timeout_s=110.0,
+            report = run_demo(layout=layout, seed=seed, door=free_door(), timeout_s=110.0,
                               json_path=out / "demo.json", figure_path=out / "demo.png",
                               workdir=tmp_path / "run", progress=log)
         progress = (tmp_path / "progress.txt").read_text()
+        assert report["shape"] == f"my-{shape}"
+        assert f"my-{shape} (seed 0) from pose" in (tmp_path / "run" / "sim_robot.log").read_text()
     assert report["mission"]["state"] == "done", progress
     c = report["coverage"]
     n_bars = {"L": 2, "T": 3}[shape]

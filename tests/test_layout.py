@@ -216,28 +216,3 @@ class TestDemoLayout:
                                        "tcp/127.0.0.1:1"])
         assert out.exit_code == 1
         assert "feature 0: width_m = 2.5 m, outside 0.2-2 m" in out.output
-
-    @pytest.mark.integration
-    @pytest.mark.mission
-    def test_the_demo_runs_on_a_layout_file(self, tmp_path: Path) -> None:
-        from bridgenav.services.demo import run_demo
-        from bridgenav.services.launcher import free_door
-
-        # The demo's T (seed 1), drawn as a layout file of one's own.
-        data = structure_to_layout(make_structure("T", seed=1))
-        del data["name"]
-        layout = tmp_path / "my-tee.geojson"
-        layout.write_text(json.dumps(data))
-        report = run_demo(layout=layout, door=free_door(), timeout_s=110.0,
-                          workdir=tmp_path / "run",
-                          progress=(tmp_path / "progress.txt").open("w"))
-        progress = (tmp_path / "progress.txt").read_text()
-        # The layout is what the simulator ran and what the report judged: its name, its
-        # three bars, perceived and true. (Whether the whole mission succeeds is the stack's
-        # business, tested on the built-in shapes by test_demo.)
-        assert report["shape"] == "my-tee"
-        log = (tmp_path / "run" / "sim_robot.log").read_text()
-        assert "my-tee (seed 0) from pose" in log
-        c = report["coverage"]
-        assert c["truth_bars_total"] == 3 and c["perceived_bars_total"] == 3, (c, progress)
-        assert "executing" in progress, progress

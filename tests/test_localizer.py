@@ -223,7 +223,8 @@ def test_a_restarted_localizer_continues_its_map_and_correction(tmp_path: Path) 
 
     with Stack(tmp_path, door=door) as stack:
         stack.start("hub")
-        stack.start("localizer", map_period_s=0.0, blend_s=0.0, state_dir=str(state_dir))
+        stack.start("localizer", map_period_s=0.0, blend_s=0.0, save_period_s=0.0,
+                    state_dir=str(state_dir))
         stack.wait_live(["hub", "localizer"], timeout_s=60.0)
         rec = Recorder(door)
         try:
@@ -244,7 +245,8 @@ def test_a_restarted_localizer_continues_its_map_and_correction(tmp_path: Path) 
         assert {f.name for f in state_dir.iterdir()} >= {"steel_map.npz", "localizer.json"}
 
         # the same state_dir: its first pose is corrected as before, its map is served at once
-        stack.start("localizer", map_period_s=0.0, blend_s=0.0, state_dir=str(state_dir))
+        stack.start("localizer", map_period_s=0.0, blend_s=0.0, save_period_s=0.0,
+                    state_dir=str(state_dir))
         stack.wait_live(["localizer"], timeout_s=60.0)
         rec = Recorder(door)
         try:
@@ -267,7 +269,8 @@ def test_a_restarted_localizer_continues_its_map_and_correction(tmp_path: Path) 
         try:
             rec.record(pose_key)
             rec.record(ev_key)
-            stack.start("localizer", map_period_s=0.0, blend_s=0.0, state_dir=str(state_dir))
+            stack.start("localizer", map_period_s=0.0, blend_s=0.0, save_period_s=0.0,
+                        state_dir=str(state_dir))
             stack.wait_live(["localizer"], timeout_s=60.0)
             ev = rec.wait(lambda: [e for e in rec.messages(ev_key, ErrorEventMsg)
                                    if e.error_type == "LocalizerStateError"])

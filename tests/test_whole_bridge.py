@@ -110,6 +110,37 @@ class TestOneFrameAfterAnother:
         assert wb.on_error(5.0, "path_planner", "NoPathError", msg, START) is None
         assert wb.phase is Phase.FAILED and "re-plans" in wb.message
 
+    def test_a_lost_controller_pauses_and_its_return_replans_the_frame(self) -> None:
+        wb = WholeBridge(Deadlines(services_back_s=10.0))
+        wb.start(0.0, stamp_ns=0)
+        steel, known = _map(HALF)
+        goal = wb.on_map(1.0, 1, steel, known, START)
+        wb.on_route(2.0, goal.goal_id)
+        wb.on_path(3.0, goal.goal_id)
+        wb.on_trajectory(3.0, goal.goal_id, 30.0)
+        # a planner is not needed while executing: its loss changes nothing
+        assert not wb.on_service_lost(4.0, "route_planner") and wb.phase is Phase.EXECUTING
+        assert wb.on_service_lost(5.0, "motion_controller") and wb.phase is Phase.PAUSED
+        assert "motion_controller lost" in wb.message
+        # back one by one: only when nothing lost is left is the frame re-planned
+        assert not wb.on_service_back(6.0, "motion_controller", stamp_ns=6_000_000_000)
+        assert wb.phase is Phase.PAUSED
+        assert wb.on_service_back(7.0, "route_planner", stamp_ns=7_000_000_000)
+        assert wb.phase is Phase.WAITING_FOR_FRAME
+        assert wb.on_map(7.5, 7_000_000_000, steel, known, START) is None  # before settling
+        again = wb.on_map(9.0, 9_000_000_000, steel, known, START)
+        assert again is not None and again.goal_id == goal.goal_id + 1
+
+    def test_services_not_back_in_time_fail_the_mission(self) -> None:
+        wb = WholeBridge(Deadlines(services_back_s=10.0))
+        wb.start(0.0, stamp_ns=0)
+        steel, known = _map(HALF)
+        wb.on_map(1.0, 1, steel, known, START)
+        assert wb.on_service_lost(2.0, "route_planner") and wb.phase is Phase.PAUSED
+        assert not wb.tick(11.0)
+        assert wb.tick(13.0) and wb.phase is Phase.FAILED
+        assert "route_planner not back" in wb.message
+
     def test_feet_off_the_steel_fail_the_mission(self) -> None:
         wb = WholeBridge()
         wb.start(0.0, stamp_ns=0)
