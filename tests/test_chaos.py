@@ -1,5 +1,5 @@
 """Chaos (issue 11 item 7) on a structure larger than one view: the demo in bridge mode on
-an I whose first frame shows a bar and a half, odometry drifting, while four processes are
+an I that takes three frames (``_scenarios``), odometry drifting, while four processes are
 SIGKILLed in turn (the motion controller, the hub, the localizer and the mission), each
 restarted about a second later; the mission still finishes with every bar inspected and no
 foot off the true steel.
