@@ -292,9 +292,10 @@ def demo(
         Path | None, typer.Option(help="draw the executed path over the structure (.png)")
     ] = None,
     seed: Annotated[int, typer.Option(min=0, help="structure seed (0 = nominal shape)")] = 1,
-    timeout_s: Annotated[
-        float, typer.Option("--timeout-s", min=1.0, help="deadline of the whole mission [s]")
-    ] = 110.0,
+    timeout_s: Annotated[float | None, typer.Option(
+        "--timeout-s", min=1.0,
+        help="deadline of the whole mission [s] (default 110 in frame mode, 1800 in bridge)")
+    ] = None,
     door: Annotated[
         str, typer.Option(help="the hub's endpoint, tcp/HOST:PORT")
     ] = "tcp/127.0.0.1:7447",

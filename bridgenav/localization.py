@@ -295,12 +295,16 @@ class Localizer:
         self._travel = (0.0, 0.0)                           # metres, radians since the fix
         self._prev_odom: NDArray[np.float64] | None = None
         self._stamp_ns: int | None = None
+        #: capture time (ns) of the newest frame fused into the map; None before any
+        self.map_stamp_ns: int | None = None
+        self._saved_map_stamp_ns: int | None = None
 
     def save(self, directory: str | os.PathLike[str], *, with_map: bool = True) -> None:
         """Write the state into ``directory``: ``localizer.json`` (``T_map_odom``, the travel
-        since the last fix that bounds the next correction, the last odometry pose) and,
-        with ``with_map``, ``steel_map.npz``. Each file is replaced atomically, so a process
-        killed mid-write leaves the previous one. O(map tiles).
+        since the last fix that bounds the next correction, the last odometry pose, the
+        capture time of the saved map's newest frame) and, with ``with_map``,
+        ``steel_map.npz``. Each file is replaced atomically, so a process killed mid-write
+        leaves the previous one. O(map tiles).
 
         Raises
         ------
@@ -310,9 +314,11 @@ class Localizer:
         d = Path(directory)
         if with_map:
             self.map.save(d / MAP_FILE)
+            self._saved_map_stamp_ns = self.map_stamp_ns
         state = {"format": _STATE_FORMAT, "map_from_odom": self.map_from_odom.tolist(),
                  "travel": list(self._travel),
-                 "prev_odom": None if self._prev_odom is None else self._prev_odom.tolist()}
+                 "prev_odom": None if self._prev_odom is None else self._prev_odom.tolist(),
+                 "map_stamp_ns": self._saved_map_stamp_ns}
         fd, tmp = tempfile.mkstemp(prefix=f".{STATE_FILE}.", dir=d)
         try:
             with os.fdopen(fd, "w") as f:
@@ -345,6 +351,9 @@ class Localizer:
             travel = tuple(float(v) for v in state["travel"])
             prev = (None if state["prev_odom"] is None
                     else np.array(state["prev_odom"], dtype=np.float64))
+            stamp = state.get("map_stamp_ns")
+            if stamp is not None and (not isinstance(stamp, int) or stamp < 0):
+                raise ValueError(f"map_stamp_ns = {stamp!r}; expected a time in ns or null")
             given = [t, np.array(travel), *([] if prev is None else [prev])]
             if (t.shape != (3,) or len(travel) != 2 or (prev is not None and prev.shape != (3,))
                     or not all(np.isfinite(a).all() for a in given)):
@@ -361,6 +370,7 @@ class Localizer:
         out.map_from_odom = t
         out._travel = (travel[0], travel[1])
         out._prev_odom = prev
+        out.map_stamp_ns = out._saved_map_stamp_ns = stamp
         return out
 
     def map_pose(self, odom_pose: ArrayLike) -> NDArray[np.float64]:
@@ -445,6 +455,7 @@ class Localizer:
             fusion = self.map.fuse(frame.xy, view, pose=pose, min_points=self.config.min_points,
                                    min_fraction=self.config.min_fraction)
             timings["fuse"] = time.perf_counter() - t0
+            self.map_stamp_ns = stamp_ns
         if error is None:
             self.map_from_odom = compose(pose, invert(odom))
             self.map_from_odom[2] = _wrap(float(self.map_from_odom[2]))

@@ -255,8 +255,10 @@ class WholeBridge:
     def on_service_lost(self, now_s: float, name: str) -> bool:
         """The liveliness token of service ``name`` is gone. When the plan in flight needs it
         (the robot, the phase's stage and the later ones: :meth:`Stages.needed`), the plan is
-        void and the mission pauses until every lost service is back. True when the phase
-        changed."""
+        void and the mission pauses until every lost stage service is back. Other processes
+        (a recorder, a viewer) are not waited for. True when the phase changed."""
+        if name not in self.stages.all:
+            return False
         self._lost.add(name)
         if self.phase is Phase.PAUSED or name not in self.stages.needed(self.phase):
             return False
@@ -265,9 +267,9 @@ class WholeBridge:
                            "until it is back")
 
     def on_service_back(self, now_s: float, name: str, *, stamp_ns: int) -> bool:
-        """The token of ``name`` is back (``stamp_ns``: now). When nothing lost is left, a
-        paused mission re-plans its frame from a map stamped ``settle_s`` after now. True when
-        the phase changed."""
+        """The token of ``name`` is back (``stamp_ns``: now). When no stage service is lost,
+        a paused mission re-plans its frame from a map stamped ``settle_s`` after now. True
+        when the phase changed."""
         self._lost.discard(name)
         if self.phase is not Phase.PAUSED or self._lost:
             return False

@@ -64,11 +64,11 @@ class DemoError(LaunchError):
 # ---------------------------------------------------------------------------------------
 
 
-#: Bridge mode's margin: the feet keep this far inside the map's steel, whose edges were up
-#: to 2.6 cm off the true ones with the pose up to 2.0 cm off (the multi-frame I of
-#: ``tests/test_chaos.py`` without chaos, three runs with drift on; at 3 cm a foot once left
-#: the true steel by 1 cm). 5 cm is too much for that I: ``simulate_mission`` does not
-#: complete.
+#: Bridge mode's margin: the feet keep this far inside the map's steel. On the I of seed 1,
+#: started on one flange with drift on, the map's edges were up to 2.6 cm off the true ones
+#: and the pose up to 2.0 cm off (three runs); at 3 cm a foot once left the true steel by
+#: 1 cm. At 5 cm ``simulate_mission`` no longer completes that I, and at 4 cm a turn on it
+#: once found no path in the stack; wider flanges (seed 9) leave room to spare.
 BRIDGE_MARGIN_M = 0.04
 
 Mode = Literal["frame", "bridge"]
@@ -122,7 +122,7 @@ def run_demo(
     seed: int = DEFAULT_SEED,
     door: str = DOOR,
     free_port: bool = False,
-    timeout_s: float = 110.0,
+    timeout_s: float | None = None,
     json_path: Path | None = None,
     figure_path: Path | None = None,
     workdir: Path | None = None,
@@ -146,7 +146,8 @@ def run_demo(
     door : the hub's endpoint (``tcp/HOST:PORT``).
     free_port : when the door's port is taken, use a free port on the same host instead of
         failing.
-    timeout_s : the whole mission's deadline, from the start of the processes.
+    timeout_s : the whole mission's deadline, from the start of the processes (default
+        110 s in frame mode, 1800 s in bridge mode: a truss takes 10-15 minutes of driving).
     json_path, figure_path : where to write the report JSON and the figure (optional).
     workdir : where settings files and logs go (default: a new temporary directory, kept).
     progress : where progress lines go (default stderr).
@@ -178,6 +179,8 @@ def run_demo(
         mode = default_mode(shape, layout=layout is not None)
     if mode not in ("frame", "bridge"):
         raise DemoError(f"unknown mode {mode!r}; expected 'frame' or 'bridge'")
+    if timeout_s is None:
+        timeout_s = 110.0 if mode == "frame" else 1800.0
     services = demo_services(mode)
     out = progress if progress is not None else sys.stderr
     try:
@@ -204,6 +207,13 @@ def run_demo(
     # the mission's store in the workdir: a restarted mission continues the same mission
     settings["mission"] = {"state_dir": str(wd / "mission-state"), **settings["mission"]}
     settings["localizer"] = {"state_dir": str(wd / "localizer-state"), **settings["localizer"]}
+    if mode == "bridge" and layout is None:
+        # from the structure's end, not its view pose (which may not be drivable from)
+        from bridgenav.sim.mission import entry_pose
+        from bridgenav.sim.structures import make_structure
+
+        start = entry_pose(make_structure(shape, seed=seed), Robot().model())
+        settings["sim_robot"]["start_pose"] = [round(float(v), 4) for v in start]
     for name, values in (overrides or {}).items():
         settings[name] = {**settings[name], **values}
     status: MissionStatusMsg | None = None

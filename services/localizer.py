@@ -40,7 +40,7 @@ import multiprocessing
 import signal
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any, Literal
@@ -100,6 +100,7 @@ class _Report:
     error: BridgenavError | None         # exceptions pickle: the type travels too
     steel_map: SteelMapMsg | None        # when the frame changed the map and it is due
     log: str
+    save_error: str | None = None        # the last save failed (said once until it works)
 
 
 @dataclass(frozen=True)
@@ -107,8 +108,8 @@ class _Start:
     """What the worker answers first: the state it starts from."""
 
     map_from_odom: tuple[float, float, float]
-    steel_map: SteelMapMsg | None        # a restored map
-    error: LocalizerStateError | None    # a saved state that could not be read
+    steel_map: SteelMapMsg | None        # a restored map, stamped with its newest frame
+    error: LocalizerStateError | None    # a saved state that could not be read or written
     log: str
 
 
@@ -164,37 +165,53 @@ def _worker(conn: Connection, config: dict[str, Any], state_dir: Path | None,
     cfg = LocalizerConfig(**config)
     loc, error = None, None
     if state_dir is not None:
-        state_dir.mkdir(parents=True, exist_ok=True)
         try:
+            state_dir.mkdir(parents=True, exist_ok=True)
             loc = Localizer.restore(state_dir, cfg)
         except LocalizerStateError as err:
             error = err
+        except OSError as err:
+            error = LocalizerStateError(f"state_dir {str(state_dir)!r} is not usable ({err}); "
+                                        "nothing is saved")
+            state_dir = None
     if loc is None:
         conn.send(_Start(tuple(np.zeros(3)), None, error,
                          "no saved state: the first frame anchors map" if error is None
-                         else f"saved state unreadable, starting afresh: {error}"))
+                         else f"starting afresh: {error}"))
         loc = Localizer(cfg)
     else:
         t = loc.map_from_odom
-        conn.send(_Start(tuple(float(v) for v in t),
-                         steel_map_message(loc.map, header=Header.now("map")), None,
+        stamp = loc.map_stamp_ns if loc.map_stamp_ns is not None else time.time_ns()
+        steel = (steel_map_message(loc.map, header=Header(stamp_ns=stamp, frame_id="map"))
+                 if loc.map.frames_fused else None)
+        conn.send(_Start(tuple(float(v) for v in t), steel, None,
                          f"restored from {state_dir}: {loc.map.frames_fused} frames fused, "
                          f"T_map_odom ({t[0]:.3f}, {t[1]:.3f}, {t[2]:.3f})"))
-    last_map_save = -np.inf
+    unsaved_map, last_map_save = False, -np.inf
+    failed: str | None = None  # a save error for the next reply, said once until it works
+    said: str | None = None
     while True:
         try:
             data, map_due = conn.recv()
         except EOFError:
             return
-        report = _frame_report(loc, data, map_due)
-        if state_dir is not None:
-            now = time.monotonic()
-            with_map = (loc.last is not None and loc.last.fusion is not None
-                        and loc.last.fusion.n_changed > 0 and now - last_map_save >= save_period_s)
-            loc.save(state_dir, with_map=with_map or last_map_save == -np.inf)
-            if with_map or last_map_save == -np.inf:
-                last_map_save = now
-        conn.send(report)
+        conn.send(replace(_frame_report(loc, data, map_due), save_error=failed))
+        if state_dir is None or not loc.map.frames_fused:
+            continue  # nothing to keep before the first frame anchors the map
+        # after the reply: saving never delays the frame's T_map_odom
+        fused = loc.last.fusion if loc.last is not None else None
+        unsaved_map |= fused is not None and fused.n_changed > 0
+        now = time.monotonic()
+        with_map = unsaved_map and now - last_map_save >= save_period_s
+        try:
+            loc.save(state_dir, with_map=with_map)
+        except OSError as err:
+            message = f"cannot save the state in {str(state_dir)!r}: {err}"
+            failed, said = (message if message != said else None), message
+            continue
+        failed = said = None
+        if with_map:
+            unsaved_map, last_map_save = False, now
 
 
 class _State:
@@ -279,7 +296,8 @@ def run(settings: LocalizerSettings) -> None:
             if start.error is not None:
                 svc.report(start.error, input_key=str(settings.state_dir))
             if start.steel_map is not None:
-                maps.put(start.steel_map.model_copy(update={"header": maps.header("map")}))
+                maps.put(start.steel_map.model_copy(update={"header": maps.header(
+                    "map", stamp_ns=start.steel_map.header.stamp_ns)}))
 
             def frames() -> None:
                 last_map = -np.inf
@@ -293,6 +311,9 @@ def run(settings: LocalizerSettings) -> None:
                     svc.log.info("%s", report.log)
                     if report.error is not None:
                         svc.report(report.error, input_key=cloud_key, input_seq=report.seq)
+                    if report.save_error is not None:
+                        svc.report(LocalizerStateError(report.save_error),
+                                   input_key=str(settings.state_dir))
                     status.put(_status_msg(state, status.header("map"), settings))
                     if report.steel_map is not None:
                         maps.put(report.steel_map.model_copy(

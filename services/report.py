@@ -18,9 +18,10 @@ group; the report lists them under ``robot``). Coverage is reported twice: the m
 members, from the true poses). ``localisation`` compares each ``state/pose`` (the
 localizer's, in ``map``) with the true pose of the same instant (the same stamp).
 
-In bridge mode there is no perception: the latencies and the route drawn are the first
-frame's, over the mission's first bridge graph (``mission/bridge``), and the structure drawn
-is its last; ``mission.goals`` counts the goals sent (one per frame and one per re-plan).
+In bridge mode there is no perception: ``perception_s`` and ``perception_compute_s`` are
+None, the route latency and the route drawn are the first goal's, over the mission's first
+bridge graph (``mission/bridge``), and the structure drawn is its last. ``mission.frames``
+counts the frames the goals were planned in, ``mission.goals`` the goals (re-plans too).
 """
 
 from __future__ import annotations
@@ -81,11 +82,11 @@ def build_report(obs: Observer, *, shape: str, seed: int, door: str, t0_s: float
     gid = goal.msg.goal_id if goal is not None else None
     cloud_t = next((t for t in obs.arrival_times("sensor/cloud") if t >= t_goal), None)
     goal_ns = goal.msg.header.stamp_ns if goal is not None else 0
+    perceived = _first_after(obs.received("perception/structure"), t_goal,
+                             lambda m: m.header.stamp_ns >= goal_ns)
     # bridge mode has no perception: its first frame's structure is the mission's bridge graph
     bridges = obs.received("mission/bridge")
-    structure = _first_after(obs.received("perception/structure"), t_goal,
-                             lambda m: m.header.stamp_ns >= goal_ns) or (
-        bridges[0] if bridges else None)
+    structure = perceived or (bridges[0] if bridges else None)
     drawn = bridges[-1] if bridges else structure
     route = _first_after(obs.received("plan/route"), t_goal, lambda m: m.plan_id == gid)
     path = _first_after(obs.received("plan/path"), t_goal, lambda m: m.plan_id == gid)
@@ -127,7 +128,8 @@ def build_report(obs: Observer, *, shape: str, seed: int, door: str, t0_s: float
             "message": last.msg.message if last is not None else "",
             "goal_id": gid,
             "time_s": gap(t_goal, t_of(final)),
-            "goals": len(goals),  # one per frame, and one per re-plan
+            "frames": len({g.msg.frame_index for g in goals}),
+            "goals": len(goals),
             "timed_out": timed_out,
             "processes_died": dead,
         },
@@ -159,9 +161,9 @@ def build_report(obs: Observer, *, shape: str, seed: int, door: str, t0_s: float
         },
         "latency_s": {
             "goal_to_cloud_s": gap(t_goal, cloud_t),
-            "perception_s": gap(cloud_t, t_of(structure)),
-            "perception_compute_s": None if structure is None
-            else round(structure.msg.diagnostics.duration_s, 4),
+            "perception_s": gap(cloud_t, t_of(perceived)),
+            "perception_compute_s": None if perceived is None
+            else round(perceived.msg.diagnostics.duration_s, 4),
             "route_s": gap(t_of(structure), t_of(route)),
             "path_s": gap(t_of(route), t_of(path)),
             "trajectory_s": gap(t_of(path), t_of(traj)),

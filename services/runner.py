@@ -174,6 +174,7 @@ CHANNEL_CAPACITY: Mapping[str, int] = {
     "point_cloud": 1, "robot_pose": 1, "velocity_command": 1,
 }
 _DEFAULT_CAPACITY = 32
+_JOIN_S = 3.0  # at most this long, in all, for the worker threads at a stop
 
 
 def _kind_of(cls: type[BaseMsg]) -> str:
@@ -313,6 +314,7 @@ class Service:
         self._close_lock = threading.Lock()
         self.errors_reported = 0
         self.worker_failure: str | None = None
+        self.threads: list[threading.Thread] = []
 
     # -- declarations ------------------------------------------------------------------
     def publisher(self, key: str, kind: type[M], *, qos: Qos | None = None,
@@ -457,6 +459,7 @@ class Service:
 
         t = threading.Thread(target=body, name=name, daemon=True)
         t.start()
+        self.threads.append(t)
         return t
 
     def _worker_died(self, why: str) -> None:
@@ -626,6 +629,13 @@ def service(settings: ServiceSettings, *, name: str | None = None,
                 stop.set()
                 life.join(5.0)
                 svc._close()
+        # The closed session ends the workers' subscriber loops; wait for them, so that the
+        # interpreter does not finalise under a thread still inside numpy or Zenoh (a
+        # sim_robot, whose camera thread may have been mid-frame, exited with SIGSEGV after
+        # logging its clean stop).
+        deadline = time.monotonic() + _JOIN_S
+        for t in svc.threads:
+            t.join(max(0.0, deadline - time.monotonic()))
         if svc.worker_failure is not None:
             raise WorkerDiedError(svc.worker_failure)
         log.info("%s stopped", name)

@@ -45,8 +45,9 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
 
 @pytest.fixture(scope="session")
 def recorded_demo(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
-    """One demo mission with a recording, for every test that judges it (``_demo_run``);
-    only tests marked ``mission`` may use it, so that on two xdist workers it still runs once."""
+    """One demo mission with a recording, for every test that judges it (``_demo_run``).
+    Use it only from tests marked ``mission``: they share one xdist worker, so it runs once
+    (a test on the other worker would run a second mission)."""
     run = run_recorded_demo(tmp_path_factory.mktemp("demo-record"))
     yield run
     run["path"].unlink(missing_ok=True)  # hundreds of MB (1 Hz clouds): not kept

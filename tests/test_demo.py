@@ -127,6 +127,22 @@ class TestDoor:
 
 
 class TestModes:
+    def test_the_command_line_passes_mode_and_start_pose(self, monkeypatch) -> None:
+        from bridgenav.services import demo as demo_mod
+
+        seen: dict = {}
+
+        def fake_run_demo(**kwargs):
+            seen.update(kwargs)
+            raise DemoError("stop here")
+
+        monkeypatch.setattr(demo_mod, "run_demo", fake_run_demo)
+        result = CliRunner().invoke(app, ["demo", "--shape", "I", "--mode", "bridge",
+                                          "--start-pose", "1,-0.5,3.0"])
+        assert result.exit_code == 1 and "stop here" in result.output
+        assert seen["mode"] == "bridge" and seen["timeout_s"] is None
+        assert seen["overrides"] == {"sim_robot": {"start_pose": [1.0, -0.5, 3.0]}}
+
     def test_whole_bridge_shapes_default_to_bridge_mode(self) -> None:
         from bridgenav.services.demo import default_mode
 

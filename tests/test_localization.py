@@ -33,7 +33,8 @@ def corrected() -> Localizer:
     loc = Localizer()
     for seed, (pose, at) in enumerate(((start, start), (truth, odom)), start=1):
         shot = cam.capture(s, pose, seed=seed)
-        out = loc.process(plane_frame(shot.points, shot.extrinsic), view, at)
+        out = loc.process(plane_frame(shot.points, shot.extrinsic), view, at,
+                          stamp_ns=seed * 1_000)
         assert out.error is None, out.error
     assert np.hypot(*(loc.map_pose(odom) - truth)[:2]) < 0.01
     return loc
@@ -49,14 +50,20 @@ def test_restore_gives_back_the_map_and_the_correction(corrected: Localizer,
     assert back.map.frames_fused == corrected.map.frames_fused == 2
     assert back.map.steel_geometry().equals(corrected.map.steel_geometry())
     assert back.mode == "dead_reckoning"  # until its next frame registers
+    assert back.map_stamp_ns == corrected.map_stamp_ns == 2_000  # the saved map's newest frame
 
 
 def test_the_state_alone_keeps_the_last_map(corrected: Localizer, tmp_path: Path) -> None:
     corrected.save(tmp_path)
     written = (tmp_path / MAP_FILE).stat().st_mtime_ns
-    corrected.save(tmp_path, with_map=False)
+    corrected.map_stamp_ns = 3_000  # a newer frame fused, the map not saved with it
+    try:
+        corrected.save(tmp_path, with_map=False)
+    finally:
+        corrected.map_stamp_ns = 2_000
     assert (tmp_path / MAP_FILE).stat().st_mtime_ns == written
-    assert Localizer.restore(tmp_path) is not None
+    back = Localizer.restore(tmp_path)
+    assert back is not None and back.map_stamp_ns == 2_000  # the stamp of the map on disk
 
 
 def test_an_empty_directory_holds_no_state(tmp_path: Path) -> None:

@@ -325,9 +325,11 @@ def test_truss_drive_with_drift(tmp_path: Path) -> None:
                         omega_radps=omega, expires_ns=now + int(0.2e9)))
                     rec.wait(lambda: False, 0.05)
 
-            # along the chord past the junction at x = 4, turn onto the diagonal to (5, 1.73)
+            # along the chord past the junction at x = 4, turn onto the diagonal to (5, 1.73);
+            # the turn stops 2 degrees short: sim_robot refuses steps whose feet leave the
+            # map's steel, and once (under load) the mapped junction stopped it at 58.4 deg
             drive(0.2, 0.0, lambda p: p.x_m >= 4.0, 60)
-            drive(0.0, 0.5, lambda p: p.yaw_rad >= math.radians(60.0) - 0.01, 20)
+            drive(0.0, 0.5, lambda p: p.yaw_rad >= math.radians(58.0), 20)
             drive(0.2, 0.0, lambda p: p.y_m >= 1.2, 30)
             t_end = time.time_ns()
             rec.wait(lambda: rec.messages(keys.pose(RID), RobotPoseMsg)[-1].header.stamp_ns

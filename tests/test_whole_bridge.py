@@ -121,6 +121,7 @@ class TestOneFrameAfterAnother:
         # a planner is not needed while executing: its loss changes nothing
         assert not wb.on_service_lost(4.0, "route_planner") and wb.phase is Phase.EXECUTING
         assert wb.on_service_lost(5.0, "motion_controller") and wb.phase is Phase.PAUSED
+        assert not wb.on_service_lost(5.5, "recorder")  # not a stage's: never waited for
         assert "motion_controller lost" in wb.message
         # back one by one: only when nothing lost is left is the frame re-planned
         assert not wb.on_service_back(6.0, "motion_controller", stamp_ns=6_000_000_000)
