@@ -156,8 +156,9 @@ def next_frame_route(
     robot, margin_m
         Feet (DESIGN.md defaults) and their margin inside ``bridge.steel``: each frontier
         vertex is moved back along its edge to the farthest position where the robot,
-        heading along the edge, stands safely (PIBC): the next frame is taken there. A
-        frontier with no such position is not a candidate (reported in ``unreachable``).
+        heading along the edge, stands safely (PIBC), less :data:`FRONTIER_BACKOFF_M`: the
+        next frame is taken there. A frontier with no such position is not a candidate
+        (reported in ``unreachable``).
     looked_from : (F, 3) array_like, optional
         Poses frames were already taken from (``map``). A frontier whose approach lies within
         ``stale_m`` of one that faced it (heading within 60 degrees of it) is not a candidate:
@@ -188,8 +189,8 @@ def next_frame_route(
     >>> bar = BridgeCluster(0, "bar", shapely.box(0, -0.3, 2, 0.3), [[0, 0], [2, 0]], True)
     >>> b = BridgeGraph(g, (bar,), (1,), bar.polygon, shapely.box(-1, -1, 2, 1), 1)
     >>> nxt = next_frame_route(b, inspection_progress(b, np.zeros((0, 2))), (0.5, 0.0))
-    >>> nxt.graph.vertex(nxt.frontier).kind, round(nxt.route.length_m, 2)  # stops 0.32 m short
-    ('frontier', 1.18)
+    >>> nxt.graph.vertex(nxt.frontier).kind, round(nxt.route.length_m, 2)  # stops 0.42 m short
+    ('frontier', 1.08)
     """
     if policy not in POLICIES:
         raise InvalidInputError(f"policy {policy!r}; expected one of {list(POLICIES)}")
@@ -295,13 +296,21 @@ def _dist(g: nx.Graph, a: int, b: int) -> float:
         return math.inf
 
 
+#: How far short of the farthest safe pose the next frame is taken. Known steel may end at a
+#: frontier exactly where a true bar ends just outside the last view; there the map's edge
+#: was up to 2.6 cm and the pose up to 2 cm off, and a robot driven to the margin's limit put
+#: a foot corner off the bar's end. The camera sees a metre ahead: 10 cm costs no view.
+FRONTIER_BACKOFF_M = 0.10
+
+
 def _approach(graph: StructureGraph, frontier_ids: set[int], steel: object,
               robot: RobotModel, margin_m: float, step_m: float = 0.02,
               reach_m: float = 1.0) -> StructureGraph:
     """Each frontier vertex moved back to where the next frame is taken: the farthest safe
-    pose along its edge heading along it; failing that, the safe position nearest to it
-    (5 cm grid within ``reach_m``, any of 16 headings within 60 degrees of facing it).
-    Frontiers with neither (and their edges) are dropped."""
+    pose along its edge heading along it, less :data:`FRONTIER_BACKOFF_M` where the edge is
+    safe there too; failing that, the safe position nearest to it (5 cm grid within
+    ``reach_m``, any of 16 headings within 60 degrees of facing it). Frontiers with neither
+    (and their edges) are dropped."""
     if not frontier_ids:
         return graph
     try:
@@ -322,9 +331,11 @@ def _approach(graph: StructureGraph, frontier_ids: set[int], steel: object,
         n = max(2, math.ceil(length / step_m) + 1)
         t = np.linspace(0.0, 1.0, n)[:, None]
         poses = np.column_stack([a + t * d, np.full(n, math.atan2(d[1], d[0]))])
-        safe = np.flatnonzero(poses_safe(region, poses))
+        ok = poses_safe(region, poses)
+        safe = np.flatnonzero(ok)
         if len(safe) and length > 1e-9:
-            moved[f] = poses[int(safe[-1]), :2]
+            back = int(safe[-1]) - round(FRONTIER_BACKOFF_M / (length / (n - 1)))
+            moved[f] = poses[back if back >= 0 and ok[back] else int(safe[-1]), :2]
             continue
         spot = _nearest_safe(region, xy[f], robot, reach_m)
         if spot is not None:
