@@ -13,6 +13,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import signal
 import threading
@@ -72,7 +73,9 @@ class Recorder:
         self.subs.append(self.session.declare_subscriber(key, on_sample))
 
     def put(self, key: str, msg: Any) -> None:
-        self.session.put(key, encode(msg))
+        # BLOCK, as the stack publishes clouds: a dropped 1 MB frame on a loaded machine once
+        # never reached the localizer
+        self.session.put(key, encode(msg), congestion_control=zenoh.CongestionControl.BLOCK)
 
     def messages(self, key: str, kind: type) -> list[Any]:
         with self.cond:
@@ -238,6 +241,13 @@ def test_a_restarted_localizer_continues_its_map_and_correction(tmp_path: Path) 
                     if m.frames_fused == n and m.mode == "registered"]), f"frame {seq}"
             before = pose_for(rec, 1)
             assert math.hypot(before.x_m - truth[0], before.y_m - truth[1]) < 0.01
+            # the worker saves after its reply: wait until the correction is on disk
+            t = next(m.map_from_odom for m in rec.messages(status_key, LocalizationStatusMsg)
+                     if m.frames_fused == 2)
+            saved = state_dir / "localizer.json"
+            assert rec.wait(lambda: saved.exists() and np.allclose(
+                json.loads(saved.read_text())["map_from_odom"], [t.x_m, t.y_m, t.yaw_rad],
+                atol=1e-9), 10), "the correction was never saved"
         finally:
             rec.close()
         stack.procs["localizer"].signal(signal.SIGKILL)
