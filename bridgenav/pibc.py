@@ -167,11 +167,7 @@ def prepare_steel(
         raise InvalidInputError(f"steel must be polygonal, got {steel.geom_type}")
     region = shapely.union_all(shapely.make_valid(np.asarray(polys, dtype=object)))
     if margin_m > 0:
-        # Round joins give the exact erosion: the points at least margin_m from the edge.
-        # Mitred joins cut deeper into the steel at every concave corner (a junction's
-        # notch): they once refused a start pose whose feet were 3.5 cm from any edge at a
-        # 2 cm margin.
-        region = shapely.buffer(region, -margin_m, join_style="round")
+        region = shapely.buffer(region, -margin_m, join_style="mitre")
     if region.is_empty or region.area <= 0:
         raise InvalidInputError(
             f"the steel region is empty (after shrinking by margin_m = {margin_m} m)"
