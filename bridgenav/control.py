@@ -167,14 +167,19 @@ class SupervisionLimits:
     goal_tolerance_m : done once the trajectory's time is over and the robot is this close
         to its last pose.
     settle_s : abort when the last pose is not reached this long after the trajectory's end.
+    max_error_m : abort when the robot is farther than this from the trajectory's reference:
+        the path was checked for the feet, not the way a tracker catching up cuts across
+        (a robot held back for seconds, then chasing a reference 2 m ahead at full speed,
+        took a foot off the steel at a junction).
     """
 
     pose_timeout_s: float = 0.5
     goal_tolerance_m: float = 0.03
     settle_s: float = 3.0
+    max_error_m: float = 0.08
 
     def __post_init__(self) -> None:
-        for name in ("pose_timeout_s", "goal_tolerance_m", "settle_s"):
+        for name in ("pose_timeout_s", "goal_tolerance_m", "settle_s", "max_error_m"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise InvalidInputError(f"SupervisionLimits.{name} = {value!r}; expected >= 0")
@@ -228,7 +233,8 @@ def supervise(
     Notes
     -----
     In order: a stale or missing pose aborts; after the end, within tolerance is done;
-    after the end plus ``settle_s`` aborts; otherwise tracking. O(1).
+    farther than ``max_error_m`` from the reference aborts; after the end plus ``settle_s``
+    aborts; otherwise tracking. O(1).
 
     Examples
     --------
@@ -247,6 +253,9 @@ def supervise(
     if elapsed_s >= duration_s and to_end <= limits.goal_tolerance_m:
         return Supervision("done", f"end reached {elapsed_s - duration_s:.2f} s after the "
                            f"trajectory's end, {to_end:.3f} m from the last pose", error, to_end)
+    if error > limits.max_error_m:
+        return Supervision("aborted", f"{error:.3f} m from the trajectory's reference (more "
+                           f"than {limits.max_error_m:g} m): off the checked path", error, to_end)
     if elapsed_s >= duration_s + limits.settle_s:
         return Supervision("aborted", f"the last pose not reached within {limits.settle_s:g} s "
                            f"of the end: {to_end:.3f} m away (tolerance "

@@ -171,11 +171,24 @@ class TestSupervise:
     """Tracking supervision (done / abort / settle), moved here from the motion controller."""
 
     REF = TrajectoryState(5.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-    LIMITS = SupervisionLimits(pose_timeout_s=0.5, goal_tolerance_m=0.03, settle_s=3.0)
+    # the reference stands at the end throughout: a wide error bound keeps these tests on
+    # the other rules
+    LIMITS = SupervisionLimits(pose_timeout_s=0.5, goal_tolerance_m=0.03, settle_s=3.0,
+                               max_error_m=1.0)
 
-    def _at(self, elapsed_s: float, pose, age_s: float = 0.01):
+    def _at(self, elapsed_s: float, pose, age_s: float = 0.01,
+            limits: SupervisionLimits | None = None):
         return supervise(elapsed_s=elapsed_s, duration_s=5.0, pose=pose, pose_age_s=age_s,
-                         reference=self.REF, final_xy=[1.0, 0.0], limits=self.LIMITS)
+                         reference=self.REF, final_xy=[1.0, 0.0], limits=limits or self.LIMITS)
+
+    def test_a_robot_far_from_the_reference_aborts(self) -> None:
+        tight = SupervisionLimits(max_error_m=0.08)
+        assert self._at(2.0, [0.93, 0.0, 0.0], limits=tight).state == "tracking"
+        v = self._at(2.0, [0.9, 0.05, 0.0], limits=tight)
+        assert v.state == "aborted" and "off the checked path" in v.reason
+        assert v.error_m == pytest.approx(math.hypot(0.1, 0.05))
+        # within tolerance of the end after it: done, whatever the bound
+        assert self._at(5.5, [0.98, 0.0, 0.0], limits=tight).state == "done"
 
     def test_tracking_until_the_end(self) -> None:
         v = self._at(2.0, [0.5, 0.0, 0.0])
@@ -200,3 +213,5 @@ class TestSupervise:
     def test_bad_limits(self) -> None:
         with pytest.raises(InvalidInputError, match="settle_s"):
             SupervisionLimits(settle_s=-1.0)
+        with pytest.raises(InvalidInputError, match="max_error_m"):
+            SupervisionLimits(max_error_m=math.nan)
