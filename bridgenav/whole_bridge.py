@@ -152,6 +152,7 @@ class WholeBridge:
     _excluded: dict[int, str] = field(default_factory=dict)
     _replans: int = 0
     _idle: int = 0
+    _refused: int = 0
     _stamp_ns: int = 0
     _lost: set[str] = field(default_factory=set)
 
@@ -225,7 +226,7 @@ class WholeBridge:
         if state not in ("done", "aborted"):
             return False
         why = "route done" if state == "done" else f"route aborted ({message})"
-        self._idle = 0
+        self._idle = self._refused = 0
         self._wait_for_frame(now_s, stamp_ns + round(self.settle_s * 1e9),
                              f"{self._line()}: {why}, waiting for the map")
         return True
@@ -234,13 +235,28 @@ class WholeBridge:
                  pose: ArrayLike | None) -> BridgeGoal | None:
         """A typed error event. The feet off the steel fail the mission; a path planner's
         ``NoPathError`` / ``TurnImpossibleError`` on the current goal excludes the cluster the
-        failed leg heads into and re-plans the frame (the goal returned, to publish)."""
+        failed leg heads into and re-plans the frame (the goal returned, to publish); the
+        controller's refusal of the current path (``UnsafePathError``: the map it checks
+        against moved on since the path was planned) re-plans from the next map, at most
+        ``max_replans`` times in a row."""
         if self.phase in (Phase.IDLE, Phase.DONE, Phase.FAILED, Phase.STOPPED):
             return None
         if error_type == "OffSteelError":
             self._fail(f"{service} reported {error_type}: {message}")
             return None
         plan = self._plan
+        if (service == "motion_controller" and error_type == "UnsafePathError"
+                and self.phase is Phase.EXECUTING and self.goal_id is not None
+                and message.startswith(f"plan {self.goal_id} refused")):
+            if self._refused >= self.max_replans:
+                self._fail(f"{self._line()}: the controller refused {self._refused + 1} paths "
+                           f"in a row: {message}")
+                return None
+            self._refused += 1
+            self._wait_for_frame(now_s, self._stamp_ns + 1,
+                                 f"{self._line()}: path refused by the controller ({message}); "
+                                 "re-planning from the next map")
+            return None
         if (service != "path_planner" or self.phase is not Phase.PLANNING_PATH
                 or error_type not in ("NoPathError", "TurnImpossibleError") or plan is None
                 or plan.goal is None or pose is None):

@@ -110,6 +110,30 @@ class TestOneFrameAfterAnother:
         assert wb.on_error(5.0, "path_planner", "NoPathError", msg, START) is None
         assert wb.phase is Phase.FAILED and "re-plans" in wb.message
 
+    def test_a_path_the_controller_refuses_is_replanned_from_the_next_map(self) -> None:
+        wb = WholeBridge(max_replans=1)
+        wb.start(0.0, stamp_ns=0)
+        steel, known = _map(HALF)
+        goal = wb.on_map(1.0, 5, steel, known, START)
+        wb.on_route(2.0, goal.goal_id)
+        wb.on_path(3.0, goal.goal_id)
+        assert wb.phase is Phase.EXECUTING
+        # another plan's refusal, or another error of the controller: not this goal's
+        other = f"plan {goal.goal_id + 7} refused: 1 of 599 densified poses put a foot off"
+        assert wb.on_error(3.5, "motion_controller", "UnsafePathError", other, START) is None
+        assert wb.phase is Phase.EXECUTING
+        refused = f"plan {goal.goal_id} refused: 1 of 599 densified poses put a foot off"
+        assert wb.on_error(4.0, "motion_controller", "UnsafePathError", refused, START) is None
+        assert wb.phase is Phase.WAITING_FOR_FRAME and "refused by the controller" in wb.message
+        assert wb.on_map(4.5, 5, steel, known, START) is None  # the map already planned on
+        again = wb.on_map(5.0, 6, steel, known, START)
+        assert again is not None and again.goal_id == goal.goal_id + 1
+        wb.on_route(6.0, again.goal_id)
+        wb.on_path(7.0, again.goal_id)
+        refused = f"plan {again.goal_id} refused: 1 of 599 densified poses put a foot off"
+        assert wb.on_error(8.0, "motion_controller", "UnsafePathError", refused, START) is None
+        assert wb.phase is Phase.FAILED and "refused 2 paths in a row" in wb.message
+
     def test_a_lost_controller_pauses_and_its_return_replans_the_frame(self) -> None:
         wb = WholeBridge(Deadlines(services_back_s=10.0))
         wb.start(0.0, stamp_ns=0)
