@@ -319,6 +319,9 @@ def demo(
     start_pose: Annotated[str | None, typer.Option(
         help="the robot's start 'x,y,yaw' in map [m, m, rad] (default the structure's view "
         "pose)")] = None,
+    clock_scale: Annotated[float, typer.Option(
+        min=1.0, max=10.0, help="run every process on a simulated clock this many times "
+        "faster than real time (the report's mission times are simulated seconds)")] = 1.0,
 ) -> None:
     """Run one inspection mission: hub + seven services as processes on loopback, a simulated
     robot on a built-in structure; progress on stderr, report JSON and figure.
@@ -349,7 +352,7 @@ def demo(
                                    timeout_s=timeout_s, json_path=json_out,
                                    figure_path=figure, chaos=chaos, chaos_seed=chaos_seed,
                                    record_path=record, layout=layout, mode=mode,
-                                   overrides=overrides)
+                                   overrides=overrides, clock_scale=clock_scale)
     except KeyboardInterrupt:
         typer.echo("demo interrupted; every process stopped", err=True)
         raise typer.Exit(130) from None

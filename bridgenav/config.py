@@ -67,6 +67,7 @@ __all__ = [
     "RoutePlannerSettings",
     "Segmentation",
     "ServiceSettings",
+    "SimClock",
     "SimRobotSettings",
     "StagesGroup",
     "ViewSettings",
@@ -170,6 +171,33 @@ class HubZenoh(ZenohSettings):
     listen: tuple[Endpoint, ...] = Field((DOOR,), description="the door")
 
 
+class SimClock(_Group):
+    """Simulated time, as ROS's ``use_sim_time`` but without a clock topic to lose: every
+    process of a stack reads the time as ``epoch_ns + scale * (wall - epoch_ns)``.
+
+    With ``scale`` 1 (the default) that is the wall clock. A faster clock runs a simulated
+    mission in less wall time: the simulator integrates, the controller tracks, commands
+    expire and timeouts run out in simulated seconds, so every safety check holds as on the
+    robot. Computation still takes wall time, so at ``scale`` k it looks k times slower;
+    budgets that bound computation must allow for it (``bridgenav demo`` scales them).
+    Every process of one stack must have the same ``scale`` and ``epoch_ns``: a command
+    stamped on another clock is refused as stale or from the future.
+    """
+
+    scale: Annotated[float, Field(ge=1, le=20)] = Field(
+        1.0, description="simulated seconds per wall second (1: the wall clock)")
+    epoch_ns: Annotated[int, Field(ge=0)] = Field(
+        0, description="the wall instant (ns since the Unix epoch) at which simulated time "
+        "starts running faster; required when scale > 1, the same in every process")
+
+    @model_validator(mode="after")
+    def _epoch_set(self) -> SimClock:
+        if self.scale != 1.0 and self.epoch_ns == 0:
+            raise ValueError("a simulated clock (scale > 1) needs epoch_ns, the same in "
+                             "every process of the stack")
+        return self
+
+
 class ServiceSettings(BaseSettings):
     """What every bridgenav process shares: who it is, how it joins Zenoh, how it logs."""
 
@@ -189,6 +217,7 @@ class ServiceSettings(BaseSettings):
         description="name in health/events keys; defaults to the service name",
     )
     zenoh: ZenohSettings = ZenohSettings()
+    clock: SimClock = SimClock()
     log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR"] = "INFO"
     log_format: Literal["auto", "journal", "plain"] = Field(
         "auto", description="journal: <N> priority prefixes, no timestamps (auto under systemd)"
@@ -607,6 +636,10 @@ class MotionControllerSettings(ServiceSettings):
     goal_tolerance_m: Annotated[float, Field(gt=0, le=1)] = Field(
         _SUPERVISION.goal_tolerance_m,
         description="the end is reached within this distance of the last pose"
+    )
+    max_tracking_error_m: Annotated[float, Field(gt=0, le=1)] = Field(
+        _SUPERVISION.max_error_m,
+        description="tracking aborts when the robot is farther than this from the reference"
     )
     progress_rate_hz: Annotated[float, Field(gt=0, le=50)] = Field(
         2.0, description="control/progress messages per second while tracking"

@@ -5,7 +5,6 @@ Conversions only: the algorithms stay in ``bridgenav/``.
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable, Iterable, Iterator
 from typing import Any, Generic, TypeVar
 
@@ -74,12 +73,14 @@ class Latest(Generic[M]):
             newest = msg
         if newest is not None:
             self.value = newest
-            self.received_s = time.monotonic()
+            self.received_s = self._svc.clock.monotonic()
         return newest
 
     def age_s(self) -> float:
-        """Seconds since the newest message arrived (inf before the first)."""
-        return np.inf if self.received_s is None else time.monotonic() - self.received_s
+        """Seconds (of the service's clock) since the newest message arrived (inf before the
+        first)."""
+        return (np.inf if self.received_s is None
+                else self._svc.clock.monotonic() - self.received_s)
 
 
 class Waiting(Generic[M]):
@@ -105,12 +106,12 @@ class Waiting(Generic[M]):
 
     def add(self, msgs: Iterable[M]) -> None:
         """Hold ``msgs``, received now."""
-        now = time.monotonic()
+        now = self._svc.clock.monotonic()
         self._held.extend((m, now) for m in msgs)
 
     def serve(self, handle: Callable[[M], str | None]) -> None:
         """Offer every held message to ``handle``, oldest first (see the class docstring)."""
-        now = time.monotonic()
+        now = self._svc.clock.monotonic()
         still: list[tuple[M, float]] = []
         for msg, since in self._held:
             with self._svc.guard(self.key, msg):

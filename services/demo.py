@@ -115,6 +115,64 @@ def demo_settings(shape: str, seed: int, mode: Mode = "frame") -> dict[str, dict
 
 _FINAL = {MissionState.DONE, MissionState.FAILED, MissionState.STOPPED}
 
+#: Settings that bound computation or a process's start, which take wall time whatever the
+#: clock: on a clock k times faster they are made k times longer, so that they bound the
+#: same wall time as on the wall clock.
+_WALL_BOUNDS = {
+    "route_planner": ("structure_wait_s",),
+    "path_planner": ("structure_wait_s",),
+    "motion_controller": ("trajectory_budget_s",),
+    "mission": ("services_timeout_s", "frame_timeout_s", "route_timeout_s", "path_timeout_s",
+                "trajectory_timeout_s", "services_back_timeout_s"),
+}
+
+#: Rates of the costly loops (per simulated second) and the least each may drop to on a
+#: simulated clock: a rate r becomes max(r / k, least) on a clock k times faster, so the
+#: machine does about the work per wall second it does on the wall clock. The least rates
+#: keep the safety checks meaningful: a command at least every 50 ms against its 0.2 s
+#: expiry, a pose every 50 ms against the controller's 0.5 s timeout, and a frame (the
+#: localizer's correction of the odometry) every 2 s.
+_WALL_RATES = {
+    "sim_robot": {"cloud_rate_hz": 0.5, "pose_rate_hz": 20.0, "step_rate_hz": 100.0},
+    "motion_controller": {"control_rate_hz": 20.0},
+}
+
+#: The fastest simulated clock the demo runs (``clock_scale``); the wall bounds above stay
+#: within their settings' limits up to it.
+MAX_CLOCK_SCALE = 10.0
+
+
+def on_clock(settings: dict[str, dict[str, Any]], scale: float,
+             epoch_ns: int) -> dict[str, dict[str, Any]]:
+    """``settings`` for a stack on a simulated clock ``scale`` times faster than the wall
+    clock from ``epoch_ns``: every service gets the clock, the bounds of computation
+    (:data:`_WALL_BOUNDS`) are scaled up and the rates of the costly loops
+    (:data:`_WALL_RATES`) down."""
+    from bridgenav.config import (
+        MissionSettings,
+        MotionControllerSettings,
+        PathPlannerSettings,
+        RoutePlannerSettings,
+        SimRobotSettings,
+    )
+
+    defaults = {"route_planner": RoutePlannerSettings, "path_planner": PathPlannerSettings,
+                "motion_controller": MotionControllerSettings, "mission": MissionSettings,
+                "sim_robot": SimRobotSettings}
+    out = {}
+    for name, values in settings.items():
+        values = {**values, "clock": {"scale": scale, "epoch_ns": epoch_ns}}
+
+        def value(field: str, values: dict[str, Any] = values, name: str = name) -> float:
+            return float(values.get(field, defaults[name].model_fields[field].default))
+
+        for field in _WALL_BOUNDS.get(name, ()):
+            values[field] = value(field) * scale
+        for field, least in _WALL_RATES.get(name, {}).items():
+            values[field] = max(value(field) / scale, min(least, value(field)))
+        out[name] = values
+    return out
+
 
 def run_demo(
     *,
@@ -133,6 +191,7 @@ def run_demo(
     record_path: Path | None = None,
     layout: Path | None = None,
     mode: Mode | None = None,
+    clock_scale: float = 1.0,
 ) -> dict[str, Any]:
     """Run one demo mission end to end; the report (see :mod:`bridgenav.services.report`).
 
@@ -158,6 +217,9 @@ def run_demo(
     chaos_seed : the seed of the victims and times.
     record_path : record the mission into this MCAP file (the recorder starts before the
         services and stops after them; the report says where, under ``recording``).
+    clock_scale : run every process on a simulated clock this many times faster than the
+        wall clock (1 to :data:`MAX_CLOCK_SCALE`; :class:`bridgenav.config.SimClock`): the
+        mission's times in the report are simulated seconds, ``timeout_s`` stays wall time.
 
     Raises
     ------
@@ -179,6 +241,9 @@ def run_demo(
         mode = default_mode(shape, layout=layout is not None)
     if mode not in ("frame", "bridge"):
         raise DemoError(f"unknown mode {mode!r}; expected 'frame' or 'bridge'")
+    if not 1.0 <= clock_scale <= MAX_CLOCK_SCALE:
+        raise DemoError(f"the clock scale must be in [1, {MAX_CLOCK_SCALE:g}], got "
+                        f"{clock_scale!r}")
     if timeout_s is None:
         timeout_s = 110.0 if mode == "frame" else 1800.0
     services = demo_services(mode)
@@ -199,7 +264,8 @@ def run_demo(
     def say(text: str) -> None:
         print(f"[{time.monotonic() - t0:6.1f} s] {text}", file=out, flush=True)
 
-    say(f"demo: shape {shape}, seed {seed}, {mode} mode, door {door}, logs in {wd}")
+    say(f"demo: shape {shape}, seed {seed}, {mode} mode, door {door}, logs in {wd}"
+        + (f", simulated clock x{clock_scale:g}" if clock_scale != 1.0 else ""))
     settings = demo_settings(shape, seed, mode)
     if layout is not None:
         settings["sim_robot"] = {**settings["sim_robot"], "layout": str(Path(layout).resolve())}
@@ -216,6 +282,8 @@ def run_demo(
         settings["sim_robot"]["start_pose"] = [round(float(v), 4) for v in start]
     for name, values in (overrides or {}).items():
         settings[name] = {**settings[name], **values}
+    if clock_scale != 1.0:
+        settings = on_clock(settings, clock_scale, time.time_ns())
     status: MissionStatusMsg | None = None
     monkey = None
     with Stack(wd, door=door) as stack:

@@ -39,7 +39,6 @@ from __future__ import annotations
 import multiprocessing
 import signal
 import threading
-import time
 from dataclasses import dataclass, replace
 from multiprocessing.connection import Connection
 from pathlib import Path
@@ -47,7 +46,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from bridgenav.config import LocalizerSettings
+from bridgenav.config import LocalizerSettings, SimClock
 from bridgenav.errors import BridgenavError, InvalidInputError
 from bridgenav.localization import (
     Localizer,
@@ -69,6 +68,7 @@ from bridgenav.msgs import (
     keys,
 )
 from bridgenav.services import runner
+from bridgenav.services.clock import Clock
 from bridgenav.steel_map import SteelMap
 
 __all__ = ["run", "steel_map_message"]
@@ -154,7 +154,7 @@ def _frame_report(loc: Localizer, data: bytes, map_due: bool) -> _Report:
 
 
 def _worker(conn: Connection, config: dict[str, Any], state_dir: Path | None,
-            save_period_s: float) -> None:
+            save_period_s: float, sim_clock: SimClock) -> None:
     """The worker process: its start state, then frames in, reports out, until the pipe
     closes; with ``state_dir``, the state is saved after each frame."""
     # A stop signal sent to the whole process group must stop the service, not this worker
@@ -163,6 +163,7 @@ def _worker(conn: Connection, config: dict[str, Any], state_dir: Path | None,
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     cfg = LocalizerConfig(**config)
+    clock = Clock(sim_clock)
     loc, error = None, None
     if state_dir is not None:
         try:
@@ -181,7 +182,7 @@ def _worker(conn: Connection, config: dict[str, Any], state_dir: Path | None,
         loc = Localizer(cfg)
     else:
         t = loc.map_from_odom
-        stamp = loc.map_stamp_ns if loc.map_stamp_ns is not None else time.time_ns()
+        stamp = loc.map_stamp_ns if loc.map_stamp_ns is not None else clock.now_ns()
         steel = (steel_map_message(loc.map, header=Header(stamp_ns=stamp, frame_id="map"))
                  if loc.map.frames_fused else None)
         conn.send(_Start(tuple(float(v) for v in t), steel, None,
@@ -201,7 +202,7 @@ def _worker(conn: Connection, config: dict[str, Any], state_dir: Path | None,
         # after the reply: saving never delays the frame's T_map_odom
         fused = loc.last.fusion if loc.last is not None else None
         unsaved_map |= fused is not None and fused.n_changed > 0
-        now = time.monotonic()
+        now = clock.monotonic()
         with_map = unsaved_map and now - last_map_save >= save_period_s
         try:
             loc.save(state_dir, with_map=with_map)
@@ -222,8 +223,9 @@ class _State:
     as a smooth drift, not as a step it would chase.
     """
 
-    def __init__(self, blend_s: float, map_from_odom: np.ndarray) -> None:
+    def __init__(self, blend_s: float, map_from_odom: np.ndarray, clock: Clock) -> None:
         self.lock = threading.Lock()
+        self.clock = clock
         self.blend_s = blend_s
         self.map_from_odom = map_from_odom.copy()  # the newest, from the worker
         self._from = map_from_odom.copy()          # what was in use when it arrived
@@ -232,7 +234,7 @@ class _State:
         self.last_frame_s: float | None = None
 
     def update(self, map_from_odom: np.ndarray, report: _Report) -> None:
-        now = time.monotonic()
+        now = self.clock.monotonic()
         with self.lock:
             self._from = self._blended(now)
             self.map_from_odom = map_from_odom
@@ -243,7 +245,7 @@ class _State:
     def in_use(self) -> np.ndarray:
         """``T_map_odom`` for a pose published now."""
         with self.lock:
-            return self._blended(time.monotonic())
+            return self._blended(self.clock.monotonic())
 
     def _blended(self, now: float) -> np.ndarray:
         f = 1.0 if self.blend_s <= 0 else min(1.0, (now - self._since_s) / self.blend_s)
@@ -256,7 +258,7 @@ def _status_msg(state: _State, header: Header, settings: LocalizerSettings
                 ) -> LocalizationStatusMsg:
     with state.lock:
         last, seen_s, t = state.last, state.last_frame_s, state.map_from_odom
-    age = None if seen_s is None else time.monotonic() - seen_s
+    age = None if seen_s is None else state.clock.monotonic() - seen_s
     fresh = age is not None and age <= settings.dead_reckoning_after_s
     message = "" if last is None else last.message
     if not fresh:
@@ -277,13 +279,14 @@ def run(settings: LocalizerSettings) -> None:
               if getattr(settings, k) is not None}
     ours, theirs = multiprocessing.get_context("spawn").Pipe()
     worker = multiprocessing.get_context("spawn").Process(
-        target=_worker, args=(theirs, config, settings.state_dir, settings.save_period_s),
+        target=_worker, args=(theirs, config, settings.state_dir, settings.save_period_s,
+                              settings.clock),
         name="localizer-worker", daemon=True)
     worker.start()
     theirs.close()
     try:
         start: _Start = ours.recv()
-        state = _State(settings.blend_s, np.array(start.map_from_odom))
+        state = _State(settings.blend_s, np.array(start.map_from_odom), Clock(settings.clock))
         with runner.service(settings) as svc:
             rid = svc.robot_id
             odoms = svc.subscriber(keys.odom(rid), RobotPoseMsg)
@@ -304,7 +307,7 @@ def run(settings: LocalizerSettings) -> None:
                 for sample in clouds:
                     if svc.stopping:
                         return
-                    due = time.monotonic() - last_map >= settings.map_period_s
+                    due = svc.clock.monotonic() - last_map >= settings.map_period_s
                     ours.send((sample.payload.to_bytes(), due))
                     report: _Report = ours.recv()
                     state.update(np.array(report.map_from_odom), report)
@@ -318,7 +321,7 @@ def run(settings: LocalizerSettings) -> None:
                     if report.steel_map is not None:
                         maps.put(report.steel_map.model_copy(
                             update={"header": maps.header("map")}))
-                        last_map = time.monotonic()
+                        last_map = svc.clock.monotonic()
 
             def heartbeat() -> None:
                 while not svc.wait(1.0 / settings.status_rate_hz):

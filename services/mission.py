@@ -32,7 +32,6 @@ import contextlib
 import json
 import tempfile
 import threading
-import time
 from collections import deque
 from pathlib import Path
 
@@ -171,7 +170,7 @@ class _Mission:
         self.frame_out = svc.publisher(keys.bridge(rid), StructureMsg)
         self.alive = _Alive(svc.session, rid)
         self.pose: np.ndarray | None = None
-        self.started_s = time.monotonic()
+        self.started_s = svc.clock.monotonic()
         self.changed = True
         raw = store.blob("frame_structure")
         self.frame_msg: StructureMsg | None = None
@@ -377,7 +376,7 @@ def run(settings: MissionSettings) -> None:
         last = -period
         last_phase = None
         for _ in svc.every(_TICK_S):
-            now = time.monotonic()
+            now = svc.clock.monotonic()
             mission.tick(now)
             if mission.changed or now - last >= period or mission.ex.phase != last_phase:
                 mission.publish()
@@ -441,7 +440,7 @@ class _BridgeMission:
         self.status_out = svc.publisher(keys.status(rid), MissionStatusMsg)
         self.alive = _Alive(svc.session, rid)
         self.pose: np.ndarray | None = None
-        self.started_s = time.monotonic()
+        self.started_s = svc.clock.monotonic()
         self.changed = True
         prior = store.poses()
         for p in prior:  # the record of earlier lives: their progress
@@ -495,7 +494,7 @@ class _BridgeMission:
             if name == self.svc.name:
                 continue
             if back:
-                self.changed |= self.wb.on_service_back(now, name, stamp_ns=time.time_ns())
+                self.changed |= self.wb.on_service_back(now, name, stamp_ns=self.svc.clock.now_ns())
             else:
                 self.svc.log.warning("%s lost its liveliness token", name)
                 self.changed |= self.wb.on_service_lost(now, name)
@@ -572,11 +571,13 @@ class _BridgeMission:
 
     def publish(self) -> None:
         wb = self.wb
+        why = {u.cluster_id: u.reason for u in wb.unreachable}
         msg = MissionStatusMsg(
             header=self.status_out.header("map"), goal_id=wb.goal_id, state=wb.phase,
             progress=min(1.0, max(0.0, wb.fraction)),
             coverage=tuple(BarCoverageMsg(bar_id=b.bar_id, inspected=b.inspected,
-                                          fraction=min(1.0, max(0.0, b.fraction)))
+                                          fraction=min(1.0, max(0.0, b.fraction)),
+                                          unreachable=why.get(b.bar_id, "")[:500])
                            for b in wb.bars),
             message=wb.message[:2000],
         )
@@ -595,7 +596,7 @@ def _run_bridge(settings: MissionSettings) -> None:
         last = -period
         last_phase = None
         for _ in svc.every(_TICK_S):
-            now = time.monotonic()
+            now = svc.clock.monotonic()
             mission.tick(now)
             if mission.changed or now - last >= period or mission.wb.phase != last_phase:
                 mission.publish()

@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import contextlib
 import math
-import time
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Literal
@@ -150,7 +149,8 @@ class _Controller:
         self.robot: RobotModel = settings.robot.model()
         self.limits = SupervisionLimits(pose_timeout_s=settings.pose_timeout_s,
                                         goal_tolerance_m=settings.goal_tolerance_m,
-                                        settle_s=settings.settle_s)
+                                        settle_s=settings.settle_s,
+                                        max_error_m=settings.max_tracking_error_m)
         self.bounds = settings.path_bounds.bounds()
         rid = svc.robot_id
         self.cmd = svc.publisher(keys.cmd_vel(rid), VelocityCommandMsg)
@@ -165,7 +165,7 @@ class _Controller:
         self.pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="trajectory")
 
     def send(self, v_mps: float, omega_radps: float, plan_id: int | None) -> None:
-        now = time.time_ns()
+        now = self.svc.clock.now_ns()
         self.cmd.put(VelocityCommandMsg(
             header=self.cmd.header("base_link", stamp_ns=now), v_mps=v_mps,
             omega_radps=omega_radps, expires_ns=now + int(self.settings.command_ttl_s * 1e9),
@@ -243,7 +243,7 @@ class _Controller:
               now_s: float) -> None:
         if self.current is not None:
             self.finish("aborted", now_s, 0.0, f"preempted by plan {path.plan_id}")
-        start_ns = time.time_ns() + int(_LEAD_S * 1e9)
+        start_ns = self.svc.clock.now_ns() + int(_LEAD_S * 1e9)
         self.traj_out.put(TrajectoryMsg(
             header=self.traj_out.header("map"), plan_id=path.plan_id, start_ns=start_ns,
             samples=samples,
@@ -307,7 +307,7 @@ def run(settings: MotionControllerSettings) -> None:
             for _ in svc.every(1.0 / settings.control_rate_hz):
                 pose.poll()
                 mission.poll()
-                now = time.monotonic()
+                now = svc.clock.monotonic()
                 for path in drain(svc, paths, PathMsg):
                     with svc.guard(path_key, path):
                         ctl.offer(path, mission, pose, steel, now)
@@ -322,4 +322,4 @@ def run(settings: MotionControllerSettings) -> None:
             # the last command expires.
             if ctl.current is not None:
                 with contextlib.suppress(zenoh.ZError):
-                    ctl.finish("aborted", time.monotonic(), 0.0, "the controller is stopping")
+                    ctl.finish("aborted", svc.clock.monotonic(), 0.0, "the controller is stopping")

@@ -59,6 +59,7 @@ import zenoh
 from bridgenav.config import ServiceSettings, ZenohSettings, load_settings
 from bridgenav.errors import BridgenavError, InvalidInputError
 from bridgenav.msgs import BaseMsg, ErrorEventMsg, FrameId, Header, decode, encode, keys
+from bridgenav.services.clock import Clock
 
 __all__ = [
     "CHANNEL_CAPACITY",
@@ -256,8 +257,9 @@ class TypedPublisher(Generic[M]):
     """
 
     def __init__(self, publisher: zenoh.Publisher, kind: type[M], *,
-                 session: zenoh.Session | None = None) -> None:
+                 session: zenoh.Session | None = None, clock: Clock | None = None) -> None:
         self._pub = publisher
+        self._clock = clock or Clock()
         self.kind = kind
         self.key = str(publisher.key_expr)
         self._seq = 0
@@ -275,7 +277,7 @@ class TypedPublisher(Generic[M]):
         """A header with this publisher's next sequence number, stamped now by default."""
         with self._lock:
             seq, self._seq = self._seq, self._seq + 1
-        return Header(stamp_ns=time.time_ns() if stamp_ns is None else stamp_ns,
+        return Header(stamp_ns=self._clock.now_ns() if stamp_ns is None else stamp_ns,
                       frame_id=frame_id, seq=seq)
 
     def put(self, msg: M) -> None:
@@ -299,13 +301,14 @@ class Service:
         self.session = session
         self.name = keys.validate_name(name, "service name")
         self.robot_id = settings.robot_id
+        self.clock = Clock(settings.clock)
         self.log = logging.getLogger(f"bridgenav.{self.name}")
         self.stop_event = stop
         self.health_key = keys.health(self.robot_id, self.name)
         self.events_key = keys.events(self.robot_id, self.name)
         self._events = TypedPublisher(
             session.declare_publisher(self.events_key, **_qos_kwargs(QOS["error_event"])),
-            ErrorEventMsg,
+            ErrorEventMsg, clock=self.clock,
         )
         self._token: zenoh.LivelinessToken | None = None
         self._ready = threading.Event()
@@ -323,7 +326,7 @@ class Service:
         ``latch`` also serves the last message to queries on ``key``."""
         q = qos or QOS[_kind_of(kind)]
         return TypedPublisher(self.session.declare_publisher(key, **_qos_kwargs(q)), kind,
-                              session=self.session if latch else None)
+                              session=self.session if latch else None, clock=self.clock)
 
     def fetch(self, key: str, kind: type[M], *, timeout_s: float = 2.0) -> M | None:
         """The last message a latched publisher published on ``key``, or None (no latched
@@ -368,17 +371,19 @@ class Service:
         self.stop_event.set()
 
     def wait(self, timeout_s: float | None = None) -> bool:
-        """Sleep until stopped or ``timeout_s``; True when stopping."""
-        return self.stop_event.wait(timeout_s)
+        """Sleep until stopped or ``timeout_s`` (on :attr:`clock`); True when stopping."""
+        return self.stop_event.wait(None if timeout_s is None else self.clock.wall_s(timeout_s))
 
     def heartbeat(self) -> None:
         """Tell the runner this loop is alive; from then on the watchdog depends on it."""
         self._heartbeat = time.monotonic()
 
     def every(self, period_s: float) -> Iterator[int]:
-        """Yield tick numbers at a fixed rate (no drift) until stopped; beats each tick."""
+        """Yield tick numbers every ``period_s`` of :attr:`clock` (no drift) until stopped;
+        beats each tick."""
         if period_s <= 0:
             raise InvalidInputError(f"period_s must be > 0, got {period_s!r}")
+        period_s = self.clock.wall_s(period_s)
         start = time.monotonic()
         tick = 0
         while not self.stopping:

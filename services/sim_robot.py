@@ -32,7 +32,6 @@ off-steel poses itself, independently, from the published poses and the same gro
 from __future__ import annotations
 
 import threading
-import time
 
 import numpy as np
 
@@ -67,8 +66,10 @@ from bridgenav.sim.structures import SteelStructure, make_structure
 
 __all__ = ["OffSteelError", "run"]
 
-#: The longest step integrated at once: after a stall (CPU starved) the robot does not jump.
-_MAX_STEP_S = 0.05
+#: The longest wall-clock gap integrated as one step: after a longer stall (CPU starved)
+#: the robot does not jump. On a simulated clock k times faster the step is k times longer
+#: (in simulated seconds), or the robot would fall behind its commands at every hiccup.
+_MAX_STALL_S = 0.05
 
 
 class OffSteelError(BridgenavError):
@@ -95,7 +96,8 @@ class _Camera:
     def run(self) -> None:
         frame = 0
         while not self.svc.stopping:
-            asked = self.requested.wait(self.period_s if self.period_s is not None else 0.5)
+            wait_s = self.period_s if self.period_s is not None else 0.5
+            asked = self.requested.wait(self.svc.clock.wall_s(wait_s))
             if self.svc.stopping:
                 return
             if not asked and self.period_s is None:
@@ -106,7 +108,7 @@ class _Camera:
             frame += 1
 
     def _capture(self, frame: int) -> None:
-        stamp = time.time_ns()
+        stamp = self.svc.clock.now_ns()
         pose, odom = self.pose.get()
         shot = self.camera.capture(self.structure, pose, seed=self.seed + frame)
         self.out.put(PointCloudMsg(
@@ -192,16 +194,17 @@ def run(settings: SimRobotSettings) -> None:
         off_steel = 0
         was_safe = True
         pose_every = max(1, round(settings.step_rate_hz / settings.pose_rate_hz))
-        last = time.monotonic()
+        clock = svc.clock
+        last = clock.monotonic()
         known = KnownSteel(svc).start()
         admitted = None
         step_refused = False
         for tick in svc.every(1.0 / settings.step_rate_hz):
-            now = time.monotonic()
-            dt, last = min(now - last, _MAX_STEP_S), now
+            now = clock.monotonic()
+            dt, last = min(now - last, _MAX_STALL_S * clock.scale), now
             steel = known.region
             c = cmd.poll()
-            now_ns = time.time_ns()  # the step's time: receipt, freshness, the pose's stamp
+            now_ns = clock.now_ns()  # the step's time: receipt, freshness, the pose's stamp
             if c is not None:
                 admitted = _admit(svc, cmd.key, c, now_ns, robot, admitted,
                                   settings.command_lifetime_s)

@@ -187,7 +187,8 @@ class TestLibraryDefaultsAgree:
     def test_planning_and_tracking(self) -> None:
         s = MotionControllerSettings()
         assert (SupervisionLimits(pose_timeout_s=s.pose_timeout_s, settle_s=s.settle_s,
-                                  goal_tolerance_m=s.goal_tolerance_m) == SupervisionLimits())
+                                  goal_tolerance_m=s.goal_tolerance_m,
+                                  max_error_m=s.max_tracking_error_m) == SupervisionLimits())
         assert _default(plan_frame, "options") is None  # PlannerOptions(), as the stack
         assert MotionControllerSettings().limit_fraction == TRACKING_LIMIT_FRACTION
         assert RoutePlannerSettings().method == _default(inspection_route, "method")

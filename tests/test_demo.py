@@ -138,10 +138,22 @@ class TestModes:
 
         monkeypatch.setattr(demo_mod, "run_demo", fake_run_demo)
         result = CliRunner().invoke(app, ["demo", "--shape", "I", "--mode", "bridge",
-                                          "--start-pose", "1,-0.5,3.0"])
+                                          "--start-pose", "1,-0.5,3.0", "--clock-scale",
+                                          "4"])
         assert result.exit_code == 1 and "stop here" in result.output
         assert seen["mode"] == "bridge" and seen["timeout_s"] is None
         assert seen["overrides"] == {"sim_robot": {"start_pose": [1.0, -0.5, 3.0]}}
+        assert seen["clock_scale"] == 4.0
+
+    @pytest.mark.parametrize("scale", ["0.5", "11"])
+    def test_a_clock_scale_out_of_range_is_refused(self, scale: str) -> None:
+        result = CliRunner().invoke(app, ["demo", "--clock-scale", scale, "--door",
+                                          free_door()])
+        assert result.exit_code == 2 and "--clock-scale" in result.output
+
+    def test_run_demo_refuses_a_clock_scale_out_of_range(self) -> None:
+        with pytest.raises(DemoError, match="clock scale"):
+            run_demo(shape="T", door=free_door(), clock_scale=20.0)
 
     def test_whole_bridge_shapes_default_to_bridge_mode(self) -> None:
         from bridgenav.services.demo import default_mode
