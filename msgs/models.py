@@ -583,11 +583,13 @@ MissionState = Phase
 
 
 class BarCoverageMsg(_Frozen):
-    """Inspection progress of one bar (cluster id), measured from the executed poses."""
+    """Inspection progress of one bar (cluster id), measured from the executed poses;
+    ``unreachable`` says why the mission cannot reach what is left of it (empty: it can)."""
 
     bar_id: Id
     inspected: bool
     fraction: Fraction
+    unreachable: Annotated[str, Field(max_length=500)] = ""
 
 
 class MissionStatusMsg(BaseMsg):

@@ -18,6 +18,13 @@ group; the report lists them under ``robot``). Coverage is reported twice: the m
 members, from the true poses). ``localisation`` compares each ``state/pose`` (the
 localizer's, in ``map``) with the true pose of the same instant (the same stamp).
 
+The mission's times (``mission.time_s``, ``execution_s``) are differences of message stamps,
+so on a simulated clock (``bridgenav demo --clock-scale``) they are simulated seconds; the
+latencies stay wall time at the observer. ``mission.lower_bound_s`` is the time to drive
+every true bar once at the speed limit (:func:`bridgenav.sim.mission.lower_bound_s`) and
+``mission.ratio`` the mission time over it. ``coverage.unreachable`` lists the perceived bars
+the mission could not reach, with the reason.
+
 In bridge mode there is no perception: ``perception_s`` and ``perception_compute_s`` are
 None, the route latency and the route drawn are the first goal's, over the mission's first
 bridge graph (``mission/bridge``), and the structure drawn is its last. ``mission.frames``
@@ -39,6 +46,7 @@ from bridgenav.msgs import MissionState
 from bridgenav.pibc import poses_safe
 from bridgenav.robot import RobotModel
 from bridgenav.rrt import path_length_m
+from bridgenav.sim.mission import lower_bound_s
 from bridgenav.sim.structures import SteelStructure, make_structure
 
 if TYPE_CHECKING:
@@ -102,6 +110,12 @@ def build_report(obs: Observer, *, shape: str, seed: int, door: str, t0_s: float
     def t_of(r: Any) -> float | None:
         return None if r is None else r.t_s
 
+    def stamped(a: Any, b: Any) -> float | None:
+        """Seconds between two messages' stamps (the stack's clock)."""
+        if a is None or b is None:
+            return None
+        return round((b.msg.header.stamp_ns - a.msg.header.stamp_ns) / 1e9, 4)
+
     poses_rx = obs.received("sim/truth_pose")
     t_end = final.t_s if final is not None else np.inf
     executed = np.array([[r.msg.x_m, r.msg.y_m, r.msg.yaw_rad] for r in poses_rx
@@ -118,6 +132,10 @@ def build_report(obs: Observer, *, shape: str, seed: int, door: str, t0_s: float
     success = (state == "done" and all_mission and all_truth and off == 0 and not timed_out
                and not dead)
     events = obs.error_events()
+    mission_s = stamped(goal, final)
+    bound_s = round(lower_bound_s(truth, robot), 3)
+    unreachable = ([{"bar_id": b.bar_id, "reason": b.unreachable} for b in last.msg.coverage
+                    if b.unreachable] if last is not None else [])
     report: dict[str, Any] = {
         "success": success,
         "shape": shape,
@@ -127,7 +145,9 @@ def build_report(obs: Observer, *, shape: str, seed: int, door: str, t0_s: float
             "state": state,
             "message": last.msg.message if last is not None else "",
             "goal_id": gid,
-            "time_s": gap(t_goal, t_of(final)),
+            "time_s": mission_s,
+            "lower_bound_s": bound_s,
+            "ratio": None if mission_s is None or bound_s <= 0 else round(mission_s / bound_s, 3),
             "frames": len({g.msg.frame_index for g in goals}),
             "goals": len(goals),
             "timed_out": timed_out,
@@ -140,6 +160,7 @@ def build_report(obs: Observer, *, shape: str, seed: int, door: str, t0_s: float
             "truth_bars_inspected": sum(b["inspected"] for b in truth_bars),
             "truth_bars_total": len(truth_bars),
             "truth": truth_bars,
+            "unreachable": unreachable,
         },
         "off_steel_poses": off,
         "poses_checked": len(executed),
@@ -154,7 +175,7 @@ def build_report(obs: Observer, *, shape: str, seed: int, door: str, t0_s: float
         },
         "trajectory_duration_s": None if traj is None else round(traj.msg.duration_s, 3),
         "executed_length_m": round(path_length_m(executed), 4) if len(executed) > 1 else 0.0,
-        "execution_s": gap(t_of(traj), t_of(done)),
+        "execution_s": stamped(traj, done),
         "tracking": None if done is None else {
             "state": done.msg.state, "max_error_m": round(done.msg.max_error_m, 4),
             "final_error_m": round(done.msg.final_error_m, 4),
@@ -239,17 +260,20 @@ def summary(report: dict[str, Any]) -> str:
     def f(v: Any, unit: str = "s") -> str:
         return "-" if v is None else f"{v:.3f} {unit}"
 
-    return "\n".join([
-        f"mission {report['mission']['state']} in {f(report['mission']['time_s'])}: "
-        f"{report['mission']['message']}",
+    m = report["mission"]
+    ratio = "" if m["ratio"] is None else f", {m['ratio']:.2f}x"
+    lines = [
+        f"mission {m['state']} in {f(m['time_s'])} ({m['frames']} frames; lower bound "
+        f"{f(m['lower_bound_s'])}{ratio}): {m['message']}",
         f"coverage: perceived bars {c['perceived_bars_inspected']}/{c['perceived_bars_total']}, "
         f"true bars {c['truth_bars_inspected']}/{c['truth_bars_total']}; off-steel poses "
         f"{report['off_steel_poses']} of {report['poses_checked']}",
         f"route {f(r.get('length_m'), 'm')}, path {f(p.get('length_m'), 'm')}, executed "
         f"{f(report['executed_length_m'], 'm')}, trajectory {f(report['trajectory_duration_s'])}",
         "latency: " + ", ".join(f"{k.removesuffix('_s')} {f(v)}" for k, v in lat.items()),
-        "result: " + ("SUCCESS" if report["success"] else "FAILURE"),
-    ])
+    ]
+    lines += [f"unreachable: bar {u['bar_id']}: {u['reason']}" for u in c["unreachable"]]
+    return "\n".join([*lines, "result: " + ("SUCCESS" if report["success"] else "FAILURE")])
 
 
 def write_figure(report: dict[str, Any], path: Path) -> None:
