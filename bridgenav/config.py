@@ -180,8 +180,9 @@ class SimClock(_Group):
     expire and timeouts run out in simulated seconds, so every safety check holds as on the
     robot. Computation still takes wall time, so at ``scale`` k it looks k times slower;
     budgets that bound computation must allow for it (``bridgenav demo`` scales them).
-    Every process of one stack must have the same ``scale`` and ``epoch_ns``: a command
-    stamped on another clock is refused as stale or from the future.
+    Every process of one stack must have the same ``scale`` and ``epoch_ns``: a driver on a
+    clock ahead of its controller's refuses every command as expired on receipt, and ages
+    and timeouts judged across two clocks are wrong.
     """
 
     scale: Annotated[float, Field(ge=1, le=20)] = Field(
@@ -641,6 +642,12 @@ class MotionControllerSettings(ServiceSettings):
         _SUPERVISION.max_error_m,
         description="tracking aborts when the robot is farther than this from the reference"
     )
+
+    def supervision(self) -> SupervisionLimits:
+        """The library's :class:`~bridgenav.control.SupervisionLimits` of these settings."""
+        return SupervisionLimits(pose_timeout_s=self.pose_timeout_s,
+                                 goal_tolerance_m=self.goal_tolerance_m,
+                                 settle_s=self.settle_s, max_error_m=self.max_tracking_error_m)
     progress_rate_hz: Annotated[float, Field(gt=0, le=50)] = Field(
         2.0, description="control/progress messages per second while tracking"
     )
@@ -745,7 +752,8 @@ class MissionSettings(ServiceSettings):
         "tighter than the rule's 0.1 m by what perception may be off"
     )
     bridge_max_replans: Annotated[int, Field(ge=0, le=100)] = Field(
-        8, description="bridge mode: re-plans of one frame after legs with no safe path"
+        8, description="bridge mode: re-plans of one frame after legs with no safe path, "
+        "and paths the controller may refuse in a row"
     )
     bridge_settle_s: Annotated[float, Field(ge=0, le=60)] = Field(
         1.5, description="bridge mode: the next frame is planned from a map stamped this long "
@@ -784,7 +792,8 @@ class RecorderSettings(ServiceSettings):
     keys: str = Field("bridgenav/**", min_length=1,
                       description="key expression to record (messages and liveliness tokens)")
     duration_s: Annotated[float, Field(gt=0, le=7 * 86400)] | None = Field(
-        None, description="stop after this long; None records until SIGINT/SIGTERM"
+        None, description="stop after this long (on the service's clock); None records until "
+        "SIGINT/SIGTERM"
     )
     flush_s: Annotated[float, Field(gt=0, le=60)] = Field(
         1.0, description="finish a chunk and flush at least this often: what a hard kill "

@@ -106,7 +106,8 @@ def admit_command(
     ----------
     v_mps, omega_radps : the commanded body velocities (``base_link``).
     stamp_ns, expires_ns : the sender's header stamp and expiry (sender's clock).
-    received_ns : when the driver received it (driver's clock, ``time.time_ns()``).
+    received_ns : when the driver received it (driver's clock: the wall clock, or the
+        stack's simulated one).
     robot : the limits.
     lifetime_s : the longest a command may be applied, counted from receipt.
 

@@ -18,7 +18,13 @@ __all__ = ["Clock"]
 
 
 class Clock:
-    """Time on the stack's clock: ``epoch_ns + scale * (wall - epoch_ns)``."""
+    """Time on the stack's clock: ``epoch_ns + scale * (wall - epoch_ns)``; every method is
+    O(1).
+
+    Parameters
+    ----------
+    settings : the scale and epoch (default: the wall clock).
+    """
 
     def __init__(self, settings: SimClock | None = None) -> None:
         settings = settings or SimClock()

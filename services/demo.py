@@ -115,15 +115,16 @@ def demo_settings(shape: str, seed: int, mode: Mode = "frame") -> dict[str, dict
 
 _FINAL = {MissionState.DONE, MissionState.FAILED, MissionState.STOPPED}
 
-#: Settings that bound computation or a process's start, which take wall time whatever the
-#: clock: on a clock k times faster they are made k times longer, so that they bound the
-#: same wall time as on the wall clock.
+#: Settings that bound computation, disk writes or a process's start, which take wall time
+#: whatever the clock: on a clock k times faster they are made k times longer, so that they
+#: bound the same wall time as on the wall clock.
 _WALL_BOUNDS = {
+    "localizer": ("map_period_s", "save_period_s"),
     "route_planner": ("structure_wait_s",),
     "path_planner": ("structure_wait_s",),
     "motion_controller": ("trajectory_budget_s",),
     "mission": ("services_timeout_s", "frame_timeout_s", "route_timeout_s", "path_timeout_s",
-                "trajectory_timeout_s", "services_back_timeout_s"),
+                "trajectory_timeout_s", "services_back_timeout_s", "adopt_timeout_s"),
 }
 
 #: Rates of the costly loops (per simulated second) and the least each may drop to on a
@@ -137,39 +138,41 @@ _WALL_RATES = {
     "motion_controller": {"control_rate_hz": 20.0},
 }
 
-#: The fastest simulated clock the demo runs (``clock_scale``); the wall bounds above stay
-#: within their settings' limits up to it.
+#: The fastest simulated clock the demo runs (``clock_scale``; the CLI's ``--clock-scale``
+#: limit): the wall bounds above stay within their settings' limits up to it.
 MAX_CLOCK_SCALE = 10.0
 
 
-def on_clock(settings: dict[str, dict[str, Any]], scale: float,
+def on_clock(settings: Mapping[str, Mapping[str, Any]], scale: float,
              epoch_ns: int) -> dict[str, dict[str, Any]]:
-    """``settings`` for a stack on a simulated clock ``scale`` times faster than the wall
-    clock from ``epoch_ns``: every service gets the clock, the bounds of computation
-    (:data:`_WALL_BOUNDS`) are scaled up and the rates of the costly loops
-    (:data:`_WALL_RATES`) down."""
-    from bridgenav.config import (
-        MissionSettings,
-        MotionControllerSettings,
-        PathPlannerSettings,
-        RoutePlannerSettings,
-        SimRobotSettings,
-    )
+    """``settings`` (per service) for a stack on a simulated clock ``scale`` times faster
+    than the wall clock from ``epoch_ns``: every service gets the clock, the bounds of
+    computation (:data:`_WALL_BOUNDS`) are scaled up and the rates of the costly loops
+    (:data:`_WALL_RATES`) down. O(services).
 
-    defaults = {"route_planner": RoutePlannerSettings, "path_planner": PathPlannerSettings,
-                "motion_controller": MotionControllerSettings, "mission": MissionSettings,
-                "sim_robot": SimRobotSettings}
+    Raises
+    ------
+    DemoError
+        A scaled value is outside its setting's limits (an override too large for the
+        scale).
+    """
+    from bridgenav.services import SERVICES
+    from bridgenav.services.runner import _resolve
+
     out = {}
-    for name, values in settings.items():
-        values = {**values, "clock": {"scale": scale, "epoch_ns": epoch_ns}}
-
-        def value(field: str, values: dict[str, Any] = values, name: str = name) -> float:
-            return float(values.get(field, defaults[name].model_fields[field].default))
-
+    for name, given in settings.items():
+        kind = _resolve(SERVICES[name].settings)
+        values = {**given, "clock": {"scale": scale, "epoch_ns": epoch_ns}}
+        base = {f: float(values.get(f, kind.model_fields[f].default))
+                for f in (*_WALL_BOUNDS.get(name, ()), *_WALL_RATES.get(name, {}))}
         for field in _WALL_BOUNDS.get(name, ()):
-            values[field] = value(field) * scale
+            values[field] = base[field] * scale
         for field, least in _WALL_RATES.get(name, {}).items():
-            values[field] = max(value(field) / scale, min(least, value(field)))
+            values[field] = max(base[field] / scale, min(least, base[field]))
+        try:
+            kind.model_validate(values)
+        except ValueError as err:
+            raise DemoError(f"{name}'s settings on a clock x{scale:g}: {err}") from err
         out[name] = values
     return out
 
@@ -282,8 +285,10 @@ def run_demo(
         settings["sim_robot"]["start_pose"] = [round(float(v), 4) for v in start]
     for name, values in (overrides or {}).items():
         settings[name] = {**settings[name], **values}
+    clock: dict[str, Any] = {}  # the recorder's too: its receipt times are on the stack's clock
     if clock_scale != 1.0:
         settings = on_clock(settings, clock_scale, time.time_ns())
+        clock = {"clock": settings["mission"]["clock"]}
     status: MissionStatusMsg | None = None
     monkey = None
     with Stack(wd, door=door) as stack:
@@ -291,7 +296,7 @@ def run_demo(
         obs = stack.observer()
         if record_path is not None:
             record_path.parent.mkdir(parents=True, exist_ok=True)
-            stack.start("recorder", out=str(record_path))
+            stack.start("recorder", out=str(record_path), **clock)
             stack.wait_live(["hub", "recorder"], timeout_s=min(60.0, timeout_s))
             say(f"recording into {record_path}")
         for name in services[1:]:

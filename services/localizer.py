@@ -286,6 +286,7 @@ def run(settings: LocalizerSettings) -> None:
     theirs.close()
     try:
         start: _Start = ours.recv()
+        # the service (and its svc.clock) starts after the worker's first reply
         state = _State(settings.blend_s, np.array(start.map_from_odom), Clock(settings.clock))
         with runner.service(settings) as svc:
             rid = svc.robot_id

@@ -43,7 +43,7 @@ import numpy as np
 import zenoh
 
 from bridgenav.config import MotionControllerSettings
-from bridgenav.control import SupervisionLimits, TrackingController, supervise
+from bridgenav.control import TrackingController, supervise
 from bridgenav.msgs import (
     ControlProgressMsg,
     MissionGoalMsg,
@@ -147,10 +147,7 @@ class _Controller:
         self.svc = svc
         self.settings = settings
         self.robot: RobotModel = settings.robot.model()
-        self.limits = SupervisionLimits(pose_timeout_s=settings.pose_timeout_s,
-                                        goal_tolerance_m=settings.goal_tolerance_m,
-                                        settle_s=settings.settle_s,
-                                        max_error_m=settings.max_tracking_error_m)
+        self.limits = settings.supervision()
         self.bounds = settings.path_bounds.bounds()
         rid = svc.robot_id
         self.cmd = svc.publisher(keys.cmd_vel(rid), VelocityCommandMsg)

@@ -52,6 +52,7 @@ from bridgenav.errors import InvalidInputError
 from bridgenav.msgs import KINDS, SCHEMA_VERSION, CodecError, decode, keys
 from bridgenav.msgs.foxglove import FoxgloveConverter
 from bridgenav.services import runner
+from bridgenav.services.clock import Clock
 
 __all__ = [
     "LIVELINESS_ENCODING",
@@ -286,12 +287,16 @@ class Recorder:
     Parameters
     ----------
     writer : where the messages go.
-    flush_s : the writer flushes (a chunk boundary) at least this often.
+    flush_s : the writer flushes (a chunk boundary) at least this often (wall seconds).
+    clock : the stack's clock, which stamps each message's receipt (its MCAP ``log_time``,
+        on the same clock as its ``publish_time``, the message's own stamp).
     """
 
-    def __init__(self, writer: RecordingWriter, *, flush_s: float = 1.0) -> None:
+    def __init__(self, writer: RecordingWriter, *, flush_s: float = 1.0,
+                 clock: Clock | None = None) -> None:
         self.writer = writer
         self.flush_s = flush_s
+        self.clock = clock or Clock()
         self._queue: queue.SimpleQueue[tuple[str, Any, int, int] | None] = queue.SimpleQueue()
         self._closed = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="bridgenav-recorder",
@@ -312,8 +317,8 @@ class Recorder:
             try:
                 for sample in subscriber:
                     if sample.kind == zenoh.SampleKind.PUT and not self._closed.is_set():
-                        self._queue.put((str(sample.key_expr), sample.payload, time.time_ns(),
-                                         time.monotonic_ns()))
+                        self._queue.put((str(sample.key_expr), sample.payload,
+                                         self.clock.now_ns(), time.monotonic_ns()))
             except zenoh.ZError:  # the session closed under us: stopping
                 return
 
@@ -326,7 +331,7 @@ class Recorder:
         if self._closed.is_set():
             return
         self._queue.put((str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT,
-                         time.time_ns(), time.monotonic_ns()))
+                         self.clock.now_ns(), time.monotonic_ns()))
 
     # -- the writer thread -------------------------------------------------------------
     def _loop(self) -> None:
@@ -405,7 +410,7 @@ def run(settings: RecorderSettings) -> RecordingStats | None:
                              chunk_size=settings.chunk_size_bytes,
                              compression=settings.compression,
                              cloud_max_points=settings.foxglove_cloud_points or None)
-    recorder = Recorder(writer, flush_s=settings.flush_s)
+    recorder = Recorder(writer, flush_s=settings.flush_s, clock=Clock(settings.clock))
     stats = None
     try:
         with runner.service(settings) as svc:

@@ -86,7 +86,8 @@ def run(settings: ReplaySettings) -> ReplayStats | None:
                 first_log, start = m.log_time, time.monotonic()
             due = start + (m.log_time - first_log) / 1e9 / settings.rate
             delay = due - time.monotonic()
-            if delay > 0 and svc.wait(delay):
+            # wall seconds (the replay's pace), not the service clock's
+            if delay > 0 and svc.stop_event.wait(delay):
                 break
             pub.put(m.data)
             now = time.monotonic()

@@ -22,8 +22,9 @@ The mission's times (``mission.time_s``, ``execution_s``) are differences of mes
 so on a simulated clock (``bridgenav demo --clock-scale``) they are simulated seconds; the
 latencies stay wall time at the observer. ``mission.lower_bound_s`` is the time to drive
 every true bar once at the speed limit (:func:`bridgenav.sim.mission.lower_bound_s`) and
-``mission.ratio`` the mission time over it. ``coverage.unreachable`` lists the perceived bars
-the mission could not reach, with the reason.
+``mission.ratio`` the mission time over it (for a finished mission only).
+``coverage.unreachable`` lists the perceived bars the mission could not reach, with the
+reason.
 
 In bridge mode there is no perception: ``perception_s`` and ``perception_compute_s`` are
 None, the route latency and the route drawn are the first goal's, over the mission's first
@@ -147,7 +148,8 @@ def build_report(obs: Observer, *, shape: str, seed: int, door: str, t0_s: float
             "goal_id": gid,
             "time_s": mission_s,
             "lower_bound_s": bound_s,
-            "ratio": None if mission_s is None or bound_s <= 0 else round(mission_s / bound_s, 3),
+            "ratio": (round(mission_s / bound_s, 3) if state == "done" and mission_s is not None
+                      and bound_s > 0 else None),
             "frames": len({g.msg.frame_index for g in goals}),
             "goals": len(goals),
             "timed_out": timed_out,

@@ -18,7 +18,6 @@ from __future__ import annotations
 import contextlib
 import queue
 import threading
-import time
 from typing import Any
 
 import foxglove
@@ -31,6 +30,7 @@ from bridgenav.errors import InvalidInputError
 from bridgenav.msgs import CodecError, decode
 from bridgenav.msgs.foxglove import FoxgloveConverter, FoxgloveOut
 from bridgenav.services import runner
+from bridgenav.services.clock import Clock
 
 __all__ = ["FoxgloveBridge", "layout", "run"]
 
@@ -47,10 +47,12 @@ class FoxgloveBridge:
     context : the foxglove-sdk context the channels belong to (the server's).
     robot_id : the robot whose keys are shown.
     cloud_max_points : clouds are shown with at most this many points (None: all).
+    clock : the stack's clock, which stamps each message's receipt (its log time).
     """
 
     def __init__(self, context: foxglove.Context, robot_id: str, *,
-                 cloud_max_points: int | None = None) -> None:
+                 cloud_max_points: int | None = None, clock: Clock | None = None) -> None:
+        self.clock = clock or Clock()
         self.converter = FoxgloveConverter(robot_id, cloud_max_points=cloud_max_points)
         self.channels: dict[str, Any] = {
             topic: getattr(foxglove.channels, f"{cls.__name__}Channel")(topic, context=context)
@@ -72,7 +74,8 @@ class FoxgloveBridge:
             try:
                 for sample in subscriber:
                     if sample.kind == zenoh.SampleKind.PUT and not self._closed.is_set():
-                        self._queue.put((str(sample.key_expr), sample.payload, time.time_ns()))
+                        self._queue.put((str(sample.key_expr), sample.payload,
+                                         self.clock.now_ns()))
             except zenoh.ZError:  # the session closed under us: stopping
                 return
 
@@ -82,7 +85,7 @@ class FoxgloveBridge:
     def on_token(self, sample: zenoh.Sample) -> None:
         if not self._closed.is_set():
             self._queue.put((str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT,
-                             time.time_ns()))
+                             self.clock.now_ns()))
 
     def _loop(self) -> None:
         while (item := self._queue.get()) is not None:
@@ -166,7 +169,8 @@ def run(settings: ViewSettings) -> None:
         raise InvalidInputError(f"cannot serve Foxglove on {settings.host}:{settings.port}: "
                                 f"{err}") from err
     bridge = FoxgloveBridge(context, settings.robot_id,
-                            cloud_max_points=settings.foxglove_cloud_points or None)
+                            cloud_max_points=settings.foxglove_cloud_points or None,
+                            clock=Clock(settings.clock))
     try:
         with runner.service(settings) as svc:
             samples = svc.session.declare_subscriber(

@@ -1,5 +1,5 @@
 """A multi-frame bridge-mode demo with real processes on a simulated clock (issue 10): every
-process reads its time from a clock four times faster than the wall clock
+process reads its time from a clock twice as fast as the wall clock
 (``clock_scale``, :class:`bridgenav.config.SimClock`), so the simulator integrates, the
 controller tracks, commands expire and timeouts run out in simulated seconds, and the safety
 checks hold as in real time. The I of seed 9, larger than one view, is inspected frame after
@@ -21,7 +21,9 @@ from bridgenav.sim.structures import make_structure
 
 pytestmark = [pytest.mark.integration, pytest.mark.mission]
 
-SCALE = 4.0
+#: At 4x on CI's two loaded cores a 125 ms stall of the pose stream (the controller's 0.5 s
+#: timeout) aborted routes, and one mission ended a bar short; at 2x a stall must last 250 ms.
+SCALE = 2.0
 SHAPE, SEED = "I", 9  # the chaos test's I: three frames or more from its entry pose
 
 
@@ -47,12 +49,12 @@ def test_a_multi_frame_mission_on_a_simulated_clock(tmp_path: Path) -> None:
     assert m["lower_bound_s"] == pytest.approx(
         lower_bound_s(make_structure(SHAPE, seed=SEED)), abs=1e-3)
     assert m["ratio"] == pytest.approx(m["time_s"] / m["lower_bound_s"], rel=1e-3)
-    # simulated seconds: the mission took more of them than the whole demo took wall time
-    # (and every process was on that clock: the driver's gate refuses a command stamped on
-    # another as stale or from the future, and the robot would not have moved)
-    assert m["time_s"] > 1.5 * wall_s, (m["time_s"], wall_s)
+    # simulated seconds: the mission took more of them than the whole demo took wall time,
+    # start-up included (and every process was on that clock: a driver on a clock ahead of
+    # its controller's finds every command expired, and the robot would not have moved)
+    assert m["time_s"] > 1.2 * wall_s, (m["time_s"], wall_s)
     # with the localizer correcting the drift on the simulated clock's frames
     loc = result["localisation"]
     assert loc["max_position_error_m"] < 0.04, loc
-    assert "simulated clock x4" in log.splitlines()[0]
+    assert "simulated clock x2" in log.splitlines()[0]
     assert "frontiers left" in log

@@ -186,9 +186,9 @@ class TestLibraryDefaultsAgree:
 
     def test_planning_and_tracking(self) -> None:
         s = MotionControllerSettings()
-        assert (SupervisionLimits(pose_timeout_s=s.pose_timeout_s, settle_s=s.settle_s,
-                                  goal_tolerance_m=s.goal_tolerance_m,
-                                  max_error_m=s.max_tracking_error_m) == SupervisionLimits())
+        assert s.supervision() == SupervisionLimits()
+        tight = MotionControllerSettings(max_tracking_error_m=0.05, settle_s=1.0)
+        assert tight.supervision() == SupervisionLimits(max_error_m=0.05, settle_s=1.0)
         assert _default(plan_frame, "options") is None  # PlannerOptions(), as the stack
         assert MotionControllerSettings().limit_fraction == TRACKING_LIMIT_FRACTION
         assert RoutePlannerSettings().method == _default(inspection_route, "method")
