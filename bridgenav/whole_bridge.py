@@ -119,6 +119,9 @@ class WholeBridge:
     max_replans : re-plans of one frame after legs with no safe path.
     max_idle_frames : frames in a row with nothing reachable (after this frame's
         exclusions) looked at again before the mission fails.
+    max_stalled_frames : frames in a row planned from a map that changed nothing since the
+        last frame (no bar inspected further, no cluster or frontier new or gone) before the
+        mission fails: a route to a part it cannot cover would otherwise repeat forever.
     settle_s : after a route ends, the next frame is planned from a map stamped at least this
         much later, so it holds a frame the camera took from where the robot stopped (the
         camera streams; the localiser publishes the map when a frame changed it).
@@ -134,6 +137,7 @@ class WholeBridge:
     max_replans: int = 8
     settle_s: float = 1.5
     max_idle_frames: int = 3
+    max_stalled_frames: int = 8
     stages: Stages = field(default_factory=Stages)
     next_id: int = 0
     next_goal: int = 0
@@ -153,6 +157,8 @@ class WholeBridge:
     _replans: int = 0
     _idle: int = 0
     _refused: int = 0
+    _stalled: int = 0
+    _last_state: tuple[object, ...] = ()
     _stamp_ns: int = 0
     _lost: set[str] = field(default_factory=set)
 
@@ -191,7 +197,22 @@ class WholeBridge:
         self._looked.append(as_poses(pose, name="pose")[0].copy())
         self._excluded, self._replans, self._stamp_ns = {}, 0, int(stamp_ns)
         self.frames += 1
-        return self._replan(now_s, pose)
+        goal = self._replan(now_s, pose)
+        state = self._state()
+        self._stalled = self._stalled + 1 if state == self._last_state else 0
+        self._last_state = state
+        if goal is not None and self._stalled >= self.max_stalled_frames:
+            self._fail(f"{self._line()}: {self._stalled} frames in a row changed nothing (no "
+                       "bar inspected further, the known steel the same)")
+            return None
+        return goal
+
+    def _state(self) -> tuple[object, ...]:
+        """What a frame can change: the clusters, the frontiers, what is inspected (1 cm)."""
+        assert self.bridge is not None and self.progress is not None
+        done = tuple((c.cluster_id, round(sum(b - a for a, b in c.inspected_m), 2))
+                     for c in self.progress.clusters)
+        return (tuple(sorted(c.id for c in self.bridge.clusters)), self.bridge.frontiers, done)
 
     def on_route(self, now_s: float, plan_id: int) -> bool:
         """The route of ``plan_id`` arrived."""

@@ -94,6 +94,20 @@ class TestOneFrameAfterAnother:
         assert len(wb.bars) == 5  # the I's five bar pieces, each once
         assert first_ids & set(wb.bridge.bar_ids), "bars seen in the first map keep their ids"
 
+    def test_frames_that_change_nothing_end_the_mission(self) -> None:
+        wb = WholeBridge(max_stalled_frames=3)
+        wb.on_pose(START)
+        wb.start(0.0, stamp_ns=0)
+        steel, known = _map(WHOLE)
+        for k in range(3):  # the routes are "driven" without a pose: nothing changes
+            goal = wb.on_map(1.0 + k, 1 + k * int(10e9), steel, known, START)
+            assert goal is not None, wb.message
+            wb.on_route(2.0 + k, goal.goal_id)
+            wb.on_path(2.0 + k, goal.goal_id)
+            wb.on_progress(3.0 + k, goal.goal_id, "done", stamp_ns=2 + k * int(10e9))
+        assert wb.on_map(9.0, 1 + 3 * int(10e9), steel, known, START) is None
+        assert wb.phase is Phase.FAILED and "3 frames in a row changed nothing" in wb.message
+
     def test_a_leg_with_no_path_excludes_its_cluster_and_replans(self) -> None:
         wb = WholeBridge(max_replans=1)
         wb.start(0.0, stamp_ns=0)
