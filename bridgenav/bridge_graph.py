@@ -559,19 +559,10 @@ def inspection_progress(
     return Progress(clusters, route_graph, required)
 
 
-#: Shorter parts are floating-point error, not steel left to inspect: a covered stretch's end
-#: (a sample's position) and the inspectable interval's differ by a few ulps.
-_DUST_M = 1e-6
-
-
 def _left(inspectable: NDArray[np.float64], spans: NDArray[np.float64], min_piece_m: float
           ) -> tuple[tuple[float, float], ...]:
     """The parts of the inspectable interval ``[lo, hi]`` outside the covered ``spans``,
-    each at least ``min_piece_m`` long: gaps between them shorter than that are bridged, and
-    a shorter part is widened to it (within ``[lo, hi]``), never dropped. A dropped part
-    left a bar uninspected with nothing to route to it: a route aborted 3 cm short of a
-    bar's end, and the mission ended with 4 of 5 bars inspected and no reason for the
-    fifth."""
+    each at least ``min_piece_m`` long (gaps between them shorter than that are bridged)."""
     lo, hi = float(inspectable[0]), float(inspectable[1])
     if hi <= lo:
         return ()
@@ -585,17 +576,11 @@ def _left(inspectable: NDArray[np.float64], spans: NDArray[np.float64], min_piec
         out.append([at, hi])
     merged: list[list[float]] = []
     for p0, p1 in out:
-        if p1 - p0 < _DUST_M:  # the sum of float errors at a covered end, not a part
-            continue
-        if p1 - p0 < min_piece_m:
-            mid = 0.5 * (p0 + p1)
-            p1 = min(hi, max(lo, mid - 0.5 * min_piece_m) + min_piece_m)
-            p0 = max(lo, p1 - min_piece_m)
         if merged and p0 - merged[-1][1] < min_piece_m:
-            merged[-1][1] = max(merged[-1][1], p1)
+            merged[-1][1] = p1
         else:
             merged.append([p0, p1])
-    return tuple((p0, p1) for p0, p1 in merged if p1 > p0)
+    return tuple((p0, p1) for p0, p1 in merged if p1 - p0 >= min_piece_m)
 
 
 def _split(

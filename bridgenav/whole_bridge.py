@@ -388,9 +388,17 @@ class WholeBridge:
         plan = _Plan(bridge, progress, route)
         self._plan = plan
         if route.route is None:
-            left = "; ".join(f"cluster {u.cluster_id}: {u.reason}" for u in route.unreachable)
+            # a bar left uninspected only in parts shorter than the progress's least piece
+            # (which it does not route to) is reported too, never skipped silently
+            told = {u.cluster_id for u in route.unreachable}
+            self.unreachable = route.unreachable + tuple(
+                Unreachable(b.cluster_id, f"{100 * (1 - b.fraction):.1f} % of it uninspected, "
+                            "in parts too short to route to")
+                for b in progress.clusters
+                if b.kind == "bar" and not b.inspected and b.cluster_id not in told)
+            left = "; ".join(f"cluster {u.cluster_id}: {u.reason}" for u in self.unreachable)
             kinds = {c.id: c.kind for c in bridge.clusters}
-            bars_left = [u for u in route.unreachable if kinds.get(u.cluster_id) != "junction"]
+            bars_left = [u for u in self.unreachable if kinds.get(u.cluster_id) != "junction"]
             if (bars_left or progress.bars_inspected < progress.bars_known) \
                     and self._idle < self.max_idle_frames:
                 # what failed this frame may not fail the next (the map is refined frame by

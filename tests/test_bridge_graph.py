@@ -150,21 +150,6 @@ class TestProgress:
         assert not p.of(7).inspected and len(p.of(7).inspected_m) == 2
         assert p.required_edges
 
-    def test_a_few_centimetres_left_are_still_required(self) -> None:
-        # the record stops 3 cm short of the trimmed free end (3.7 m): less than the least
-        # piece (5 cm), which is then widened, never dropped, so a route still leads there
-        x = np.arange(0.2, 3.7 - 0.03 - 0.08 + 1e-9, 0.01)  # within 8 cm up to 3.67 m
-        p = inspection_progress(_line_bridge((0, 1, 2)), np.column_stack([x, 0 * x]))
-        assert not p.of(7).inspected and p.of(7).fraction > 0.98
-        req = [e for e in p.route_graph.edges if e.id in p.required_edges]
-        assert len(req) == 1 and req[0].length_m == pytest.approx(0.05, abs=1e-6)
-        end = max(p.route_graph.vertex(req[0].u).x_m, p.route_graph.vertex(req[0].v).x_m)
-        assert end == pytest.approx(3.7, abs=1e-6)
-        # the covered end's floating-point error is no part: nothing left once it is all seen
-        x = np.arange(0.2, 3.8, 0.01)
-        done = inspection_progress(_line_bridge((0, 1, 2)), np.column_stack([x, 0 * x]))
-        assert done.of(7).inspected and done.required_edges == ()
-
     def test_a_bar_reaching_the_frontier_is_travelled_not_required(self) -> None:
         b = _line_bridge((0, 1, 2), ("end", "frontier"))
         p = inspection_progress(b, np.zeros((0, 2)))
