@@ -36,13 +36,14 @@ from __future__ import annotations
 
 import math
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import shapely
 from numpy.typing import ArrayLike, NDArray
 
 from bridgenav.bridge_graph import BridgeGraph, Progress, grow_bridge_graph, inspection_progress
+from bridgenav.coverage import TOLERANCE_M
 from bridgenav.errors import InvalidInputError, MapContradictionError, SegmentationError
 from bridgenav.executive import Deadlines, Phase, Stages
 from bridgenav.frontier import FrontierPolicy, NextRoute, Unreachable, next_frame_route
@@ -361,6 +362,22 @@ class WholeBridge:
         return (f"frame {self.frames}: {p.bars_inspected}/{p.bars_known} bars inspected, "
                 f"{len(b.frontiers)} frontiers left")
 
+    def _by_the_rule(self, bridge: BridgeGraph, progress: Progress, told: set[int]
+                     ) -> Progress:
+        """``progress`` with each bar left uninspected only in parts too short to route to
+        (not in ``told``, the unreachable ones) judged by the inspection rule's own
+        tolerance (:data:`bridgenav.coverage.TOLERANCE_M`, 0.1 m) instead of the tighter one
+        the mission plans with: no route can take the robot closer. The report still judges
+        the true bars by the rule. O(poses + bars)."""
+        short = {b.cluster_id for b in progress.clusters
+                 if b.kind == "bar" and not b.inspected and b.cluster_id not in told}
+        if not short:
+            return progress
+        rule = inspection_progress(bridge, self.executed[:, :2], tolerance_m=TOLERANCE_M)
+        passed = {b.cluster_id: b for b in rule.clusters if b.cluster_id in short and b.inspected}
+        return replace(progress, clusters=tuple(passed.get(b.cluster_id, b)
+                                                for b in progress.clusters))
+
     def _current(self, plan_id: int) -> bool:
         return self.goal_id == plan_id
 
@@ -389,8 +406,10 @@ class WholeBridge:
         self._plan = plan
         if route.route is None:
             # a bar left uninspected only in parts shorter than the progress's least piece
-            # (which it does not route to) is reported too, never skipped silently
+            # (which it does not route to) is judged by the rule's tolerance, and if it fails
+            # that too, reported: never skipped silently
             told = {u.cluster_id for u in route.unreachable}
+            progress = self.progress = self._by_the_rule(bridge, progress, told)
             self.unreachable = route.unreachable + tuple(
                 Unreachable(b.cluster_id, f"{100 * (1 - b.fraction):.1f} % of it uninspected, "
                             "in parts too short to route to")

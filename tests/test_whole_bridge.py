@@ -95,7 +95,11 @@ class TestOneFrameAfterAnother:
         assert len(wb.bars) == 5  # the I's five bar pieces, each once
         assert first_ids & set(wb.bridge.bar_ids), "bars seen in the first map keep their ids"
 
-    def test_a_bar_left_only_in_parts_too_short_to_route_to_is_reported(self) -> None:
+    @staticmethod
+    def _short_of_an_end(rule_passes: bool) -> WholeBridge:
+        """A mission whose record stops a few cm short of a bar's inspectable end: a part
+        shorter than the least piece the progress routes to, which the rule's own tolerance
+        (0.1 m) covers or not (``rule_passes``); the next map is then planned."""
         wb = WholeBridge(max_idle_frames=0)
         wb.on_pose(START)
         wb.start(0.0, stamp_ns=0)
@@ -104,22 +108,30 @@ class TestOneFrameAfterAnother:
         wb.on_route(2.0, goal.goal_id)
         wb.on_path(2.0, goal.goal_id)
         poses = _along(goal.graph, wb._plan.route.route.walk)
-        # the record stops a few cm short of a bar's inspectable end: a part shorter than
-        # the least piece the progress routes to (its required edges leave it out)
-        def short_of(v, r: float) -> np.ndarray:
-            return np.hypot(poses[:, 0] - v.x_m, poses[:, 1] - v.y_m) > r
 
         def leaves_a_short_part(keep: np.ndarray) -> bool:
             p = inspection_progress(wb.bridge, poses[keep][:, :2], tolerance_m=wb.tolerance_m)
-            return not p.required_edges and p.bars_inspected < p.bars_known
+            rule = inspection_progress(wb.bridge, poses[keep][:, :2], tolerance_m=0.1)
+            return (not p.required_edges and p.bars_inspected < p.bars_known
+                    and (rule.bars_inspected == rule.bars_known) == rule_passes)
 
         ends = [v for v in goal.graph.vertices if v.kind == "end"]
-        cut = next(keep for v in ends for r in np.arange(0.36, 0.43, 0.005)
-                   if leaves_a_short_part(keep := short_of(v, r)))
+        cut = next(keep for v in ends for r in np.arange(0.36, 0.45, 0.005)
+                   if leaves_a_short_part(keep := np.hypot(poses[:, 0] - v.x_m,
+                                                           poses[:, 1] - v.y_m) > r))
         for q in poses[cut]:
             wb.on_pose(q)
         wb.on_progress(3.0, goal.goal_id, "done", stamp_ns=2)
         assert wb.on_map(9.0, int(10e9), steel, known, wb.executed[-1]) is None
+        return wb
+
+    def test_a_short_part_the_rule_covers_is_inspected(self) -> None:
+        wb = self._short_of_an_end(rule_passes=True)
+        assert wb.phase is Phase.DONE, wb.message
+        assert all(b.inspected for b in wb.bars) and wb.unreachable == ()
+
+    def test_a_short_part_the_rule_does_not_cover_is_reported(self) -> None:
+        wb = self._short_of_an_end(rule_passes=False)
         short = [u for u in wb.unreachable if "too short to route to" in u.reason]
         assert len(short) == 1 and wb.phase is Phase.FAILED
         assert f"cluster {short[0].cluster_id}:" in wb.message
