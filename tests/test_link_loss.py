@@ -44,6 +44,7 @@ does it move, and only under the new plan's commands.
 
 from __future__ import annotations
 
+import math
 import time
 from pathlib import Path
 from typing import Any
@@ -61,6 +62,11 @@ LINK_LOSS = {"hub": "robot", "sim_robot": "robot", "localizer": "robot", "percep
              "motion_controller": "base"}
 BASE_SERVICES = ("route_planner", "path_planner", "motion_controller")
 SHAPE, SEED = "cross", 0
+#: The robot starts centred on the cross's east arm, its feet 11 cm or more from any edge
+#: (true steel): from the demo's view pose, 3.5 cm from the junction's corner, the first plan
+#: was refused in about one run of four ("the start pose does not have both feet on steel",
+#: the perceived corner shrunk by the planner's mitred 2 cm margin), and nothing moved.
+START_POSE = [0.7, 0.0, math.pi]
 STOP_WITHIN_S = 0.5
 
 
@@ -80,7 +86,8 @@ def _fresh_nonzero(cmd: dict[str, Any]) -> bool:
 def test_link_loss_stops_the_robot_and_only_a_fresh_plan_moves_it(tmp_path: Path) -> None:
     require_netns()
     with NetnsPair(tmp_path) as net:
-        procs = net.start_stack(LINK_LOSS, shape=SHAPE, seed=SEED)
+        procs = net.start_stack(LINK_LOSS, shape=SHAPE, seed=SEED,
+                                overrides={"sim_robot": {"start_pose": START_POSE}})
         # The robot's own motion is judged on the simulator's true pose: state/pose is the
         # localizer's estimate, which may still settle a blended correction while it stands.
         rec = net.record("robot", ["pose", "truth_pose", "cmd_vel", "path", "progress",

@@ -405,7 +405,9 @@ def test_a_latched_publisher_serves_its_last_message(hub, open_session, wait_unt
             return None
 
         assert wait_until(late_joiner, 15) == 2.0  # the last one, to a late joiner
-        assert fetched and fetched[0] is not None and fetched[0].x_m == 2.0
+        # the service's own fetch ends on its query's timeout, which may be after that
+        assert wait_until(lambda: fetched, 10)
+        assert fetched[0] is not None and fetched[0].x_m == 2.0
     finally:
         stop.set()
         t.join(5)
