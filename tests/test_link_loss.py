@@ -62,11 +62,13 @@ LINK_LOSS = {"hub": "robot", "sim_robot": "robot", "localizer": "robot", "percep
              "motion_controller": "base"}
 BASE_SERVICES = ("route_planner", "path_planner", "motion_controller")
 SHAPE, SEED = "cross", 0
-#: The robot starts centred on the cross's east arm, its feet 11 cm or more from any edge
-#: (true steel): from the demo's view pose, 3.5 cm from the junction's corner, the first plan
-#: was refused in about one run of four ("the start pose does not have both feet on steel",
-#: the perceived corner shrunk by the planner's mitred 2 cm margin), and nothing moved.
-START_POSE = [0.7, 0.0, math.pi]
+#: The demo's view pose, centred across the cross's east arm: from the view pose itself,
+#: 12.5 cm off centre and a foot corner 7 cm from the junction's corner, the first plan was
+#: refused in about one run of four ("the start pose does not have both feet on steel", the
+#: perceived corner shrunk by the planner's mitred 2 cm margin), and nothing moved. (Starting
+#: 7.5 cm farther east, the camera saw less of the west arm, and the controller refused a
+#: re-plan that reached past the map's steel there.)
+START_POSE = [0.625, 0.0, math.pi]
 STOP_WITHIN_S = 0.5
 
 
