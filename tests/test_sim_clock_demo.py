@@ -7,8 +7,9 @@ off the true steel (judged by the report from every received ``sim/truth_pose``)
 mission's times in simulated seconds.
 
 The multi-frame I of the chaos test ran here first: on CI's two loaded cores it once put a
-foot off the steel at a bar's end at 2x (and twice passed on a quiet machine), so it stays a
-measurement (``bridgenav demo --shape I --seed 9 --mode bridge --clock-scale 2``)."""
+foot off the steel at a bar's end at 2x (it passed at 2x on a quiet machine and beside a
+benchmark, and at 4x on a quiet machine), so it stays a measurement
+(``bridgenav demo --shape I --seed 9 --mode bridge --clock-scale 2``)."""
 
 from __future__ import annotations
 
