@@ -143,6 +143,7 @@ def grow_bridge_graph(
     *,
     previous: BridgeGraph | None = None,
     next_id: int = 0,
+    steel: Any | None = None,
     frontier_tol_m: float = FRONTIER_TOL_M,
     frontier_min_m: float = FRONTIER_MIN_M,
     match_tol_m: float = 0.2,
@@ -162,6 +163,12 @@ def grow_bridge_graph(
     next_id : int
         The first id to give a new cluster when ``previous`` is None (else the larger of
         this and ``previous.next_id``): the persisted counter.
+    steel : shapely Polygon or MultiPolygon, optional
+        The map's steel (:meth:`bridgenav.steel_map.SteelMap.steel_geometry`), the region the
+        robot's controller checks motion against. Each cluster polygon is clipped to it: the
+        perception's polygons, drawn on the cell grid and simplified, reach up to a few cm
+        past the map's contour, and a path planned inside them with the planner's margin was
+        then refused by the controller (the grid, at a junction's concave corner).
     frontier_tol_m : float
         A degree-1 vertex this close to the edge of ``known`` is a frontier.
     frontier_min_m : float
@@ -205,6 +212,9 @@ def grow_bridge_graph(
         raise InvalidInputError(f"structure must be a Structure, got {type(structure).__name__}")
     if not isinstance(known, shapely.Polygon | shapely.MultiPolygon | shapely.GeometryCollection):
         raise InvalidInputError(f"known must be a shapely polygon, got {type(known).__name__}")
+    if steel is not None and not isinstance(
+            steel, shapely.Polygon | shapely.MultiPolygon | shapely.GeometryCollection):
+        raise InvalidInputError(f"steel must be a shapely polygon, got {type(steel).__name__}")
     for name, value in (("frontier_tol_m", frontier_tol_m), ("frontier_min_m", frontier_min_m),
                         ("match_tol_m", match_tol_m)):
         if not (math.isfinite(value) and value > 0):
@@ -227,15 +237,28 @@ def grow_bridge_graph(
                          if e.u in frontier_vertices or e.v in frontier_vertices}
     touching = (shapely.distance(cut, np.array([c.polygon for c in structure.clusters]))
                 <= frontier_tol_m if not cut.is_empty else np.zeros(len(structure.clusters), bool))
+    polygons = [c.polygon for c in structure.clusters]
+    region = structure.steel
+    if steel is not None:
+        polygons = [_clipped(p, steel) for p in polygons]
+        region = shapely.union_all(np.array(polygons, dtype=object))
     clusters = tuple(sorted(
-        (BridgeCluster(ids[c.id], c.kind, c.polygon, lines[c.id],
+        (BridgeCluster(ids[c.id], c.kind, polygons[k], lines[c.id],
                        ids[c.id] in frontier_clusters or bool(touching[k]))
          for k, c in enumerate(structure.clusters)),
         key=lambda c: c.id,
     ))
     vanished = _vanished(previous, structure.steel, known, set(ids.values()))
-    return BridgeGraph(graph, clusters, tuple(sorted(frontier_vertices)), structure.steel, known,
+    return BridgeGraph(graph, clusters, tuple(sorted(frontier_vertices)), region, known,
                        counter, tuple(sorted(new)), vanished, cut)
+
+
+def _clipped(polygon: Polygon, steel: Any) -> Polygon:
+    """The largest piece of ``polygon`` on ``steel``; the polygon itself when none is (the
+    map's steel and its perception disagree wholly there, so there is nothing better)."""
+    parts = [g for g in shapely.get_parts(shapely.intersection(polygon, steel))
+             if isinstance(g, Polygon) and not g.is_empty]
+    return max(parts, key=lambda g: g.area) if parts else polygon
 
 
 def _frontier_cut(structure: Structure, known: Any, min_m: float) -> Any:

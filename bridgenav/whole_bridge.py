@@ -180,10 +180,11 @@ class WholeBridge:
         return np.array(self._poses).reshape(-1, 3)
 
     def on_map(self, now_s: float, stamp_ns: int, steel_xy: ArrayLike, known: shapely.Geometry,
-               pose: ArrayLike) -> BridgeGoal | None:
+               pose: ArrayLike, *, steel: shapely.Geometry | None = None) -> BridgeGoal | None:
         """A map: when waiting for one stamped at or after the robot stopped, plan the next
         frame from ``pose``. Returns the goal to publish (None: ignored, or the mission ended;
-        see :attr:`phase`)."""
+        see :attr:`phase`). ``steel`` is the map's steel outline, which the clusters are
+        clipped to (:func:`~bridgenav.bridge_graph.grow_bridge_graph`)."""
         if self.phase is not Phase.WAITING_FOR_FRAME or stamp_ns < self._since_ns:
             return None
         pts = np.asarray(steel_xy, dtype=np.float64).reshape(-1, 2)
@@ -192,7 +193,8 @@ class WholeBridge:
         except SegmentationError as err:
             self._fail(f"frame {self.frames}: the map's steel cannot be perceived: {err}")
             return None
-        bridge = grow_bridge_graph(perceived, known, previous=self.bridge, next_id=self.next_id)
+        bridge = grow_bridge_graph(perceived, known, previous=self.bridge, next_id=self.next_id,
+                                   steel=steel)
         self.contradictions = bridge.vanished
         self.bridge, self.next_id = bridge, bridge.next_id
         self._looked.append(as_poses(pose, name="pose")[0].copy())

@@ -516,11 +516,12 @@ class _BridgeMission:
     def _take_map(self, now: float, msg: SteelMapMsg) -> None:
         assert self.pose is not None
         grid = StateGrid(msg.states(), (msg.origin_x_m, msg.origin_y_m), msg.resolution_m)
-        known = SteelMap.from_states(grid).known_geometry()
+        steel_map = SteelMap.from_states(grid)
         xs, ys = grid.cell_centres()
         rows, cols = np.nonzero(grid.states == STEEL)
         goal = self.wb.on_map(now, msg.header.stamp_ns, np.column_stack([xs[cols], ys[rows]]),
-                              known, self.pose)
+                              steel_map.known_geometry(), self.pose,
+                              steel=steel_map.steel_geometry())
         self.changed = True
         if self.wb.contradictions:
             self.svc.report(MapContradictionError(

@@ -90,9 +90,30 @@ class TestGrowth:
         gone = [c.id for c in before.clusters if c.polygon.intersects(bar)]
         assert set(after.vanished) == set(gone)
 
+    def test_clusters_are_clipped_to_the_maps_steel(self) -> None:
+        """The controller checks paths against the map's steel outline; the perception's
+        polygons (cell grid, simplified) reach past it, and a path planned inside them with
+        the planner's margin was refused at the grid's junction corners."""
+        steel = make_structure("grid", seed=1).steel
+        x0, y0, x1, y1 = steel.bounds
+        m = _map_of(steel, [shapely.box(x0 - 1, y0 - 1, x1 + 1, y1 + 1)])
+        known, outline = m.known_geometry(), m.steel_geometry()
+        perceived = perceive_xy(steel_cells(m), view=known)
+        loose = grow_bridge_graph(perceived, known)
+        clipped = grow_bridge_graph(perceived, known, steel=outline)
+        past = [shapely.area(shapely.difference(c.polygon, outline)) for c in loose.clusters]
+        assert max(past) > 1e-4                        # > 1 cm2: what the clip is for
+        for c in clipped.clusters:
+            assert isinstance(c.polygon, shapely.Polygon)
+            assert shapely.area(shapely.difference(c.polygon, outline)) < 1e-7
+        assert shapely.area(shapely.difference(clipped.steel, outline)) < 1e-6
+        assert [c.id for c in clipped.clusters] == [c.id for c in loose.clusters]
+        assert clipped.graph == loose.graph
+
     @pytest.mark.parametrize(("kw", "match"), [
         ({"structure": "nope"}, "Structure"),
         ({"known": "nope"}, "known"),
+        ({"steel": "nope"}, "steel"),
         ({"frontier_tol_m": 0.0}, "frontier_tol_m"),
         ({"min_overlap": 0.0}, "min_overlap"),
     ])

@@ -276,7 +276,8 @@ def simulate_mission(
             if bridge is None:
                 raise
             break
-        bridge = grow_bridge_graph(perceived, known, previous=bridge)
+        bridge = grow_bridge_graph(perceived, known, previous=bridge,
+                                   steel=steel_map.steel_geometry())
         done_xy = np.concatenate(executed)[:, :2]
         progress = inspection_progress(bridge, done_xy, tolerance_m=tolerance_m,
                                        inspect_partial=inspect_partial)
