@@ -32,7 +32,7 @@ import contextlib
 import json
 import tempfile
 import threading
-from collections import deque
+import time
 from pathlib import Path
 
 import numpy as np
@@ -75,32 +75,45 @@ _TICK_S = 0.05
 
 class _Alive:
     """Live liveliness tokens under ``health/*`` (a history subscriber, callback-light), and
-    the changes not yet taken by the loop, in order."""
+    the changes not yet taken by the loop, in order.
 
-    def __init__(self, session: zenoh.Session, robot_id: str) -> None:
+    A token lost is reported at once; a token back only once it has stayed for ``hold_s``
+    (wall time): measured in the link-loss test, the base station's tokens reappeared for
+    about a second while the link was still down, and the mission resumed into a route that
+    could not come."""
+
+    def __init__(self, session: zenoh.Session, robot_id: str, *, hold_s: float = 2.0) -> None:
         self._lock = threading.Lock()
-        self._alive: set[str] = set()
-        self._changes: deque[tuple[bool, str]] = deque()
+        self._hold_s = hold_s
+        self._alive: dict[str, float] = {}         # name -> wall time its token appeared
+        self._reported: set[str] = set()
+        self._lost: list[str] = []                 # reported back, then lost: not yet taken
         self._sub = session.liveliness().declare_subscriber(
             keys.health_all(robot_id), self._on_sample, history=True
         )
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         name = str(sample.key_expr).rsplit("/", 1)[-1]
-        put = sample.kind == zenoh.SampleKind.PUT
         with self._lock:
-            if put:
-                self._alive.add(name)
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._alive.setdefault(name, time.monotonic())
             else:
-                self._alive.discard(name)
-            self._changes.append((put, name))
+                self._alive.pop(name, None)
+                if name in self._reported:
+                    self._reported.discard(name)
+                    self._lost.append(name)
 
     def changes(self) -> list[tuple[bool, str]]:
-        """(back, name) of every token change since the last call."""
+        """(back, name) of every token change since the last call that has settled."""
+        now = time.monotonic()
         with self._lock:
-            out = list(self._changes)
-            self._changes.clear()
-            return out
+            out = [(False, name) for name in self._lost]
+            self._lost.clear()
+            for name, since in sorted(self._alive.items(), key=lambda kv: kv[1]):
+                if name not in self._reported and now - since >= self._hold_s:
+                    self._reported.add(name)
+                    out.append((True, name))
+        return out
 
     def missing(self, names: tuple[str, ...]) -> list[str]:
         with self._lock:

@@ -80,3 +80,39 @@ def test_controller_killed_while_driving_pauses_then_resumes_to_done(tmp_path: P
         print(f"\nSIGKILL -> paused status {paused.t_s - t_kill:.2f} s; restart -> re-plan goal "
               f"{replan.t_s - t_restart:.2f} s; live -> done {final.t_s - t_live:.1f} s; "
               f"bars inspected before the kill {sorted(inspected)}")
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(30)
+def test_a_token_counts_as_back_only_once_it_has_stayed(hub, open_session, wait_until) -> None:  # type: ignore[no-untyped-def]
+    """The mission's view of the liveliness tokens, over a real hub on loopback: a token lost
+    is reported at once, a token back only after the hold, and one that flickers up and down
+    within the hold (as the base station's did while the link was still cut) not at all."""
+    from bridgenav.msgs import keys
+    from bridgenav.services.mission import _Alive
+
+    alive = _Alive(open_session(connect=[hub.endpoint]), "ara1", hold_s=1.0)
+    peer = open_session(connect=[hub.endpoint])
+    seen: list[tuple[bool, str]] = []
+
+    def collect(for_s: float) -> list[tuple[bool, str]]:
+        end = time.monotonic() + for_s
+        while time.monotonic() < end:
+            seen.extend(alive.changes())
+            time.sleep(0.02)
+        return seen
+
+    flicker = peer.liveliness().declare_token(keys.health("ara1", "path_planner"))
+    assert wait_until(lambda: not alive.missing(("path_planner",)), 5)
+    flicker.undeclare()
+    assert wait_until(lambda: alive.missing(("path_planner",)), 5)
+    assert collect(1.5) == []                       # up and down within the hold: no change
+
+    t0 = time.monotonic()
+    token = peer.liveliness().declare_token(keys.health("ara1", "path_planner"))
+    assert wait_until(lambda: alive.changes() == [(True, "path_planner")], 5)
+    assert time.monotonic() - t0 >= 1.0              # reported once it had stayed the hold
+    token.undeclare()
+    t0 = time.monotonic()
+    assert wait_until(lambda: alive.changes() == [(False, "path_planner")], 5)
+    assert time.monotonic() - t0 < 1.0               # a loss is reported at once
