@@ -19,9 +19,14 @@ It stands in for the robot's driver, with the same keys:
 Every command passes the driver's safety gate (:mod:`bridgenav.safety`, the contract a
 real driver keeps too): clamped to the robot's limits, applied at most ``lifetime_s`` from
 receipt whatever its expiry says, and each step is taken only if it keeps the feet on the
-steel the robot knows (:class:`~bridgenav.services.known_steel.KnownSteel`, in ``map``;
-the simulator's pose is its map pose). A clamped or refused command and a refused step are
-reported as ``CommandRefusedError`` events (once per change, not every step).
+steel the robot knows (:class:`~bridgenav.services.known_steel.KnownSteel`, in ``map``),
+from where the robot believes it is: its odometry mapped by the localizer's ``T_map_odom``
+(``state/localization``; identity before the first, as ``map`` is anchored where odometry
+starts). A real driver knows no better, and the map is drawn where the robot believed it
+was: checked from the true pose instead, the gate refused safe steps wherever the odometry
+had drifted, the controller fell 8 cm behind its reference and aborted (measured on the
+grid). A clamped or refused command and a refused step are reported as
+``CommandRefusedError`` events (once per change, not every step).
 
 It alone knows the ground truth: every kinematics step checks both feet against the true
 steel (PIBC), and each time the robot goes from on-steel to off-steel it publishes an
@@ -38,7 +43,9 @@ import numpy as np
 from bridgenav.config import SimRobotSettings
 from bridgenav.errors import BridgenavError
 from bridgenav.layout import load_layout
+from bridgenav.localization import compose
 from bridgenav.msgs import (
+    LocalizationStatusMsg,
     MissionGoalMsg,
     PointCloudMsg,
     Pose2DMsg,
@@ -173,6 +180,8 @@ def run(settings: SimRobotSettings) -> None:
     with runner.service(settings) as svc:
         rid = svc.robot_id
         cmd = Latest(svc, keys.cmd_vel(rid), VelocityCommandMsg)
+        located = Latest(svc, keys.localization(rid), LocalizationStatusMsg)
+        map_from_odom = np.zeros(3)
         goals = svc.subscriber(keys.goal(rid), MissionGoalMsg)
         odoms = svc.publisher(keys.odom(rid), RobotPoseMsg)
         truths = svc.publisher(keys.truth_pose(rid), RobotPoseMsg)
@@ -204,6 +213,9 @@ def run(settings: SimRobotSettings) -> None:
             dt, last = min(now - last, _MAX_STALL_S * clock.scale), now
             steel = known.region
             c = cmd.poll()
+            status = located.poll()
+            if status is not None:
+                map_from_odom = status.map_from_odom.as_array()
             now_ns = clock.now_ns()  # the step's time: receipt, freshness, the pose's stamp
             if c is not None:
                 admitted = _admit(svc, cmd.key, c, now_ns, robot, admitted,
@@ -211,9 +223,10 @@ def run(settings: SimRobotSettings) -> None:
             v, omega = 0.0, 0.0
             if admitted is not None and admitted.is_fresh(now_ns):
                 v, omega = admitted.v_mps, admitted.omega_radps
-                here = np.asarray(sim.pose, dtype=np.float64)
+                here = compose(map_from_odom, odometry.pose)
                 if step_keeps_feet_on(steel, here, v, omega, dt, robot):
-                    odometry.update(here, sim.step(v, omega, dt))
+                    truth_was = np.asarray(sim.pose, dtype=np.float64)
+                    odometry.update(truth_was, sim.step(v, omega, dt))
                     step_refused = False
                 else:
                     if not step_refused:

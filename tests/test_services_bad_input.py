@@ -32,6 +32,7 @@ from bridgenav.msgs import (
     GraphEdgeMsg,
     GraphVertexMsg,
     Header,
+    LocalizationStatusMsg,
     MissionGoalMsg,
     MissionState,
     MissionStatusMsg,
@@ -423,6 +424,7 @@ class TestSimRobot:
                                                                         ) -> None:
         cmd_key, goal_key = keys.cmd_vel(SIM), keys.goal(SIM)
         bench.record(keys.truth_pose(SIM))
+        bench.record(keys.odom(SIM))
         bench.record(keys.cloud(SIM))
         bench.put(cmd_key, MALFORMED)
         bench.wait_event(SIM, "sim_robot", cmd_key, "CodecError")
@@ -463,9 +465,12 @@ class TestSimRobot:
         assert max(p.header.stamp_ns for p in after if p.v_mps > 0) <= now + int(0.35e9)
         gone = np.hypot(after[-1].x_m - stopped[-1].x_m, after[-1].y_m - stopped[-1].y_m)
         assert 0.01 < gone < 0.2 * 0.25 + 0.005
-        # the robot's own map: steel ending 5 mm ahead of its front foot. A forward command
-        # is refused at the step that would take the foot over the edge.
-        x, y, yaw = after[-1].x_m, after[-1].y_m, after[-1].yaw_rad
+        # the robot's own map: steel ending 5 mm ahead of its front foot, where the robot
+        # believes it is (no localizer here: its odometry). A forward command is refused at
+        # the step that would take the foot over the edge.
+        time.sleep(0.3)
+        believed = decode(bench.got[keys.odom(SIM)][-1][1], RobotPoseMsg)
+        x, y, yaw = believed.x_m, believed.y_m, believed.yaw_rad
         c, s_ = np.cos(yaw), np.sin(yaw)
         box = [[x + c * u - s_ * w, y + s_ * u + c * w]
                for u, w in ((-0.35, -0.2), (0.295, -0.2), (0.295, 0.2), (-0.35, 0.2))]
@@ -481,9 +486,29 @@ class TestSimRobot:
                 expires_ns=now + int(0.2e9)))
             assert time.monotonic() < deadline, "no step was refused"
         time.sleep(0.5)
-        last = decode(bench.got[keys.truth_pose(SIM)][-1][1], RobotPoseMsg)
-        ahead = (last.x_m - x) * c + (last.y_m - y) * s_
-        assert -0.001 < ahead <= 0.005 + 1e-6  # up to the edge, never over it
+
+        def ahead(key: str) -> float:
+            last = decode(bench.got[key][-1][1], RobotPoseMsg)
+            return (last.x_m - x) * c + (last.y_m - y) * s_
+
+        assert -0.001 < ahead(keys.odom(SIM)) <= 0.005 + 1e-6  # up to the edge, never over it
+        # The localizer now places odometry 10 cm further back in map: the gate follows the
+        # believed pose (not the simulator's truth), so the robot may drive 10 cm on.
+        truth_before = ahead(keys.truth_pose(SIM))
+        n_refused = sum("step refused" in e.message for e in bench.events)
+        bench.put(keys.localization(SIM), LocalizationStatusMsg(
+            header=_h("map"), mode="registered",
+            map_from_odom=Pose2DMsg(x_m=-0.1 * c, y_m=-0.1 * s_, yaw_rad=0.0)))
+        deadline = time.monotonic() + 15.0
+        while not bench.wait(lambda: sum("step refused" in e.message
+                                         for e in bench.events) > n_refused, 0.5):
+            now = time.time_ns()
+            bench.put(cmd_key, VelocityCommandMsg(
+                header=Header(stamp_ns=now, frame_id="base_link"), v_mps=0.1, omega_radps=0.0,
+                expires_ns=now + int(0.2e9)))
+            assert time.monotonic() < deadline, "no step was refused after the correction"
+        time.sleep(0.5)
+        assert 0.09 < ahead(keys.truth_pose(SIM)) - truth_before < 0.12  # not 0: it drove on
         bench.put(goal_key, MissionGoalMsg(header=_h("map"), goal_id=0, start=0))
         assert bench.wait(lambda: bench.got[keys.cloud(SIM)], 15.0)
         cloud = decode(bench.got[keys.cloud(SIM)][0][1], PointCloudMsg)
