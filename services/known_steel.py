@@ -30,11 +30,15 @@ __all__ = ["KnownSteel"]
 
 
 class KnownSteel:
-    """The robot's steel as a prepared :class:`SteelRegion` (None before any is known)."""
+    """The robot's steel as a prepared :class:`SteelRegion` (None before any is known), and
+    as shapely polygons (:attr:`geometry`; with ``prepare=False`` only those, for a reader
+    that plans rather than checks)."""
 
-    def __init__(self, svc: Service, *, poll_s: float = 0.05) -> None:
+    def __init__(self, svc: Service, *, poll_s: float = 0.05, prepare: bool = True) -> None:
         self._svc = svc
         self._poll_s = poll_s
+        self._prepare = prepare
+        self.geometry: shapely.Geometry | None = None
         self._structures = Latest(svc, keys.structure(svc.robot_id), StructureMsg)
         self._map = Latest(svc, keys.steel_map(svc.robot_id), SteelMapMsg)
         self._perceived: shapely.Geometry | None = None
@@ -72,7 +76,7 @@ class KnownSteel:
 
     def _take_map(self, msg: SteelMapMsg) -> None:
         grid = StateGrid(msg.states(), (msg.origin_x_m, msg.origin_y_m), msg.resolution_m)
-        self.region = prepare_steel(SteelMap.from_states(grid).steel_geometry())
+        self._set(SteelMap.from_states(grid).steel_geometry())
         self._from_map = True
         self.source = f"map/steel of {msg.frames_fused} frames"
 
@@ -86,5 +90,9 @@ class KnownSteel:
                 return
             steel = shapely.union(self._perceived, steel)
         self._perceived = steel
-        self.region = prepare_steel(steel)
+        self._set(steel)
         self.source = "perceived structures"
+
+    def _set(self, steel: shapely.Geometry) -> None:
+        region = prepare_steel(steel) if self._prepare else None
+        self.geometry, self.region = steel, region

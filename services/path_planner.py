@@ -10,6 +10,12 @@ robot's current pose over the perceived steel shrunk by ``planner.margin_m`` (th
 ``bridgenav plan`` uses too, :class:`bridgenav.rrt.PlannerOptions`); the result goes out on
 ``plan/path`` with the route's ``plan_id``.
 
+A whole-bridge route (its structure from ``mission/bridge``) is planned over that
+structure's clusters where the newest ``map/steel`` also has steel (and under the robot's
+feet, where it stands): the controller refuses a path that leaves the map's steel, and the
+clusters' outlines carry no holes, which the map's steel at a junction seen askew can have
+(measured on the grid: 9 paths in a row refused there).
+
 An infeasible leg is a typed error (``NoPathError`` or ``TurnImpossibleError``, naming the
 leg) on ``events/path_planner``, which the mission turns into a FAILED status with that
 reason; a route whose structure or a fresh pose does not arrive in time is a
@@ -22,6 +28,7 @@ import time
 from collections import deque
 
 import numpy as np
+import shapely
 
 from bridgenav.config import PathPlannerSettings
 from bridgenav.frontier import face_frontier
@@ -31,6 +38,7 @@ from bridgenav.rrt import path_length_m, plan_path
 from bridgenav.services import runner
 from bridgenav.services.common import Latest, Waiting, drain, steel_of
 from bridgenav.services.common import walk_xy as route_xy
+from bridgenav.services.known_steel import KnownSteel
 
 __all__ = ["run"]
 
@@ -50,6 +58,8 @@ def run(settings: PathPlannerSettings) -> None:
         pose = Latest(svc, keys.pose(rid), RobotPoseMsg)
         out = svc.publisher(keys.path(rid), PathMsg)
         recent: deque[StructureMsg] = deque(maxlen=_KEEP_STRUCTURES)
+        mapped = KnownSteel(svc, prepare=False).start()
+        bridge_stamps: deque[int] = deque(maxlen=_KEEP_STRUCTURES)
         waiting = Waiting[RouteMsg](svc, str(routes.key_expr), settings.structure_wait_s)
         options = settings.planner.options()
 
@@ -60,13 +70,18 @@ def run(settings: PathPlannerSettings) -> None:
             if pose.value is None or pose.age_s() >= _POSE_FRESH_S:
                 return f"route {route.plan_id}: no pose on {pose.key} for {pose.age_s():.1f} s"
             t0 = time.perf_counter()
-            path = plan_path(
-                steel_of(structure), route_waypoints(route_xy(structure, route.walk)),
-                pose.value.pose.as_array(), robot=robot, seed=settings.seed, options=options,
-            )
+            here = pose.value.pose.as_array()
+            steel = steel_of(structure)
+            if structure.header.stamp_ns in bridge_stamps and mapped.geometry is not None:
+                feet = robot.footprint(here).buffer(options.margin_m + 0.005, join_style="mitre")
+                both = shapely.intersection(steel, shapely.union(mapped.geometry, feet))
+                steel = shapely.union_all([g for g in shapely.get_parts(both)
+                                           if isinstance(g, shapely.Polygon)])
+            path = plan_path(steel, route_waypoints(route_xy(structure, route.walk)), here,
+                             robot=robot, seed=settings.seed, options=options)
             poses = path.poses
             if route.face_xy is not None:  # a whole-bridge route: end looking at the frontier
-                poses = face_frontier(poses, route.face_xy, steel_of(structure), robot=robot,
+                poses = face_frontier(poses, route.face_xy, steel, robot=robot,
                                       margin_m=options.margin_m)
             took = time.perf_counter() - t0
             out.put(PathMsg(header=out.header("map"), plan_id=route.plan_id,
@@ -83,7 +98,9 @@ def run(settings: PathPlannerSettings) -> None:
         svc.ready()
         for _ in svc.every(_POLL_S):
             recent.extend(drain(svc, structures, StructureMsg))
-            recent.extend(drain(svc, bridges, StructureMsg))
+            for bridge in drain(svc, bridges, StructureMsg):
+                recent.append(bridge)
+                bridge_stamps.append(bridge.header.stamp_ns)
             pose.poll()
             waiting.add(drain(svc, routes, RouteMsg))
             waiting.serve(answer)

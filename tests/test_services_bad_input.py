@@ -42,6 +42,7 @@ from bridgenav.msgs import (
     RigidTransformMsg,
     RobotPoseMsg,
     RouteMsg,
+    SteelMapMsg,
     StructureMsg,
     TrajectoryMsg,
     VelocityCommandMsg,
@@ -56,7 +57,7 @@ from bridgenav.sim.structures import make_structure
 
 pytestmark = pytest.mark.integration
 
-A, SIM, SOLO = "ara1", "sim1", "solo"
+A, SIM, SOLO, PP = "ara1", "sim1", "solo", "pp1"
 MALFORMED = b"\x00 definitely not a bridgenav frame \xff"
 
 
@@ -134,6 +135,8 @@ def bench(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Bench]:
         for name in ("perception", "route_planner", "motion_controller"):
             stack.start(name)
         stack.start("path_planner", structure_wait_s=1.0)
+        stack.start("path_planner", instance="bridge_path_planner", robot_id=PP,
+                    structure_wait_s=1.0)
         stack.start("sim_robot", robot_id=SIM, shape="cross", cloud_rate_hz=0.0)
         # the mission waits for the pose TestMission sends when its turn comes, however long
         # the tests before it take on a loaded machine (the default is 30 s)
@@ -301,6 +304,45 @@ class TestPathPlanner:
         assert np.allclose(path.poses[0], [0.5, 0.0, 0.0])
         assert path.poses[-1, 0] == pytest.approx(2.7, abs=0.1)
         bench.alive("path_planner")
+
+
+    def test_a_bridge_route_is_planned_on_the_maps_steel_too(self, bench: Bench) -> None:
+        """A whole-bridge route (structure on ``mission/bridge``) is planned where the
+        bridge graph's clusters and the map's steel agree: a hole across the bar in the map,
+        which the cluster's outline does not show, blocks it until the map has steel there."""
+        route_key, pose_key = keys.route(PP), keys.pose(PP)
+        bench.record(keys.path(PP))
+
+        def steel_map(hole: bool) -> SteelMapMsg:
+            cells = np.full((40, 200), 2, dtype=np.uint8)    # x -0.5..3.5, y -0.4..0.4
+            cells[5:35, 25:175] = 1                            # the bar: y -0.3..0.3, x 0..3
+            if hole:
+                cells[:, 90:110] = 0                           # x 1.3..1.7 never seen
+            return SteelMapMsg(header=_h("map"), resolution_m=0.02, origin_x_m=-0.5,
+                               origin_y_m=-0.4, rows=40, cols=200,
+                               cells_zlib=SteelMapMsg.compress(cells), frames_fused=3)
+
+        for plan_id, hole in ((1, True), (2, False)):
+            bench.put(keys.steel_map(PP), steel_map(hole))
+            time.sleep(0.5)                                    # the planner takes it in
+            bar = _bar_structure()
+            bench.put(keys.bridge(PP), bar)
+            for _ in range(5):
+                bench.put(pose_key, _pose(0.5, 0.0, 0.0))
+                time.sleep(0.02)
+            bench.put(route_key, RouteMsg(
+                header=_h("map"), plan_id=plan_id, walk=(0, 1, 2), edge_walk=(0, 1),
+                length_m=2.4, deadhead_m=0.0, method="exact",
+                structure_stamp_ns=bar.header.stamp_ns))
+            if hole:
+                ev = bench.wait_event(PP, "bridge_path_planner", route_key, "NoPathError")
+                assert "leg" in ev.message
+            else:
+                path = bench.wait_message(keys.path(PP), PathMsg,
+                                          pred=lambda m: m.plan_id == 2)
+                assert path.poses[-1, 0] == pytest.approx(2.7, abs=0.1)
+        assert not any(decode(d, PathMsg).plan_id == 1 for _, d in bench.got[keys.path(PP)])
+        bench.alive("bridge_path_planner")
 
 
 class _Poses:
