@@ -161,8 +161,11 @@ def next_frame_route(
         (reported in ``unreachable``).
     looked_from : (F, 3) array_like, optional
         Poses frames were already taken from (``map``). A frontier whose approach lies within
-        ``stale_m`` of one that faced it (heading within 60 degrees of it) is not a candidate:
-        a frame from there did not see past it (reported in ``unreachable``).
+        ``stale_m`` of one that faced it (heading within 60 degrees of it), or of
+        :data:`STALE_LOOKS` of them whatever their heading, is not a candidate: frames from
+        there did not see past it (reported in ``unreachable``). The second rule ends the
+        loop where the robot cannot turn to face a frontier at a bar's end (measured on the
+        truss at 4x: a turn impossible there, and frames 16 to 21 all taken at it).
 
     Returns
     -------
@@ -227,7 +230,7 @@ def next_frame_route(
         if f not in approached:
             lost[cluster] = f"{where}: no safe pose on its edge to take the next frame from"
         elif _stale(approached.vertex(f), v, looked, stale_m):
-            lost[cluster] = f"{where}: a frame taken facing it did not see past it"
+            lost[cluster] = f"{where}: the frames taken at it did not see past it"
     frontier_ids = {f for f in frontier_ids if f in approached
                     and not _stale(approached.vertex(f), kept.vertex(f), looked, stale_m)}
     graph, start, required_set = _join_start(approached, p[:2], start_snap_m,
@@ -278,14 +281,20 @@ def next_frame_route(
     return NextRoute(route, graph, start, None, policy, required, (), unreachable)
 
 
+#: Frames taken within ``stale_m`` of a frontier's approach, whatever their heading, after
+#: which it is stale (:func:`next_frame_route`).
+STALE_LOOKS = 3
+
+
 def _stale(approach: Vertex, cut: Vertex, looked: np.ndarray, stale_m: float) -> bool:
-    """A frame was taken within ``stale_m`` of the approach, facing the frontier's cut."""
+    """A frame was taken within ``stale_m`` of the approach facing the frontier's cut, or
+    :data:`STALE_LOOKS` frames were taken there."""
     if not len(looked):
         return False
     near = np.hypot(looked[:, 0] - approach.x_m, looked[:, 1] - approach.y_m) <= stale_m
     bearing = np.arctan2(cut.y_m - looked[:, 1], cut.x_m - looked[:, 0])
     off = np.abs((bearing - looked[:, 2] + math.pi) % (2 * math.pi) - math.pi)
-    return bool((near & (off <= math.radians(60.0))).any())
+    return bool((near & (off <= math.radians(60.0))).any() or near.sum() >= STALE_LOOKS)
 
 
 def _dist(g: nx.Graph, a: int, b: int) -> float:

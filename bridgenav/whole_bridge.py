@@ -418,8 +418,12 @@ class WholeBridge:
                 for b in progress.clusters
                 if b.kind == "bar" and not b.inspected and b.cluster_id not in told)
             left = "; ".join(f"cluster {u.cluster_id}: {u.reason}" for u in self.unreachable)
+            # a frontier no frame could see past, on a bar inspected up to it, is reported
+            # but leaves no bar uninspected
+            done = {b.cluster_id for b in progress.clusters if b.inspected}
             kinds = {c.id: c.kind for c in bridge.clusters}
-            bars_left = [u for u in self.unreachable if kinds.get(u.cluster_id) != "junction"]
+            bars_left = [u for u in self.unreachable if kinds.get(u.cluster_id) != "junction"
+                         and u.cluster_id not in done]
             if (bars_left or progress.bars_inspected < progress.bars_known) \
                     and self._idle < self.max_idle_frames:
                 # what failed this frame may not fail the next (the map is refined frame by
@@ -432,10 +436,11 @@ class WholeBridge:
                 self._fail(f"{self._line()}: nothing reachable is left; unreachable: {left}")
             else:
                 # every bar is inspected: a junction's last stretch the robot cannot turn
-                # into is reported, and does not fail the bars' inspection
+                # into, or a frontier no frame saw past, is reported, and does not fail the
+                # bars' inspection
                 self.phase, self._deadline_s = Phase.DONE, math.inf
                 self.message = (f"{self._line()}: complete, every known bar inspected"
-                                + (f"; junction stretches not reached: {left}" if left else ""))
+                                + (f"; not reached: {left}" if left else ""))
             return None
         assert route.start is not None
         polygons = {c.id: np.asarray(c.polygon.exterior.coords)[:-1] for c in bridge.clusters}

@@ -13,7 +13,7 @@ from bridgenav.bridge_graph import (
     inspection_progress,
 )
 from bridgenav.errors import InvalidInputError
-from bridgenav.frontier import POLICIES, next_frame_route
+from bridgenav.frontier import POLICIES, STALE_LOOKS, next_frame_route
 from bridgenav.pipeline import perceive_xy
 from bridgenav.sim.mission import simulate_mission, steel_cells
 from bridgenav.sim.structures import make_structure
@@ -130,6 +130,22 @@ class TestEnd:
         assert again.frontier is None
         assert [u.cluster_id for u in again.unreachable] == [0]
         assert "did not see past it" in again.unreachable[0].reason
+
+    def test_a_frontier_looked_at_from_its_approach_facing_away_is_stale_at_the_third(
+            self) -> None:
+        """Where the robot cannot turn to face a frontier (the truss at 4x), frames taken
+        at its approach facing away count too, from the third on."""
+        b = _bars({0: ((0.0, 0.0), (3.0, 0.0))}, {(0.0, 0.0): "end", (3.0, 0.0): "frontier"})
+        p = inspection_progress(b, np.zeros((0, 2)))
+        first = next_frame_route(b, p, (0.5, 0.0))
+        at = first.graph.vertex(first.frontier)
+        away = [at.x_m, at.y_m, np.pi]
+        for looks in range(1, STALE_LOOKS):
+            assert next_frame_route(b, p, (at.x_m, at.y_m),
+                                    looked_from=[away] * looks).frontier is not None
+        stale = next_frame_route(b, p, (at.x_m, at.y_m), looked_from=[away] * STALE_LOOKS)
+        assert stale.frontier is None
+        assert "did not see past it" in stale.unreachable[0].reason
 
 
 def _partial(shape: str, window: shapely.Polygon) -> BridgeGraph:

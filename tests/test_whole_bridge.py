@@ -136,6 +136,32 @@ class TestOneFrameAfterAnother:
         assert len(short) == 1 and wb.phase is Phase.FAILED
         assert f"cluster {short[0].cluster_id}:" in wb.message
 
+    def test_frontiers_no_frame_sees_past_leave_the_inspected_bars_done(self) -> None:
+        """The map never grows past the I's cut web (each frame shows the same): once frames
+        were taken at both frontiers, the mission is done, with every known bar inspected
+        and the two frontiers reported, instead of failing when the frames stop changing."""
+        wb = WholeBridge()
+        wb.on_pose(START)
+        wb.start(0.0, stamp_ns=0)
+        steel, known = _map(HALF)
+        end = START
+        for k in range(wb.max_stalled_frames):
+            stamp = 1 + k * int(10e9)
+            goal = wb.on_map(1.0 + k, stamp, steel, known, end)
+            if goal is None:
+                break
+            wb.on_route(2.0 + k, goal.goal_id)
+            wb.on_path(2.0 + k, goal.goal_id)
+            for p in _along(goal.graph, wb._plan.route.route.walk):
+                wb.on_pose(p)
+            end = wb.executed[-1]
+            wb.on_progress(3.0 + k, goal.goal_id, "done", stamp_ns=stamp + 1)
+        assert wb.phase is Phase.DONE, wb.message
+        assert all(b.inspected for b in wb.bars)
+        assert len(wb.unreachable) == 2
+        assert all("did not see past it" in u.reason for u in wb.unreachable)
+        assert "not reached: cluster" in wb.message
+
     def test_frames_that_change_nothing_end_the_mission(self) -> None:
         wb = WholeBridge(max_stalled_frames=3)
         wb.on_pose(START)
