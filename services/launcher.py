@@ -307,9 +307,13 @@ def host_port(door: str) -> tuple[str, int]:
 
 
 def door_is_free(door: str) -> bool:
-    """True when the TCP port of a ``tcp/HOST:PORT`` door can be bound on HOST now."""
+    """True when the TCP port of a ``tcp/HOST:PORT`` door can be bound on HOST now.
+
+    With ``SO_REUSEADDR``, as the hub's listener binds: the connections of a demo that just
+    ended linger in TIME_WAIT for a minute and do not keep the next one from listening."""
     host, port = host_port(door)
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             s.bind((host, port))
         except OSError:

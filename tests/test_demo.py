@@ -116,6 +116,23 @@ class TestDoor:
     def test_free_door_is_free(self) -> None:
         assert door_is_free(free_door())
 
+    def test_a_door_whose_last_connection_lingers_is_free_a_listened_one_is_not(self) -> None:
+        """Right after a demo its door's connections sit in TIME_WAIT for a minute: the
+        next demo may listen there (as the hub's listener binds, with SO_REUSEADDR)."""
+        door = free_door()
+        host, port = door.removeprefix("tcp/").rsplit(":", 1)
+        server = socket.socket()
+        server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        server.bind((host, int(port)))
+        server.listen()
+        client = socket.create_connection((host, int(port)))
+        conn, _ = server.accept()
+        assert not door_is_free(door)            # listened on
+        conn.close()                             # the server's side closes first: TIME_WAIT
+        server.close()
+        client.close()
+        assert door_is_free(door)
+
     def test_unknown_mode(self) -> None:
         result = CliRunner().invoke(app, ["demo", "--mode", "both", "--door", free_door()])
         assert result.exit_code == 1 and "unknown mode 'both'" in result.output
