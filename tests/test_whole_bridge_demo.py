@@ -1,0 +1,61 @@
+"""A whole-bridge mission end to end (issue 10): the truss, larger than any one view,
+inspected frame after frame by real processes over Zenoh on loopback, odometry drifting, on
+a simulated clock four times as fast as the wall clock (:class:`bridgenav.config.SimClock`:
+every process reads its time from it, so the simulator integrates, the controller tracks,
+commands expire and timeouts run out in simulated seconds, and the safety checks hold as in
+real time).
+
+It is judged as ``bridgenav demo --shape truss`` judges it: the mission DONE, every bar it
+perceived and every true bar inspected (the inspection rule on the truth graph, from the
+executed poses), and no foot off the true steel in any ``sim/truth_pose`` the observer
+received. The grid is the same mission with 33 bars and loops; at about twice the truss's
+time it would take this suite past its budget, so it is measured by ``bridgenav demo
+--shape grid`` (issue 10's note), not here.
+"""
+
+from __future__ import annotations
+
+import io
+import re
+import time
+from pathlib import Path
+
+import pytest
+
+from bridgenav.services.demo import run_demo
+from bridgenav.services.launcher import free_door
+from bridgenav.sim.mission import lower_bound_s
+from bridgenav.sim.structures import make_structure
+
+pytestmark = [pytest.mark.integration, pytest.mark.mission]
+
+SCALE = 4.0
+
+
+@pytest.mark.timeout(1000)
+def test_the_truss_is_inspected_completely_frame_after_frame(tmp_path: Path) -> None:
+    out = io.StringIO()
+    t0 = time.monotonic()
+    result = run_demo(shape="truss", seed=1, door=free_door(), timeout_s=900.0,
+                      workdir=tmp_path, progress=out, clock_scale=SCALE)
+    wall_s = time.monotonic() - t0
+    log = out.getvalue()
+    m, cov = result["mission"], result["coverage"]
+    assert m["state"] == "done", log[-6000:]
+    assert m["frames"] > 5, m                      # frame after frame, not one view
+    assert cov["perceived_bars_inspected"] == cov["perceived_bars_total"], cov
+    assert cov["truth_bars_inspected"] == cov["truth_bars_total"] == 25, cov
+    assert result["poses_checked"] > 1000, result["poses_checked"]
+    assert result["off_steel_poses"] == 0
+    assert result["success"] is True
+    # the report's lower bound is the structure's, and the ratio the mission time over it
+    assert m["lower_bound_s"] == pytest.approx(lower_bound_s(make_structure("truss", seed=1)),
+                                               abs=1e-3)
+    assert m["ratio"] == pytest.approx(m["time_s"] / m["lower_bound_s"], rel=1e-3)
+    # simulated seconds: from the goal to done the mission took more of them than the wall
+    # time from the processes being live to the end (every process was on that clock: a
+    # driver on a clock ahead of its controller's finds every command expired)
+    live = re.search(r"\[\s*([\d.]+) s\] all \d+ processes live", log)
+    assert live is not None, log[:2000]
+    assert m["time_s"] > 2.0 * (wall_s - float(live.group(1))), (m["time_s"], wall_s)
+    assert "simulated clock x4" in log.splitlines()[0]
