@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from bridgenav.errors import InvalidInputError
 from bridgenav.robot import RobotModel, as_poses
@@ -37,6 +37,7 @@ __all__ = [
     "SupervisionLimits",
     "TrackingController",
     "TrackingGains",
+    "predict_pose",
     "supervise",
     "tracking_error",
 ]
@@ -70,6 +71,27 @@ def tracking_error(reference_pose: ArrayLike, pose: ArrayLike) -> tuple[float, f
     c, s = math.cos(p[2]), math.sin(p[2])
     e_yaw = (r[2] - p[2] + math.pi) % (2.0 * math.pi) - math.pi
     return float(c * dx + s * dy), float(-s * dx + c * dy), float(e_yaw)
+
+
+def predict_pose(pose: ArrayLike, v_mps: float, omega_radps: float,
+                 dt_s: float) -> NDArray[np.float64]:
+    """The pose ``dt_s`` seconds on at constant body velocities (the exact unicycle arc).
+
+    The controller compares the reference with the robot *now*; a measured pose is some tens
+    of milliseconds old by then, and on a simulated clock 4x faster a 0.1 s hiccup of wall
+    time makes it 0.4 s old: 8 cm behind at the speed limit, which aborted tracking on the
+    grid. O(1).
+
+    >>> predict_pose([0.0, 0.0, 0.0], 0.2, 0.0, 0.5).round(3).tolist()
+    [0.1, 0.0, 0.0]
+    """
+    p = as_poses(pose, name="pose")[0]
+    turn = omega_radps * dt_s
+    # the chord of the arc: its length v dt sinc(turn / 2), along the mean heading
+    chord = v_mps * dt_s * (math.sin(turn / 2) / (turn / 2) if abs(turn) > 1e-9 else 1.0)
+    heading = p[2] + turn / 2
+    return np.array([p[0] + chord * math.cos(heading), p[1] + chord * math.sin(heading),
+                     p[2] + turn])
 
 
 @dataclass(slots=True)

@@ -43,7 +43,7 @@ import numpy as np
 import zenoh
 
 from bridgenav.config import MotionControllerSettings
-from bridgenav.control import TrackingController, supervise
+from bridgenav.control import TrackingController, predict_pose, supervise
 from bridgenav.msgs import (
     ControlProgressMsg,
     MissionGoalMsg,
@@ -271,7 +271,14 @@ class _Controller:
         t = max(0.0, now_s - c.start_s)
         duration = c.trajectory.duration_s
         reference = c.trajectory.at_time(min(t, duration))
-        here = None if pose.value is None else pose.value.pose.as_array()
+        here = None
+        if pose.value is not None:
+            # the pose as it is now (the stack's stamps share one clock, as command expiry
+            # and the mission's map stamps assume), at most the pose timeout on
+            m = pose.value
+            lag = (self.svc.clock.now_ns() - m.header.stamp_ns) / 1e9
+            here = predict_pose(m.pose.as_array(), m.v_mps, m.omega_radps,
+                                min(max(lag, 0.0), self.limits.pose_timeout_s))
         verdict = supervise(elapsed_s=t, duration_s=duration, pose=here,
                             pose_age_s=pose.age_s(), reference=reference,
                             final_xy=c.final_xy, limits=self.limits)

@@ -11,6 +11,7 @@ from bridgenav.control import (
     SupervisionLimits,
     TrackingController,
     TrackingGains,
+    predict_pose,
     supervise,
     tracking_error,
 )
@@ -109,6 +110,17 @@ class TestTrackingController:
             TrackingController(ROBOT, rate_hz=0.0)
         with pytest.raises(InvalidInputError, match="k_x"):
             TrackingGains(k_x=-1.0)
+
+
+class TestPredictPose:
+    @pytest.mark.parametrize(("v", "omega"), [(0.2, 0.0), (0.1, 0.5), (0.0, -0.6), (-0.15, 0.3)])
+    def test_it_is_where_the_simulated_robot_gets(self, v: float, omega: float) -> None:
+        start = [1.0, -2.0, 0.7]
+        assert predict_pose(start, v, omega, 0.4) == pytest.approx(
+            SimRobot(start).step(v, omega, 0.4), abs=1e-9)
+
+    def test_no_time_no_motion(self) -> None:
+        assert predict_pose([1.0, 2.0, 3.0], 0.2, 0.6, 0.0).tolist() == [1.0, 2.0, 3.0]
 
 
 class TestSimRobot:
