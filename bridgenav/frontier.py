@@ -49,6 +49,9 @@ POLICIES: tuple[str, ...] = ("nearest", "cheapest", "lookahead")
 
 #: The robot's position joins the graph on the nearest edge when this close to it (metres).
 START_SNAP_M = 0.3
+#: Frames taken within ``stale_m`` of a frontier's approach, whatever their heading, after
+#: which it is stale (:func:`next_frame_route`).
+STALE_LOOKS = 3
 #: Within this of the edge (the inspection tolerance), the joined vertex is the robot's own
 #: position rather than its projection on the edge (metres).
 _ON_EDGE_M = 0.1
@@ -77,10 +80,13 @@ class FrontierCandidate:
 
 @dataclass(frozen=True, slots=True)
 class Unreachable:
-    """A cluster with parts left to inspect that the route cannot reach, and why."""
+    """A cluster with parts left to inspect that the route cannot reach, and why.
+    ``stale``: the reason is a frontier that frames taken at it did not see past (nothing a
+    route can change), not a part the robot cannot get to."""
 
     cluster_id: int
     reason: str
+    stale: bool = False
 
 
 @dataclass(frozen=True, slots=True)
@@ -221,6 +227,7 @@ def next_frame_route(
         return NextRoute(None, kept, None, None, policy, (), (), gone)
     approached = _approach(kept, frontier_ids, bridge.steel, robot or RobotModel(), margin_m)
     lost: dict[int, str] = {}
+    stale: set[int] = set()
     for f in sorted(frontier_ids):
         cluster = next((e.cluster for e in keep if f in (e.u, e.v)), None)
         if cluster is None:
@@ -231,6 +238,7 @@ def next_frame_route(
             lost[cluster] = f"{where}: no safe pose on its edge to take the next frame from"
         elif _stale(approached.vertex(f), v, looked, stale_m):
             lost[cluster] = f"{where}: the frames taken at it did not see past it"
+            stale.add(cluster)
     frontier_ids = {f for f in frontier_ids if f in approached
                     and not _stale(approached.vertex(f), kept.vertex(f), looked, stale_m)}
     graph, start, required_set = _join_start(approached, p[:2], start_snap_m,
@@ -246,7 +254,7 @@ def next_frame_route(
     required = tuple(sorted(e.id for e in graph.edges if e.id in required_set
                             and e.u in reach and e.v in reach))
     unreachable = _unreachable(graph, base, required_set, {**lost, **excluded}, reach,
-                               frontier_ids)
+                               frontier_ids, stale - set(excluded))
     frontiers = sorted(f for f in frontier_ids if f in reach and f in graph)
     sub = StructureGraph(tuple(v for v in graph.vertices if v.id in reach),
                          tuple(e for e in graph.edges if e.u in reach))
@@ -279,11 +287,6 @@ def next_frame_route(
                   | {e.v for e in sub.edges if e.id in required_set})
     route = min((postman(t) for t in ends), key=lambda r: (r.length_m, r.end))
     return NextRoute(route, graph, start, None, policy, required, (), unreachable)
-
-
-#: Frames taken within ``stale_m`` of a frontier's approach, whatever their heading, after
-#: which it is stale (:func:`next_frame_route`).
-STALE_LOOKS = 3
 
 
 def _stale(approach: Vertex, cut: Vertex, looked: np.ndarray, stale_m: float) -> bool:
@@ -419,7 +422,7 @@ def _join_start(graph: StructureGraph, p: np.ndarray, snap_m: float, required: s
 
 def _unreachable(
     graph: StructureGraph, base: StructureGraph, required_set: set[int],
-    excluded: Mapping[int, str], reach: set[int], frontier_ids: set[int],
+    excluded: Mapping[int, str], reach: set[int], frontier_ids: set[int], stale: set[int],
 ) -> tuple[Unreachable, ...]:
     out: dict[int, str] = {}
     for cid, reason in excluded.items():
@@ -432,7 +435,7 @@ def _unreachable(
         if left and (e.u not in reach or e.v not in reach):
             out[e.cluster] = ("no known steel joins it to the robot's position (a gap in "
                               "mobile mode)")
-    return tuple(Unreachable(c, r) for c, r in sorted(out.items()))
+    return tuple(Unreachable(c, r, c in stale) for c, r in sorted(out.items()))
 
 
 def face_frontier(

@@ -150,7 +150,10 @@ class WholeBridge:
     unreachable: tuple[Unreachable, ...] = ()
     contradictions: tuple[int, ...] = ()
     _poses: list[NDArray[np.float64]] = field(default_factory=list)
+    # where frames were taken at the end of a route (and the first): the looks that can
+    # make a frontier stale; re-plans from where the robot stopped are not looks
     _looked: list[NDArray[np.float64]] = field(default_factory=list)
+    _arrived: bool = True
     _since_ns: int = 0
     _deadline_s: float = math.inf
     _plan: _Plan | None = None
@@ -197,7 +200,9 @@ class WholeBridge:
                                    steel=steel)
         self.contradictions = bridge.vanished
         self.bridge, self.next_id = bridge, bridge.next_id
-        self._looked.append(as_poses(pose, name="pose")[0].copy())
+        if self._arrived:
+            self._looked.append(as_poses(pose, name="pose")[0].copy())
+            self._arrived = False
         self._excluded, self._replans, self._stamp_ns = {}, 0, int(stamp_ns)
         self.frames += 1
         goal = self._replan(now_s, pose)
@@ -251,6 +256,7 @@ class WholeBridge:
             return False
         why = "route done" if state == "done" else f"route aborted ({message})"
         self._idle = self._refused = 0
+        self._arrived = state == "done"
         self._wait_for_frame(now_s, stamp_ns + round(self.settle_s * 1e9),
                              f"{self._line()}: {why}, waiting for the map")
         return True
@@ -418,12 +424,12 @@ class WholeBridge:
                 for b in progress.clusters
                 if b.kind == "bar" and not b.inspected and b.cluster_id not in told)
             left = "; ".join(f"cluster {u.cluster_id}: {u.reason}" for u in self.unreachable)
-            # a frontier no frame could see past, on a bar inspected up to it, is reported
-            # but leaves no bar uninspected
+            # a frontier frames taken at it did not see past, on a bar inspected up to it,
+            # is reported, and leaves nothing a route could inspect
             done = {b.cluster_id for b in progress.clusters if b.inspected}
             kinds = {c.id: c.kind for c in bridge.clusters}
             bars_left = [u for u in self.unreachable if kinds.get(u.cluster_id) != "junction"
-                         and u.cluster_id not in done]
+                         and not (u.stale and u.cluster_id in done)]
             if (bars_left or progress.bars_inspected < progress.bars_known) \
                     and self._idle < self.max_idle_frames:
                 # what failed this frame may not fail the next (the map is refined frame by
@@ -436,11 +442,12 @@ class WholeBridge:
                 self._fail(f"{self._line()}: nothing reachable is left; unreachable: {left}")
             else:
                 # every bar is inspected: a junction's last stretch the robot cannot turn
-                # into, or a frontier no frame saw past, is reported, and does not fail the
-                # bars' inspection
+                # into, or a frontier frames did not see past, is reported, and does not
+                # fail the bars' inspection
                 self.phase, self._deadline_s = Phase.DONE, math.inf
-                self.message = (f"{self._line()}: complete, every known bar inspected"
-                                + (f"; not reached: {left}" if left else ""))
+                self.message = (f"{self._line()}: every known bar inspected; not reached: "
+                                f"{left}" if left
+                                else f"{self._line()}: complete, every known bar inspected")
             return None
         assert route.start is not None
         polygons = {c.id: np.asarray(c.polygon.exterior.coords)[:-1] for c in bridge.clusters}

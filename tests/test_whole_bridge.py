@@ -11,6 +11,7 @@ import shapely
 from bridgenav.bridge_graph import inspection_progress
 from bridgenav.errors import InvalidInputError
 from bridgenav.executive import Deadlines, Phase
+from bridgenav.frontier import STALE_LOOKS
 from bridgenav.sim.mission import steel_cells
 from bridgenav.sim.structures import make_structure
 from bridgenav.steel_map import SteelMap
@@ -161,6 +162,30 @@ class TestOneFrameAfterAnother:
         assert len(wb.unreachable) == 2
         assert all("did not see past it" in u.reason for u in wb.unreachable)
         assert "not reached: cluster" in wb.message
+
+    def test_replans_from_where_the_robot_stopped_are_not_looks_at_a_frontier(self) -> None:
+        """Only a frame at a route's end is a look: paths refused again and again while the
+        robot stands at the frontier's approach do not make the frontier stale."""
+        wb = WholeBridge(max_replans=2 * STALE_LOOKS)
+        wb.on_pose(START)
+        wb.start(0.0, stamp_ns=0)
+        steel, known = _map(HALF)
+        goal = wb.on_map(1.0, 1, steel, known, START)
+        wb.on_route(2.0, goal.goal_id)
+        wb.on_path(2.0, goal.goal_id)
+        for p in _along(goal.graph, wb._plan.route.route.walk):
+            wb.on_pose(p)
+        end = wb.executed[-1]
+        wb.on_progress(3.0, goal.goal_id, "done", stamp_ns=2)
+        for k in range(STALE_LOOKS + 1):
+            again = wb.on_map(4.0 + k, (k + 1) * int(10e9), steel, known, end)
+            assert again is not None, wb.message
+            assert again.graph.vertex(again.end).kind == "frontier"
+            wb.on_route(4.1 + k, again.goal_id)
+            wb.on_path(4.2 + k, again.goal_id)
+            wb.on_error(4.3 + k, "motion_controller", "UnsafePathError",
+                        f"plan {again.goal_id} refused: 1 of 9 densified poses off", end)
+        assert wb.unreachable == () and wb.phase is Phase.WAITING_FOR_FRAME, wb.message
 
     def test_frames_that_change_nothing_end_the_mission(self) -> None:
         wb = WholeBridge(max_stalled_frames=3)
