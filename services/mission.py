@@ -75,19 +75,21 @@ _TICK_S = 0.05
 
 class _Alive:
     """Live liveliness tokens under ``health/*`` (a history subscriber, callback-light), and
-    the changes not yet taken by the loop, in order.
+    the changes not yet taken by the loop: losses first, then returns.
 
-    A token lost is reported at once; a token back only once it has stayed for ``hold_s``
-    (wall time): measured in the link-loss test, the base station's tokens reappeared for
-    about a second while the link was still down, and the mission resumed into a route that
-    could not come."""
+    A token lost is reported at once (once per loss, whether or not its return was); a token
+    back (or there at start) is reported, and counts as present for :meth:`missing`, only
+    once it has stayed ``hold_s`` of wall time: measured in the link-loss test, the base
+    station's tokens reappeared for about a second while the link was still cut, and the
+    mission resumed into a route that could not arrive."""
 
     def __init__(self, session: zenoh.Session, robot_id: str, *, hold_s: float = 2.0) -> None:
         self._lock = threading.Lock()
         self._hold_s = hold_s
         self._alive: dict[str, float] = {}         # name -> wall time its token appeared
-        self._reported: set[str] = set()
-        self._lost: list[str] = []                 # reported back, then lost: not yet taken
+        self._up: set[str] = set()                 # reported present
+        self._down: set[str] = set()               # reported lost, not back since
+        self._lost: list[str] = []                 # losses not yet taken
         self._sub = session.liveliness().declare_subscriber(
             keys.health_all(robot_id), self._on_sample, history=True
         )
@@ -97,27 +99,30 @@ class _Alive:
         with self._lock:
             if sample.kind == zenoh.SampleKind.PUT:
                 self._alive.setdefault(name, time.monotonic())
-            else:
-                self._alive.pop(name, None)
-                if name in self._reported:
-                    self._reported.discard(name)
-                    self._lost.append(name)
+                return
+            self._alive.pop(name, None)
+            self._up.discard(name)
+            if name not in self._down:
+                self._down.add(name)
+                self._lost.append(name)
 
     def changes(self) -> list[tuple[bool, str]]:
-        """(back, name) of every token change since the last call that has settled."""
+        """(back, name) of every change since the last call: losses, then settled returns."""
         now = time.monotonic()
         with self._lock:
             out = [(False, name) for name in self._lost]
             self._lost.clear()
             for name, since in sorted(self._alive.items(), key=lambda kv: kv[1]):
-                if name not in self._reported and now - since >= self._hold_s:
-                    self._reported.add(name)
+                if name not in self._up and now - since >= self._hold_s:
+                    self._up.add(name)
+                    self._down.discard(name)
                     out.append((True, name))
         return out
 
     def missing(self, names: tuple[str, ...]) -> list[str]:
+        """Of ``names``, those not reported present (by :meth:`changes`)."""
         with self._lock:
-            return [n for n in names if n not in self._alive]
+            return [n for n in names if n not in self._up]
 
 
 def _status(out: TypedPublisher[MissionStatusMsg], ex: MissionExecutive) -> MissionStatusMsg:

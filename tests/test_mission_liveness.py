@@ -85,34 +85,45 @@ def test_controller_killed_while_driving_pauses_then_resumes_to_done(tmp_path: P
 @pytest.mark.integration
 @pytest.mark.timeout(30)
 def test_a_token_counts_as_back_only_once_it_has_stayed(hub, open_session, wait_until) -> None:  # type: ignore[no-untyped-def]
-    """The mission's view of the liveliness tokens, over a real hub on loopback: a token lost
-    is reported at once, a token back only after the hold, and one that flickers up and down
-    within the hold (as the base station's did while the link was still cut) not at all."""
+    """The mission's view of the liveliness tokens, over a real hub on loopback: a token is
+    present only once it has stayed the hold; a loss is reported at once, also of a token
+    not yet held; a token that flickers up and down within the hold after a loss (as the
+    base station's did while the link was still cut) changes nothing."""
     from bridgenav.msgs import keys
     from bridgenav.services.mission import _Alive
 
     alive = _Alive(open_session(connect=[hub.endpoint]), "ara1", hold_s=1.0)
     peer = open_session(connect=[hub.endpoint])
-    seen: list[tuple[bool, str]] = []
+    key = keys.health("ara1", "path_planner")
 
     def collect(for_s: float) -> list[tuple[bool, str]]:
+        seen: list[tuple[bool, str]] = []
         end = time.monotonic() + for_s
         while time.monotonic() < end:
             seen.extend(alive.changes())
             time.sleep(0.02)
         return seen
 
-    flicker = peer.liveliness().declare_token(keys.health("ara1", "path_planner"))
-    assert wait_until(lambda: not alive.missing(("path_planner",)), 5)
-    flicker.undeclare()
-    assert wait_until(lambda: alive.missing(("path_planner",)), 5)
-    assert collect(1.5) == []                       # up and down within the hold: no change
+    # up at start, and gone before the hold: not present, and the loss is reported
+    token = peer.liveliness().declare_token(key)
+    assert collect(0.5) == [] and alive.missing(("path_planner",)) == ["path_planner"]
+    token.undeclare()
+    assert wait_until(lambda: alive.changes() == [(False, "path_planner")], 5)
 
+    # up for good: present once it has stayed the hold
     t0 = time.monotonic()
-    token = peer.liveliness().declare_token(keys.health("ara1", "path_planner"))
+    token = peer.liveliness().declare_token(key)
     assert wait_until(lambda: alive.changes() == [(True, "path_planner")], 5)
-    assert time.monotonic() - t0 >= 1.0              # reported once it had stayed the hold
+    assert time.monotonic() - t0 >= 1.0
+    assert alive.missing(("path_planner",)) == []
+
+    # lost, reported at once; then a flicker within the hold: nothing more
     token.undeclare()
     t0 = time.monotonic()
     assert wait_until(lambda: alive.changes() == [(False, "path_planner")], 5)
-    assert time.monotonic() - t0 < 1.0               # a loss is reported at once
+    assert time.monotonic() - t0 < 1.0
+    flicker = peer.liveliness().declare_token(key)
+    seen = collect(0.5)
+    flicker.undeclare()
+    seen += collect(1.5)
+    assert seen == [] and alive.missing(("path_planner",)) == ["path_planner"]
