@@ -1,7 +1,8 @@
 """The robot's own steel, for its safety checks: what the stack has perceived or mapped.
 
 The driver's gate and the motion controller check motion against steel the robot knows, not
-against anything a command or a plan claims. Two sources, in ``map``:
+against anything a command or a plan claims (and the path planner keeps a mission's route
+on it, :mod:`bridgenav.services.path_planner`). Two sources, in ``map``:
 
 - ``map/steel`` (the localizer's fused :class:`~bridgenav.steel_map.SteelMap`): once one has
   arrived, the newest is the robot's steel;

@@ -10,11 +10,13 @@ robot's current pose over the perceived steel shrunk by ``planner.margin_m`` (th
 ``bridgenav plan`` uses too, :class:`bridgenav.rrt.PlannerOptions`); the result goes out on
 ``plan/path`` with the route's ``plan_id``.
 
-A whole-bridge route (its structure from ``mission/bridge``) is planned over that
+A route planned on a structure the mission published (``mission/bridge``: the bridge graph
+of a whole-bridge mission, or a frame mode mission's re-planned frame) is planned over that
 structure's clusters where the newest ``map/steel`` also has steel (and under the robot's
 feet, where it stands): the controller refuses a path that leaves the map's steel, and the
 clusters' outlines carry no holes, which the map's steel at a junction seen askew can have
-(measured on the grid: 9 paths in a row refused there).
+(measured on the grid: 9 paths in a row refused there). So the planner takes in the map
+too (zlib-compressed cells, tens of kB, on change; outlined in a worker thread).
 
 An infeasible leg is a typed error (``NoPathError`` or ``TurnImpossibleError``, naming the
 leg) on ``events/path_planner``, which the mission turns into a FAILED status with that
@@ -31,6 +33,7 @@ import numpy as np
 import shapely
 
 from bridgenav.config import PathPlannerSettings
+from bridgenav.errors import NoPathError
 from bridgenav.frontier import face_frontier
 from bridgenav.msgs import PathMsg, RobotPoseMsg, RouteMsg, StructureMsg, keys
 from bridgenav.planning import route_waypoints
@@ -77,6 +80,9 @@ def run(settings: PathPlannerSettings) -> None:
                 both = shapely.intersection(steel, shapely.union(mapped.geometry, feet))
                 steel = shapely.union_all([g for g in shapely.get_parts(both)
                                            if isinstance(g, shapely.Polygon)])
+                if steel.is_empty:
+                    raise NoPathError(f"route {route.plan_id}: the bridge graph's clusters and "
+                                      f"{mapped.source} share no steel")
             path = plan_path(steel, route_waypoints(route_xy(structure, route.walk)), here,
                              robot=robot, seed=settings.seed, options=options)
             poses = path.poses

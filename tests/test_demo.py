@@ -121,16 +121,16 @@ class TestDoor:
         next demo may listen there (as the hub's listener binds, with SO_REUSEADDR)."""
         door = free_door()
         host, port = door.removeprefix("tcp/").rsplit(":", 1)
-        server = socket.socket()
-        server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        server.bind((host, int(port)))
-        server.listen()
-        client = socket.create_connection((host, int(port)))
-        conn, _ = server.accept()
-        assert not door_is_free(door)            # listened on
-        conn.close()                             # the server's side closes first: TIME_WAIT
-        server.close()
-        client.close()
+        with socket.socket() as server:
+            server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            server.bind((host, int(port)))
+            server.listen()
+            with socket.create_connection((host, int(port))) as client:
+                conn, _ = server.accept()
+                with conn:
+                    assert not door_is_free(door)    # listened on
+                # the server's side closed first: its port lingers in TIME_WAIT
+                client.recv(1)
         assert door_is_free(door)
 
     def test_unknown_mode(self) -> None:

@@ -305,9 +305,8 @@ class TestPathPlanner:
         assert path.poses[-1, 0] == pytest.approx(2.7, abs=0.1)
         bench.alive("path_planner")
 
-
     def test_a_bridge_route_is_planned_on_the_maps_steel_too(self, bench: Bench) -> None:
-        """A whole-bridge route (structure on ``mission/bridge``) is planned where the
+        """A route on a structure the mission published (``mission/bridge``) is planned where the
         bridge graph's clusters and the map's steel agree: a hole across the bar in the map,
         which the cluster's outline does not show, blocks it until the map has steel there."""
         route_key, pose_key = keys.route(PP), keys.pose(PP)
@@ -322,9 +321,7 @@ class TestPathPlanner:
                                origin_y_m=-0.4, rows=40, cols=200,
                                cells_zlib=SteelMapMsg.compress(cells), frames_fused=3)
 
-        for plan_id, hole in ((1, True), (2, False)):
-            bench.put(keys.steel_map(PP), steel_map(hole))
-            time.sleep(0.5)                                    # the planner takes it in
+        def plan(plan_id: int) -> None:
             bar = _bar_structure()
             bench.put(keys.bridge(PP), bar)
             for _ in range(5):
@@ -334,14 +331,24 @@ class TestPathPlanner:
                 header=_h("map"), plan_id=plan_id, walk=(0, 1, 2), edge_walk=(0, 1),
                 length_m=2.4, deadhead_m=0.0, method="exact",
                 structure_stamp_ns=bar.header.stamp_ns))
-            if hole:
-                ev = bench.wait_event(PP, "bridge_path_planner", route_key, "NoPathError")
-                assert "leg" in ev.message
-            else:
-                path = bench.wait_message(keys.path(PP), PathMsg,
-                                          pred=lambda m: m.plan_id == 2)
-                assert path.poses[-1, 0] == pytest.approx(2.7, abs=0.1)
-        assert not any(decode(d, PathMsg).plan_id == 1 for _, d in bench.got[keys.path(PP)])
+
+        def planned(plan_id: int) -> bool:
+            return any(decode(d, PathMsg).plan_id == plan_id for _, d in bench.got[keys.path(PP)])
+
+        bench.put(keys.steel_map(PP), steel_map(hole=True))
+        time.sleep(1.5)                                        # the planner takes it in
+        plan(1)
+        ev = bench.wait_event(PP, "bridge_path_planner", route_key, "NoPathError")
+        assert "leg" in ev.message and not planned(1)
+        # the map now has steel there: the same route is planned (once the planner has
+        # taken the new map in; a route it planned on the old one fails like the first)
+        bench.put(keys.steel_map(PP), steel_map(hole=False))
+        for plan_id in range(2, 8):
+            plan(plan_id)
+            if bench.wait(lambda k=plan_id: planned(k), 5.0):
+                break
+        path = bench.wait_message(keys.path(PP), PathMsg, pred=lambda m: m.plan_id >= 2)
+        assert path.poses[-1, 0] == pytest.approx(2.7, abs=0.1)
         bench.alive("bridge_path_planner")
 
 
