@@ -29,6 +29,7 @@ from bridgenav.msgs import (
     PathMsg,
     RobotPoseMsg,
     RouteMsg,
+    SteelMapMsg,
     StructureMsg,
     TrajectoryMsg,
     decode,
@@ -51,7 +52,8 @@ class Observer:
     """A Zenoh client of the door that records what the stack publishes.
 
     Small messages are decoded as they arrive (the callback only decodes and appends);
-    clouds and velocity commands are only timed (their arrival is what the latencies need).
+    of the steel map only the newest is kept (the report draws the final map); clouds and
+    velocity commands are only timed (their arrival is what the latencies need).
     Liveliness tokens (of every robot id) are tracked from a history subscriber.
     """
 
@@ -61,7 +63,9 @@ class Observer:
         "plan/path": PathMsg, "control/trajectory": TrajectoryMsg,
         "control/progress": ControlProgressMsg, "mission/goal": MissionGoalMsg,
         "mission/status": MissionStatusMsg, "mission/bridge": StructureMsg,
+        "map/steel": SteelMapMsg,
     }
+    _NEWEST_ONLY: frozenset[str] = frozenset({"map/steel"})
     _TIMED: tuple[str, ...] = ("sensor/cloud", "control/cmd_vel")
 
     def __init__(self, door: str, *, robot_id: str = "ara1", connect_timeout_s: float = 20.0
@@ -99,7 +103,10 @@ class Observer:
                     self.decode_errors.append(f"{sample.key_expr}: {err}")
                 return
             with self._cond:
-                self.messages[topic].append(Received(t, msg))
+                kept = self.messages[topic]
+                if topic in self._NEWEST_ONLY:
+                    kept.clear()
+                kept.append(Received(t, msg))
                 self._cond.notify_all()
         return on_sample
 

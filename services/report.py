@@ -41,6 +41,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import shapely
 
 from bridgenav.coverage import inspected_segments, segments_from_graph
 from bridgenav.msgs import MissionState
@@ -49,6 +50,7 @@ from bridgenav.robot import RobotModel
 from bridgenav.rrt import path_length_m
 from bridgenav.sim.mission import lower_bound_s
 from bridgenav.sim.structures import SteelStructure, make_structure
+from bridgenav.steel_map import StateGrid, SteelMap
 
 if TYPE_CHECKING:
     from bridgenav.services.observer import Observer
@@ -207,9 +209,23 @@ def build_report(obs: Observer, *, shape: str, seed: int, door: str, t0_s: float
             "path": [] if path is None else _decimate(np.asarray(path.msg.poses),
                                                       _KEEP_EVERY_M).round(4).tolist(),
             "executed": _decimate(executed, _KEEP_EVERY_M).round(4).tolist(),
+            "map_steel": _map_rings(obs.received("map/steel")),
         },
     }
     return report
+
+
+def _map_rings(maps: list[Any]) -> list[list[list[float]]]:
+    """The final steel map's outline (every ring, holes too, simplified to 5 mm), for the
+    figure; empty when no map was seen."""
+    if not maps:
+        return []
+    m = maps[-1].msg
+    grid = StateGrid(m.states(), (m.origin_x_m, m.origin_y_m), m.resolution_m)
+    steel = shapely.simplify(SteelMap.from_states(grid).steel_geometry(), 0.005)
+    return [np.asarray(ring.coords).round(4).tolist()
+            for poly in shapely.get_parts(steel) if isinstance(poly, shapely.Polygon)
+            for ring in (poly.exterior, *poly.interiors)]
 
 
 def _route_xy(structure: Any, walk: tuple[int, ...]) -> list[list[float]]:
@@ -279,7 +295,9 @@ def summary(report: dict[str, Any]) -> str:
 
 
 def write_figure(report: dict[str, Any], path: Path) -> None:
-    """Draw the executed path over the structure (matplotlib, Agg) to ``path``."""
+    """Draw the executed path over the structure (matplotlib, Agg) to ``path``: the true
+    steel, the final map's steel outline, the last structure (bridge graph) perceived, the
+    first goal's route and path, the executed poses."""
     from matplotlib.figure import Figure
     from matplotlib.patches import Polygon as Patch
 
@@ -288,6 +306,9 @@ def write_figure(report: dict[str, Any], path: Path) -> None:
     ax = fig.subplots()
     for ring in g["truth_steel"]:
         ax.add_patch(Patch(ring, closed=True, facecolor="0.85", edgecolor="0.6", lw=0.8))
+    for i, ring in enumerate(g["map_steel"]):
+        ax.add_patch(Patch(ring, closed=True, fill=False, edgecolor="tab:cyan", lw=0.8,
+                           label="final map's steel" if i == 0 else None))
     for i, c in enumerate(g["perceived"]):
         ax.add_patch(Patch(c["polygon"], closed=True, fill=False,
                            edgecolor="tab:blue" if c["kind"] == "bar" else "tab:purple",

@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+import shapely
 
 from bridgenav.msgs import (
     BarCoverageMsg,
@@ -18,10 +19,11 @@ from bridgenav.msgs import (
     MissionState,
     MissionStatusMsg,
     RobotPoseMsg,
+    SteelMapMsg,
 )
 from bridgenav.robot import RobotModel
 from bridgenav.services.observer import Received
-from bridgenav.services.report import build_report, summary
+from bridgenav.services.report import build_report, summary, write_figure
 from bridgenav.sim.mission import lower_bound_s
 from bridgenav.sim.structures import make_structure
 
@@ -87,3 +89,25 @@ def test_no_final_status_gives_no_time_and_no_ratio() -> None:
     assert report["mission"]["lower_bound_s"] > 0
     assert report["coverage"]["unreachable"] == []
     assert "lower bound" in summary(report)
+
+
+def test_the_figure_shows_the_final_map(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """The report keeps the newest steel map's outline (holes too), and the figure draws it."""
+    cells = np.full((30, 60), 2, dtype=np.uint8)        # x 0..1.2, y 0..0.6 at 2 cm
+    cells[5:25, 5:55] = 1                                 # steel x 0.1..1.1, y 0.1..0.5
+    cells[12:18, 25:35] = 0                               # an unseen hole in it
+    seen = _Seen()
+    seen.add("map/steel", 1.0, SteelMapMsg(
+        header=_header(0.0), resolution_m=0.02, origin_x_m=0.0, origin_y_m=0.0, rows=30,
+        cols=60, cells_zlib=SteelMapMsg.compress(cells), frames_fused=4))
+    report = build_report(seen, shape="T", seed=1, door="tcp/127.0.0.1:7447", t0_s=0.0,
+                          timed_out=True, dead=[], robot=RobotModel())
+    rings = report["geometry"]["map_steel"]
+    assert len(rings) == 2                                # the outline and the hole
+    outer = shapely.Polygon(max(rings, key=lambda r: shapely.Polygon(r).area))
+    assert outer.area == pytest.approx(1.0 * 0.4, rel=0.1)
+    assert shapely.Polygon(min(rings, key=lambda r: shapely.Polygon(r).area)).area > 0.005
+    write_figure(report, tmp_path / "demo.png")
+    assert (tmp_path / "demo.png").stat().st_size > 10_000
+    assert build_report(_Seen(), shape="T", seed=1, door="tcp/127.0.0.1:7447", t0_s=0.0,
+                        timed_out=True, dead=[], robot=RobotModel())["geometry"]["map_steel"] == []
