@@ -10,13 +10,13 @@ robot's current pose over the perceived steel shrunk by ``planner.margin_m`` (th
 ``bridgenav plan`` uses too, :class:`bridgenav.rrt.PlannerOptions`); the result goes out on
 ``plan/path`` with the route's ``plan_id``.
 
-A route planned on a structure the mission published (``mission/bridge``: the bridge graph
-of a whole-bridge mission, or a frame mode mission's re-planned frame) is planned over that
-structure's clusters where the newest ``map/steel`` also has steel (and under the robot's
-feet, where it stands): the controller refuses a path that leaves the map's steel, and the
-clusters' outlines carry no holes, which the map's steel at a junction seen askew can have
-(measured on the grid: 9 paths in a row refused there). So the planner takes in the map
-too (zlib-compressed cells, tens of kB, on change; outlined in a worker thread).
+A whole-bridge route to a frontier (``face_xy`` set, on the bridge graph the mission
+published on ``mission/bridge``) is planned over that graph's clusters where the newest
+``map/steel`` also has steel (and under the robot's feet, where it stands): the controller
+refuses a path that leaves the map's steel, and the clusters' outlines carry no holes,
+which the map's steel at a junction seen askew can have (measured on the grid: 9 paths in
+a row refused there). So the planner takes in the map too (zlib-compressed cells, tens of
+kB, on change; outlined in a worker thread).
 
 An infeasible leg is a typed error (``NoPathError`` or ``TurnImpossibleError``, naming the
 leg) on ``events/path_planner``, which the mission turns into a FAILED status with that
@@ -75,7 +75,8 @@ def run(settings: PathPlannerSettings) -> None:
             t0 = time.perf_counter()
             here = pose.value.pose.as_array()
             steel = steel_of(structure)
-            if structure.header.stamp_ns in bridge_stamps and mapped.geometry is not None:
+            if (route.face_xy is not None and structure.header.stamp_ns in bridge_stamps
+                    and mapped.geometry is not None):
                 feet = robot.footprint(here).buffer(options.margin_m + 0.005, join_style="mitre")
                 both = shapely.intersection(steel, shapely.union(mapped.geometry, feet))
                 steel = shapely.union_all([g for g in shapely.get_parts(both)

@@ -306,8 +306,8 @@ class TestPathPlanner:
         bench.alive("path_planner")
 
     def test_a_bridge_route_is_planned_on_the_maps_steel_too(self, bench: Bench) -> None:
-        """A route on a structure the mission published (``mission/bridge``) is planned where the
-        bridge graph's clusters and the map's steel agree: a hole across the bar in the map,
+        """A whole-bridge route to a frontier is planned where the bridge graph's clusters
+        (``mission/bridge``) and the map's steel agree: a hole across the bar in the map,
         which the cluster's outline does not show, blocks it until the map has steel there."""
         route_key, pose_key = keys.route(PP), keys.pose(PP)
         bench.record(keys.path(PP))
@@ -330,7 +330,7 @@ class TestPathPlanner:
             bench.put(route_key, RouteMsg(
                 header=_h("map"), plan_id=plan_id, walk=(0, 1, 2), edge_walk=(0, 1),
                 length_m=2.4, deadhead_m=0.0, method="exact",
-                structure_stamp_ns=bar.header.stamp_ns))
+                structure_stamp_ns=bar.header.stamp_ns, face_xy=(3.0, 0.0)))
 
         def planned(plan_id: int) -> bool:
             return any(decode(d, PathMsg).plan_id == plan_id for _, d in bench.got[keys.path(PP)])

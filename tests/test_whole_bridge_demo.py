@@ -8,9 +8,10 @@ real time).
 It is judged as ``bridgenav demo --shape truss`` judges it: the mission DONE, every bar it
 perceived and every true bar inspected (the inspection rule on the truth graph, from the
 executed poses), and no foot off the true steel in any ``sim/truth_pose`` the observer
-received. The grid is the same mission with 33 bars and loops; at about twice the truss's
-time it would take this suite past its budget, so it is measured by ``bridgenav demo
---shape grid`` (issue 10's note), not here.
+received. It takes 5 to 7 minutes, which would take ``make test`` past its 15-minute budget
+on CI's two cores (measured: 16.5 minutes with it), so it is marked ``long`` and run by
+``make test-long``. The grid is the same mission with 33 bars and loops at about twice the
+truss's time; it is measured by ``bridgenav demo --shape grid`` (issue 10's note).
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from bridgenav.services.launcher import free_door
 from bridgenav.sim.mission import lower_bound_s
 from bridgenav.sim.structures import make_structure
 
-pytestmark = [pytest.mark.integration, pytest.mark.mission]
+pytestmark = [pytest.mark.integration, pytest.mark.mission, pytest.mark.long]
 
 SCALE = 4.0
 
