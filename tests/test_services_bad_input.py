@@ -468,6 +468,24 @@ def _deep_goal() -> bytes:
     return head + meta + body + bytes(-(-n // 8) * 8 - n)
 
 
+def _refusals(bench: Bench) -> int:
+    return sum("step refused" in e.message for e in bench.events)
+
+
+def _forward_until_refused(bench: Bench, cmd_key: str, why: str) -> None:
+    """Command 0.1 m/s forwards, 0.2 s at a time, until the gate refuses a step once more;
+    then let the robot stand half a second."""
+    before = _refusals(bench)
+    deadline = time.monotonic() + 15.0
+    while not bench.wait(lambda: _refusals(bench) > before, 0.5):
+        now = time.time_ns()
+        bench.put(cmd_key, VelocityCommandMsg(
+            header=Header(stamp_ns=now, frame_id="base_link"), v_mps=0.1, omega_radps=0.0,
+            expires_ns=now + int(0.2e9)))
+        assert time.monotonic() < deadline, why
+    time.sleep(0.5)
+
+
 class TestSimRobot:
     def test_bad_commands_and_goals_then_it_drives_and_stops_at_expiry(self, bench: Bench
                                                                         ) -> None:
@@ -526,15 +544,7 @@ class TestSimRobot:
         bench.put(keys.structure(SIM), StructureMsg(
             header=_h("map"), clusters=(ClusterMsg(id=0, kind="bar", polygon=box),),
             vertices=(GraphVertexMsg(id=0, x_m=x, y_m=y, kind="end"),), edges=()))
-        deadline = time.monotonic() + 15.0
-        while not bench.wait(lambda: any("step refused" in e.message for e in bench.events),
-                             0.5):
-            now = time.time_ns()
-            bench.put(cmd_key, VelocityCommandMsg(
-                header=Header(stamp_ns=now, frame_id="base_link"), v_mps=0.1, omega_radps=0.0,
-                expires_ns=now + int(0.2e9)))
-            assert time.monotonic() < deadline, "no step was refused"
-        time.sleep(0.5)
+        _forward_until_refused(bench, cmd_key, "no step was refused")
 
         def ahead(key: str) -> float:
             last = decode(bench.got[key][-1][1], RobotPoseMsg)
@@ -544,19 +554,10 @@ class TestSimRobot:
         # The localizer now places odometry 10 cm further back in map: the gate follows the
         # believed pose (not the simulator's truth), so the robot may drive 10 cm on.
         truth_before = ahead(keys.truth_pose(SIM))
-        n_refused = sum("step refused" in e.message for e in bench.events)
         bench.put(keys.localization(SIM), LocalizationStatusMsg(
             header=_h("map"), mode="registered",
             map_from_odom=Pose2DMsg(x_m=-0.1 * c, y_m=-0.1 * s_, yaw_rad=0.0)))
-        deadline = time.monotonic() + 15.0
-        while not bench.wait(lambda: sum("step refused" in e.message
-                                         for e in bench.events) > n_refused, 0.5):
-            now = time.time_ns()
-            bench.put(cmd_key, VelocityCommandMsg(
-                header=Header(stamp_ns=now, frame_id="base_link"), v_mps=0.1, omega_radps=0.0,
-                expires_ns=now + int(0.2e9)))
-            assert time.monotonic() < deadline, "no step was refused after the correction"
-        time.sleep(0.5)
+        _forward_until_refused(bench, cmd_key, "no step was refused after the correction")
         assert 0.09 < ahead(keys.truth_pose(SIM)) - truth_before < 0.12  # not 0: it drove on
         bench.put(goal_key, MissionGoalMsg(header=_h("map"), goal_id=0, start=0))
         assert bench.wait(lambda: bench.got[keys.cloud(SIM)], 15.0)

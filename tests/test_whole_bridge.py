@@ -38,6 +38,16 @@ HALF = shapely.box(-1.0, -2.0, 2.0, 0.4)  # the I up to just past its web: front
 WHOLE = shapely.box(-1.0, -2.0, 2.0, 2.0)
 
 
+def _drive(wb: WholeBridge, goal, t_s: float) -> np.ndarray:  # type: ignore[no-untyped-def]
+    """The goal's route and path arrive at ``t_s``, and the robot drives its walk ideally
+    (a pose every 1 cm); the last pose."""
+    wb.on_route(t_s, goal.goal_id)
+    wb.on_path(t_s, goal.goal_id)
+    for p in _along(goal.graph, wb._plan.route.route.walk):
+        wb.on_pose(p)
+    return wb.executed[-1]
+
+
 def _along(graph, walk) -> np.ndarray:
     """Poses every 1 cm along a walk's vertices (an ideal execution of its route)."""
     xy = np.array([[graph.vertex(v).x_m, graph.vertex(v).y_m] for v in walk])
@@ -151,11 +161,7 @@ class TestOneFrameAfterAnother:
             goal = wb.on_map(1.0 + k, stamp, steel, known, end)
             if goal is None:
                 break
-            wb.on_route(2.0 + k, goal.goal_id)
-            wb.on_path(2.0 + k, goal.goal_id)
-            for p in _along(goal.graph, wb._plan.route.route.walk):
-                wb.on_pose(p)
-            end = wb.executed[-1]
+            end = _drive(wb, goal, 2.0 + k)
             wb.on_progress(3.0 + k, goal.goal_id, "done", stamp_ns=stamp + 1)
         assert wb.phase is Phase.DONE, wb.message
         assert all(b.inspected for b in wb.bars)
@@ -171,11 +177,7 @@ class TestOneFrameAfterAnother:
         wb.start(0.0, stamp_ns=0)
         steel, known = _map(HALF)
         goal = wb.on_map(1.0, 1, steel, known, START)
-        wb.on_route(2.0, goal.goal_id)
-        wb.on_path(2.0, goal.goal_id)
-        for p in _along(goal.graph, wb._plan.route.route.walk):
-            wb.on_pose(p)
-        end = wb.executed[-1]
+        end = _drive(wb, goal, 2.0)
         wb.on_progress(3.0, goal.goal_id, "done", stamp_ns=2)
         for k in range(STALE_LOOKS + 1):
             again = wb.on_map(4.0 + k, (k + 1) * int(10e9), steel, known, end)
