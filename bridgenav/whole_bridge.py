@@ -292,6 +292,16 @@ class WholeBridge:
                 or plan.goal is None or pose is None):
             return None
         self._excluded[_blamed(plan, message)] = f"{error_type}: {message}"
+        if self._replans >= self.max_replans and self._idle < self.max_idle_frames:
+            # the map the legs failed on is refined by the frames the camera goes on
+            # taking (measured on the grid: a junction's corridor that no leg found on
+            # one map was planned on the map of a minute later), so look again first
+            self._idle += 1
+            self._wait_for_frame(now_s, self._stamp_ns + 1,
+                                 f"{self._line()}: no safe path after {self._replans} "
+                                 f"re-plans ({message}); looking again ({self._idle} of "
+                                 f"{self.max_idle_frames})")
+            return None
         if self._replans >= self.max_replans:
             self._fail(f"{self._line()}: no safe path after {self._replans} re-plans: {message}")
             return None

@@ -216,7 +216,17 @@ class TestOneFrameAfterAnother:
         assert again is not None and again.goal_id == goal.goal_id + 1
         assert any("TurnImpossibleError" in u.reason for u in wb.unreachable)
         assert wb.on_route(4.0, again.goal_id)
-        assert wb.on_error(5.0, "path_planner", "NoPathError", msg, START) is None
+        # out of re-plans: the next maps are looked at first (the frames refine the map),
+        # each with its exclusions cleared, then the mission fails
+        for k in range(wb.max_idle_frames):
+            assert wb.on_error(5.0 + k, "path_planner", "NoPathError", msg, START) is None
+            assert wb.phase is Phase.WAITING_FOR_FRAME, wb.message
+            assert f"looking again ({k + 1} of {wb.max_idle_frames})" in wb.message
+            nxt = wb.on_map(5.5 + k, (k + 1) * int(10e9), steel, known, START)
+            assert nxt is not None and wb.on_route(5.6 + k, nxt.goal_id), wb.message
+            again = wb.on_error(5.7 + k, "path_planner", "NoPathError", msg, START)
+            assert again is not None and wb.on_route(5.8 + k, again.goal_id)  # its re-plan
+        assert wb.on_error(9.0, "path_planner", "NoPathError", msg, START) is None
         assert wb.phase is Phase.FAILED and "re-plans" in wb.message
 
     def test_a_path_the_controller_refuses_is_replanned_from_the_next_map(self) -> None:
