@@ -228,19 +228,22 @@ def next_frame_route(
     approached = _approach(kept, frontier_ids, bridge.steel, robot or RobotModel(), margin_m)
     lost: dict[int, str] = {}
     stale: set[int] = set()
+    dropped: set[int] = set()
     for f in sorted(frontier_ids):
+        v = kept.vertex(f)
+        if f in approached and not _stale(approached.vertex(f), v, looked, stale_m):
+            continue
+        dropped.add(f)
         cluster = next((e.cluster for e in keep if f in (e.u, e.v)), None)
         if cluster is None:
             continue
-        v = kept.vertex(f)
         where = f"the frontier at ({v.x_m:.2f}, {v.y_m:.2f})"
         if f not in approached:
             lost[cluster] = f"{where}: no safe pose on its edge to take the next frame from"
-        elif _stale(approached.vertex(f), v, looked, stale_m):
+        else:
             lost[cluster] = f"{where}: the frames taken at it did not see past it"
             stale.add(cluster)
-    frontier_ids = {f for f in frontier_ids if f in approached
-                    and not _stale(approached.vertex(f), kept.vertex(f), looked, stale_m)}
+    frontier_ids -= dropped
     graph, start, required_set = _join_start(approached, p[:2], start_snap_m,
                                              set(progress.required_edges))
     g = nx.Graph()
