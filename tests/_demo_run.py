@@ -73,3 +73,26 @@ def run_recorded_demo(tmp: Path) -> dict[str, Any]:
     counter.join(30)
     return {"report": report, "path": out / "demo.mcap", "out": out, "counter": counter,
             "progress": progress.getvalue()}
+
+
+def assert_on_the_clock(result: dict[str, Any], log: str, wall_s: float, *, shape: str,
+                        seed: int, more_than: float) -> None:
+    """A done demo's times on a simulated clock: the report's lower bound is the
+    structure's, the ratio the mission time over it, and the mission took ``more_than``
+    times more simulated seconds than wall seconds from the processes being live to the end
+    (every process was on that clock: a driver on a clock ahead of its controller's finds
+    every command expired, and the robot would not have moved)."""
+    import re
+
+    import pytest
+
+    from bridgenav.sim.mission import lower_bound_s
+    from bridgenav.sim.structures import make_structure
+
+    m = result["mission"]
+    assert m["lower_bound_s"] == pytest.approx(
+        lower_bound_s(make_structure(shape, seed=seed)), abs=1e-3)
+    assert m["ratio"] == pytest.approx(m["time_s"] / m["lower_bound_s"], rel=1e-3)
+    live = re.search(r"\[\s*([\d.]+) s\] all \d+ processes live", log)
+    assert live is not None, log[:2000]
+    assert m["time_s"] > more_than * (wall_s - float(live.group(1))), (m["time_s"], wall_s)

@@ -14,15 +14,13 @@ benchmark, and at 4x on a quiet machine), so it stays a measurement
 from __future__ import annotations
 
 import io
-import re
 import time
 from pathlib import Path
 
 import pytest
+from _demo_run import assert_on_the_clock
 
 from bridgenav.services.demo import run_demo
-from bridgenav.sim.mission import lower_bound_s
-from bridgenav.sim.structures import make_structure
 
 pytestmark = [pytest.mark.integration, pytest.mark.mission]
 
@@ -45,17 +43,7 @@ def test_the_demo_on_a_simulated_clock(tmp_path: Path) -> None:
     assert cov["unreachable"] == []
     assert result["off_steel_poses"] == 0
     assert result["success"] is True
-    # the report's lower bound is the structure's, and the ratio the mission time over it
-    assert m["lower_bound_s"] == pytest.approx(lower_bound_s(make_structure("T", seed=1)),
-                                               abs=1e-3)
-    assert m["ratio"] == pytest.approx(m["time_s"] / m["lower_bound_s"], rel=1e-3)
-    # simulated seconds: from the goal to done the mission took more of them than the wall
-    # time from the processes being live to the end of the demo (and every process was on
-    # that clock: a driver on a clock ahead of its controller's finds every command expired,
-    # and the robot would not have moved)
-    live = re.search(r"\[\s*([\d.]+) s\] all \d+ processes live", log)
-    assert live is not None, log[:2000]
-    assert m["time_s"] > 1.3 * (wall_s - float(live.group(1))), (m["time_s"], wall_s, log)
+    assert_on_the_clock(result, log, wall_s, shape="T", seed=1, more_than=1.3)
     loc = result["localisation"]
     assert loc["max_position_error_m"] < 0.04, loc
     assert "simulated clock x2" in log.splitlines()[0]

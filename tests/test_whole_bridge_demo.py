@@ -17,16 +17,14 @@ truss's time; it is measured by ``bridgenav demo --shape grid`` (issue 10's note
 from __future__ import annotations
 
 import io
-import re
 import time
 from pathlib import Path
 
 import pytest
+from _demo_run import assert_on_the_clock
 
 from bridgenav.services.demo import run_demo
 from bridgenav.services.launcher import free_door
-from bridgenav.sim.mission import lower_bound_s
-from bridgenav.sim.structures import make_structure
 
 pytestmark = [pytest.mark.integration, pytest.mark.mission, pytest.mark.long]
 
@@ -49,14 +47,5 @@ def test_the_truss_is_inspected_completely_frame_after_frame(tmp_path: Path) -> 
     assert result["poses_checked"] > 1000, result["poses_checked"]
     assert result["off_steel_poses"] == 0
     assert result["success"] is True
-    # the report's lower bound is the structure's, and the ratio the mission time over it
-    assert m["lower_bound_s"] == pytest.approx(lower_bound_s(make_structure("truss", seed=1)),
-                                               abs=1e-3)
-    assert m["ratio"] == pytest.approx(m["time_s"] / m["lower_bound_s"], rel=1e-3)
-    # simulated seconds: from the goal to done the mission took more of them than the wall
-    # time from the processes being live to the end (every process was on that clock: a
-    # driver on a clock ahead of its controller's finds every command expired)
-    live = re.search(r"\[\s*([\d.]+) s\] all \d+ processes live", log)
-    assert live is not None, log[:2000]
-    assert m["time_s"] > 2.0 * (wall_s - float(live.group(1))), (m["time_s"], wall_s)
+    assert_on_the_clock(result, log, wall_s, shape="truss", seed=1, more_than=2.0)
     assert "simulated clock x4" in log.splitlines()[0]
