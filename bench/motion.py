@@ -12,6 +12,10 @@ pose to the farthest vertex, margin 1 cm):
   state at a time) at 5 mm resolution, plus OMPL's path simplifier;
 - PIBC throughput: poses per second of :func:`bridgenav.pibc.poses_safe` (raster + exact edge
   test) against plain shapely ``intersects_xy`` on the prepared geometry;
+- preparing a map's steel (the localizer's contoured outline of the truss, the grid and the
+  girders, rasterised at 2 cm from the truth): :func:`~bridgenav.pibc.prepare_steel`, whose
+  scanline fill is the cost a driver or planner pays on every new map, against the same
+  preparation with one shapely line intersection per row of cells;
 - trajectory duration (segment-wise ruckig, rest to rest at corners: the time-optimal profile
   for a stop-at-corner rotate-translate path) against one 1-DoF profile over the path's total
   length with no turns (a lower bound no differential drive on these paths can reach).
@@ -40,6 +44,7 @@ from bridgenav.postman import inspection_route
 from bridgenav.robot import RobotModel
 from bridgenav.rrt import PlannerOptions, plan_path
 from bridgenav.sim.structures import PAPER_SHAPES, make_structure
+from bridgenav.steel_map import NOT_STEEL, STEEL, StateGrid, SteelMap
 from bridgenav.trajectory import profile_duration_s, time_parameterize
 
 MARGIN_M = 0.01
@@ -248,6 +253,63 @@ def bench_pibc(cases: list[Case], repeat: int, n: int) -> None:
               f"{mp / mo:.2f} | {bool((a == b).all())} |")
 
 
+def map_steel(shape: str, res: float = 0.02) -> shapely.Geometry:
+    """The steel of ``shape`` as the localizer's map outlines it: truth cells at ``res``,
+    every cell of the bounding box known."""
+    steel = make_structure(shape).steel
+    minx, miny, maxx, maxy = steel.bounds
+    x0, y0 = math.floor(minx / res) - 2, math.floor(miny / res) - 2
+    nx, ny = math.ceil(maxx / res) + 2 - x0, math.ceil(maxy / res) + 2 - y0
+    xs, ys = (x0 + np.arange(nx) + 0.5) * res, (y0 + np.arange(ny) + 0.5) * res
+    gx, gy = np.meshgrid(xs, ys)
+    on = shapely.contains_xy(steel, gx, gy)
+    grid = StateGrid(np.where(on, STEEL, NOT_STEEL).astype(np.uint8), (x0 * res, y0 * res), res)
+    return SteelMap.from_states(grid).steel_geometry()
+
+
+def rows_by_intersection(region: SteelRegion) -> np.ndarray:
+    """The baseline: a region's on-steel cells from one shapely intersection per row."""
+    ny, nx = region.cells.shape
+    cell, (ox, oy) = region.cell_m, region.origin_xy
+    yc = oy + (np.arange(ny) + 0.5) * cell
+    rows = shapely.linestrings(np.stack(
+        [np.full(ny, ox - cell), yc, np.full(ny, ox + (nx + 1) * cell), yc], axis=1
+    ).reshape(ny, 2, 2))
+    parts, row = shapely.get_parts(shapely.intersection(rows, region.geometry),
+                                   return_index=True)
+    keep = (shapely.get_type_id(parts) == 1) & ~shapely.is_empty(parts)
+    b, row = shapely.bounds(parts[keep]), row[keep]
+    i0 = np.clip(np.ceil((b[:, 0] - ox) / cell - 0.5), 0, nx).astype(np.intp)
+    i1 = np.clip(np.floor((b[:, 2] - ox) / cell - 0.5) + 1, 0, nx).astype(np.intp)
+    diff = np.zeros((ny, nx + 1), dtype=np.int32)
+    np.add.at(diff, (row, i0), 1)
+    np.add.at(diff, (row, i1), -1)
+    return np.cumsum(diff[:, :nx], axis=1) > 0
+
+
+def bench_prepare(repeat: int) -> None:
+    print(f"\n## Preparing a map's steel (1 cm cells, margin {MARGIN_M} m; median of {repeat}; "
+          "ms)\n")
+    print("| structure | outline vertices | cells | prepare_steel | row intersections alone |"
+          " ratio | agree off the boundary |")
+    print("|---|---|---|---|---|---|---|")
+    for shape in ("truss", "grid", "girders"):
+        geom = map_steel(shape)
+        t_ours, t_rows = [], []
+        for _ in range(repeat):
+            t = time.perf_counter()
+            region = prepare_steel(geom, margin_m=MARGIN_M)
+            t_ours.append(time.perf_counter() - t)
+            t = time.perf_counter()
+            rows = rows_by_intersection(region)
+            t_rows.append(time.perf_counter() - t)
+        inner = region.cells != 2
+        agree = bool(((region.cells == 1) == rows)[inner].all())
+        mo, mr = statistics.median(t_ours) * 1e3, statistics.median(t_rows) * 1e3
+        print(f"| {shape} | {shapely.get_num_coordinates(geom)} | {region.cells.size} | "
+              f"{mo:.1f} | {mr:.1f} | {mr / mo:.1f} | {agree} |")
+
+
 def bench_trajectory(cases: list[Case]) -> None:
     print("\n## Trajectory duration (s)\n")
     print("| shape | seed | path m | turning rad | segments | ruckig segment-wise | "
@@ -281,6 +343,7 @@ def main(argv: list[str] | None = None) -> None:
     cases = [make_case(shape, seed) for shape in PAPER_SHAPES for seed in seeds]
     bench_planning(cases, repeat)
     bench_pibc(cases, repeat, n_poses)
+    bench_prepare(repeat)
     bench_trajectory(cases)
     sys.stdout.flush()
 

@@ -147,8 +147,8 @@ def prepare_steel(
     -----
     Boundary cells are found by walking the boundary at half a cell and marking each visited
     cell with its eight neighbours; every other cell lies wholly on one side, which one is the
-    answer at its centre, found for a whole row at once by one vectorised line intersection.
-    O(P / cell + rows) with P the boundary length.
+    answer at its centre, found for every row at once by an even-odd scanline fill through the
+    cell centres. O(P / cell + V log V + cells) with P the boundary length and V its vertices.
 
     Examples
     --------
@@ -191,23 +191,32 @@ def prepare_steel(
 def _fill_rows(
     region: shapely.Geometry, origin: NDArray[np.float64], cell_m: float, nx: int, ny: int
 ) -> NDArray[np.int8]:
-    """Mark cells whose centre is on steel, one horizontal line per row of cells."""
-    yc = origin[1] + (np.arange(ny) + 0.5) * cell_m
-    x0, x1 = origin[0] - cell_m, origin[0] + (nx + 1) * cell_m
-    rows = shapely.linestrings(
-        np.stack([np.full(ny, x0), yc, np.full(ny, x1), yc], axis=1).reshape(ny, 2, 2)
-    )
-    parts, row_of = shapely.get_parts(shapely.intersection(rows, region), return_index=True)
+    """Mark cells whose centre is on steel: an even-odd scanline fill through the centres of
+    each row of cells, from the rings' edges alone (no geometric operation per row)."""
+    rings = shapely.get_rings(shapely.get_parts(region))
+    xy, ring = shapely.get_coordinates(rings, return_index=True)
+    same = ring[1:] == ring[:-1]
+    p0, p1 = xy[:-1][same], xy[1:][same]
+    # an edge crosses the rows whose centre lies in [y_low, y_high): a vertex shared by two
+    # edges is counted once, and a horizontal edge crosses no row
+    j0 = np.ceil((np.minimum(p0[:, 1], p1[:, 1]) - origin[1]) / cell_m - 0.5).astype(np.intp)
+    j1 = np.ceil((np.maximum(p0[:, 1], p1[:, 1]) - origin[1]) / cell_m - 0.5).astype(np.intp)
+    n = j1 - j0
+    crosses = n > 0
+    p0, p1, j0, n = p0[crosses], p1[crosses], j0[crosses], n[crosses]
+    edge = np.repeat(np.arange(n.size), n)
+    row = j0[edge] + np.arange(edge.size) - np.repeat(np.cumsum(n) - n, n)
+    a, b = p0[edge], p1[edge]
+    yc = origin[1] + (row + 0.5) * cell_m
+    x = a[:, 0] + (yc - a[:, 1]) * (b[:, 0] - a[:, 0]) / (b[:, 1] - a[:, 1])
+    # sorted along each row, the crossings pair up as (enter, leave): the region is closed
+    order = np.lexsort((x, row))
+    x, row = x[order].reshape(-1, 2), row[order][::2]
+    i0 = np.clip(np.ceil((x[:, 0] - origin[0]) / cell_m - 0.5), 0, nx).astype(np.intp)
+    i1 = np.clip(np.floor((x[:, 1] - origin[0]) / cell_m - 0.5) + 1, 0, nx).astype(np.intp)
     diff = np.zeros((ny, nx + 1), dtype=np.int32)
-    lines = (shapely.get_type_id(parts) == 1) & ~shapely.is_empty(parts)
-    if lines.any():
-        b = shapely.bounds(parts[lines])
-        r = row_of[lines]
-        # a cell is filled when its centre lies within [xmin, xmax] of a piece of the row
-        i0 = np.clip(np.ceil((b[:, 0] - origin[0]) / cell_m - 0.5), 0, nx).astype(np.intp)
-        i1 = np.clip(np.floor((b[:, 2] - origin[0]) / cell_m - 0.5) + 1, 0, nx).astype(np.intp)
-        np.add.at(diff, (r, i0), 1)
-        np.add.at(diff, (r, i1), -1)
+    np.add.at(diff, (row, i0), 1)
+    np.add.at(diff, (row, i1), -1)
     return (np.cumsum(diff[:, :nx], axis=1) > 0).astype(np.int8)
 
 

@@ -42,6 +42,22 @@ class TestPrepareSteel:
         expected = shapely.intersects_xy(region.geometry, pts[:, 0], pts[:, 1])
         assert (region.points_on_steel(pts) == expected).all()
 
+    def test_raster_agrees_on_holes_parts_and_vertices_at_cell_centres(self) -> None:
+        # a map's steel: parts, a hole, a jagged edge, and vertices (and a horizontal edge)
+        # exactly at the height of cell centres, where a scanline fill can miscount
+        rng = np.random.default_rng(3)
+        angles = np.sort(rng.uniform(0, 2 * np.pi, 60))
+        radii = rng.uniform(0.6, 1.0, 60)
+        jagged = shapely.Polygon(np.c_[radii * np.cos(angles), radii * np.sin(angles)])
+        frame = shapely.box(2.0, -1.0, 4.0, 1.0).difference(shapely.box(2.5, -0.5, 3.5, 0.5))
+        ties = shapely.Polygon([(5.0, 0.005), (6.0, 0.005), (6.0, 0.605), (5.5, 0.305)])
+        region = prepare_steel(shapely.union_all([jagged, frame, ties]))
+        pts = rng.uniform([-1.1, -1.1], [6.1, 1.1], (300_000, 2))
+        expected = shapely.intersects_xy(region.geometry, pts[:, 0], pts[:, 1])
+        assert (region.points_on_steel(pts) == expected).all()
+        assert region.points_on_steel([[3.0, 0.0], [3.0, 0.75], [5.9, 0.3]]).tolist() == [
+            False, True, True]
+
     def test_margin_shrinks(self) -> None:
         region = prepare_steel(shapely.box(0, 0, 2, 1), margin_m=0.1)
         assert region.geometry.bounds == pytest.approx((0.1, 0.1, 1.9, 0.9))
