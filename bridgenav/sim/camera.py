@@ -6,7 +6,7 @@ camera``. The ``camera`` frame is the optical frame of RGB-D drivers: z along th
 x right in the image, y down. A frame is one ray per pixel, all cast at once:
 
 1. ray-plane intersection with the steel's top surface (``top_z_m``) for every pixel;
-2. one shapely ``contains_xy`` on the prepared steel polygon keeps the hits on steel;
+2. one lookup per hit in the steel's raster (exact shapely near the outline) keeps those on steel;
 3. rays that miss the top but pass under its edge within the plate thickness hit a flange side
    face (found by bisection on the few such rays); these points are off the steel plane, as a
    real sensor's are, and preprocessing removes them;
@@ -42,6 +42,7 @@ import shapely
 from numpy.typing import ArrayLike, NDArray
 
 from bridgenav.errors import InvalidInputError, NoSteelInViewError
+from bridgenav.pibc import SteelRegion, prepare_steel
 from bridgenav.robot import RobotModel, as_poses
 from bridgenav.transform import Transform
 
@@ -292,7 +293,7 @@ class DepthCamera:
     True
     """
 
-    __slots__ = ("_u", "_v", "config")
+    __slots__ = ("_steel", "_u", "_v", "config")
 
     def __init__(self, config: CameraConfig | None = None) -> None:
         self.config = CameraConfig() if config is None else config
@@ -304,6 +305,14 @@ class DepthCamera:
         # every per-pixel step below is a fast 1-D numpy expression.
         self._u = _ro(np.tile(u, c.height_px))
         self._v = _ro(np.repeat(v, c.width_px))
+        self._steel: tuple[shapely.Geometry, SteelRegion] | None = None
+
+    def _steel_of(self, structure: Scene) -> SteelRegion:
+        """``structure``'s steel prepared for point queries, kept while the steel is the same
+        object (a camera films one structure frame after frame)."""
+        if self._steel is None or self._steel[0] is not structure.steel:
+            self._steel = (structure.steel, prepare_steel(structure.steel))
+        return self._steel[1]
 
     def half_planes(self, *, plane_z_m: float = 0.0) -> tuple[NDArray[np.float64],
                                                                NDArray[np.float64]]:
@@ -397,9 +406,10 @@ class DepthCamera:
 
         Notes
         -----
-        All pixels at once: one ray-plane intersection, one ``shapely.contains_xy`` on the
-        prepared steel, a 12-step bisection on the few side-face rays. O(W H) numpy work;
-        about 0.1 s for the 407 040 rays of the default camera.
+        All pixels at once: one ray-plane intersection, one lookup per ray in the steel's
+        raster (:func:`bridgenav.pibc.prepare_steel`, prepared at the structure's first frame;
+        exact shapely only near the outline), a 12-step bisection on the few side-face rays.
+        O(W H) numpy work.
         """
         pose = as_poses(pose_xyyaw, name="pose_xyyaw")
         if pose.shape[0] != 1:
@@ -430,27 +440,20 @@ class DepthCamera:
         hx, hy = cx + zc * dx, cy + zc * dy
         z_bottom = (top - structure.thickness_m - cz) / dzc
         bx, by = cx + z_bottom * dx, cy + z_bottom * dy
-        # The steel within reach of this frame: a large layout's polygon shrinks to the few
-        # members in view, which makes every point-in-polygon query below cheaper.
-        steel = structure.steel
-        if len(cand):
-            box = shapely.box(min(hx.min(), bx.min()) - 0.01, min(hy.min(), by.min()) - 0.01,
-                              max(hx.max(), bx.max()) + 0.01, max(hy.max(), by.max()) + 0.01)
-            steel = steel.intersection(box)
-        shapely.prepare(steel)
-        on_top = shapely.contains_xy(steel, hx, hy)
+        on_steel = self._steel_of(structure).points_on_steel
+        on_top = on_steel(np.column_stack([hx, hy]))
         idx = [cand[on_top]]
         z_true = [zc[on_top]]
         lab = [np.full(int(on_top.sum()), LABEL_TOP, np.uint8)]
         if c.side_faces and structure.thickness_m > 0:
             off = ~on_top
             under = np.zeros_like(off)
-            under[off] = shapely.contains_xy(steel, bx[off], by[off])
+            under[off] = on_steel(np.column_stack([bx[off], by[off]]))
             side_dx, side_dy = dx[under], dy[under]
             lo, hi = zc[under], z_bottom[under]  # lo: off the steel outline, hi: on it
             for _ in range(12):
                 mid = 0.5 * (lo + hi)
-                inside = shapely.contains_xy(steel, cx + mid * side_dx, cy + mid * side_dy)
+                inside = on_steel(np.column_stack([cx + mid * side_dx, cy + mid * side_dy]))
                 hi = np.where(inside, mid, hi)
                 lo = np.where(inside, lo, mid)
             idx.append(cand[under])
