@@ -243,6 +243,13 @@ def _children(pid: int) -> list[int]:
     return out
 
 
+def _cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()[-120:]
+    except OSError:
+        return "?"
+
+
 @pytest.mark.integration
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL])
 def test_interrupted_demo_leaves_no_process(tmp_path: Path, sig: int) -> None:
@@ -262,7 +269,16 @@ def test_interrupted_demo_leaves_no_process(tmp_path: Path, sig: int) -> None:
             time.sleep(0.05)
         time.sleep(1.0)
         os.kill(demo.pid, sig)
-        code = demo.wait(timeout=30)
+        t_sig = time.monotonic()
+        try:
+            # the stack's stop is bounded by 30 s: three groups (services, recorder, hub),
+            # each SIGTERM, 5 s of grace, then SIGKILL and up to 5 s more
+            code = demo.wait(timeout=45)
+        except subprocess.TimeoutExpired:
+            alive = {c: _cmdline(c) for c in children if not _gone(c)}
+            pytest.fail(f"the demo still ran {time.monotonic() - t_sig:.0f} s after signal "
+                        f"{sig}; children alive: {alive}; its stderr:\n"
+                        f"{(tmp_path / 'stderr').read_text()[-4000:]}")
         assert code == (130 if sig == signal.SIGINT else -signal.SIGKILL)
         gone = time.monotonic() + 10
         while not all(_gone(c) for c in children) and time.monotonic() < gone:
