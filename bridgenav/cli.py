@@ -330,10 +330,14 @@ def demo(
     pose; 3 when it is not; 1 when it cannot run (the door's port taken, a bad option).
     """
     import signal
+    import threading
 
     from bridgenav.services import demo as demo_mod  # lazy: starts processes, imports zenoh
 
-    def on_term(signum: int, frame: object) -> None:
+    interrupted = threading.Event()
+
+    def on_signal(signum: int, frame: object) -> None:
+        interrupted.set()  # the demo's polls raise again if this one is lost in native code
         raise KeyboardInterrupt
 
     overrides = None
@@ -346,18 +350,20 @@ def demo(
             raise InvalidInputError(
                 f"--start-pose must be three finite numbers 'x,y,yaw', got {start_pose!r}")
         overrides = {"sim_robot": {"start_pose": pose}}
-    previous = signal.signal(signal.SIGTERM, on_term)
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         result = demo_mod.run_demo(shape=shape, seed=seed, door=door, free_port=free_port,
                                    timeout_s=timeout_s, json_path=json_out,
                                    figure_path=figure, chaos=chaos, chaos_seed=chaos_seed,
                                    record_path=record, layout=layout, mode=mode,
-                                   overrides=overrides, clock_scale=clock_scale)
+                                   overrides=overrides, clock_scale=clock_scale,
+                                   interrupted=interrupted)
     except KeyboardInterrupt:
         typer.echo("demo interrupted; every process stopped", err=True)
         raise typer.Exit(130) from None
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     typer.echo(json.dumps({k: result[k] for k in ("success", "mission", "off_steel_poses")}
                           | {"coverage": {k: v for k, v in result["coverage"].items()
                                           if k.endswith(("_inspected", "_total"))}}))

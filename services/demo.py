@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Mapping
 from pathlib import Path
@@ -195,6 +196,7 @@ def run_demo(
     layout: Path | None = None,
     mode: Mode | None = None,
     clock_scale: float = 1.0,
+    interrupted: threading.Event | None = None,
 ) -> dict[str, Any]:
     """Run one demo mission end to end; the report (see :mod:`bridgenav.services.report`).
 
@@ -223,6 +225,9 @@ def run_demo(
     clock_scale : run every process on a simulated clock this many times faster than the
         wall clock (1 to :data:`MAX_CLOCK_SCALE`; :class:`bridgenav.config.SimClock`): the
         mission's times in the report are simulated seconds, ``timeout_s`` stays wall time.
+    interrupted : set by the caller's signal handler: the demo stops every process and
+        raises KeyboardInterrupt at its next poll (as on Ctrl-C, and also when the handler's
+        own KeyboardInterrupt was lost).
 
     Raises
     ------
@@ -291,7 +296,7 @@ def run_demo(
         clock = {"clock": settings["mission"]["clock"]}
     status: MissionStatusMsg | None = None
     monkey = None
-    with Stack(wd, door=door) as stack:
+    with Stack(wd, door=door, interrupted=interrupted) as stack:
         stack.start("hub")
         obs = stack.observer()
         if record_path is not None:
@@ -313,6 +318,7 @@ def run_demo(
         last_line, last_print = "", 0.0
         deadline = t0 + timeout_s
         while time.monotonic() < deadline:
+            stack.check_interrupted()
             dead = [p for p in stack.dead() if monkey is None or not monkey.is_down(p.name)]
             if dead:
                 p = dead[0]

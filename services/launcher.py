@@ -29,6 +29,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -349,6 +350,9 @@ class Stack:
     robot_id : the robot id of every process.
     env : extra environment variables of every process.
     log_level : the processes' log level.
+    interrupted : set by a signal handler (SIGINT, SIGTERM): :meth:`wait_live` then raises
+        KeyboardInterrupt at its next poll, even when the handler's own KeyboardInterrupt was
+        lost (it was once, in a CI run: the demo ignored a Ctrl-C during its start).
 
     Every process is started by :func:`spawn` with one BLAS thread (many processes share
     few cores). :meth:`stop` (and leaving the ``with`` block) stops every process, the hub
@@ -356,8 +360,10 @@ class Stack:
     """
 
     def __init__(self, workdir: Path | str, *, door: str = DOOR, robot_id: str = "ara1",
-                 env: Mapping[str, str] | None = None, log_level: str = "INFO") -> None:
+                 env: Mapping[str, str] | None = None, log_level: str = "INFO",
+                 interrupted: threading.Event | None = None) -> None:
         self.workdir = Path(workdir)
+        self.interrupted = interrupted
         self.workdir.mkdir(parents=True, exist_ok=True)
         self.door = door
         self.robot_id = keys.validate_name(robot_id)
@@ -436,6 +442,7 @@ class Stack:
         obs = self.observer()
 
         def missing() -> list[str]:
+            self.check_interrupted()
             dead = [p for p in self.dead() if p.name in wanted]
             if dead:
                 p = dead[0]
@@ -448,6 +455,11 @@ class Stack:
             return
         raise LaunchError(f"not live after {timeout_s:g} s: {', '.join(missing())} "
                           f"(logs in {self.workdir})")
+
+    def check_interrupted(self) -> None:
+        """Raise KeyboardInterrupt when :attr:`interrupted` is set."""
+        if self.interrupted is not None and self.interrupted.is_set():
+            raise KeyboardInterrupt
 
     def _robot_of(self, name: str) -> str:
         p = self.procs.get(name)

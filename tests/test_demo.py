@@ -8,12 +8,14 @@ is the recorded demo (``recorded_demo``); the L is given as a layout file (``--l
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 import tomllib
 from pathlib import Path
@@ -241,6 +243,35 @@ def _children(pid: int) -> list[int]:
         if int(fields[1]) == pid and fields[0] != "Z":
             out.append(int(entry.name))
     return out
+
+
+@pytest.mark.integration
+def test_an_interrupt_lost_before_python_saw_it_still_stops_the_demo(tmp_path: Path) -> None:
+    """The signal handler's flag alone (no KeyboardInterrupt raised: as when native code
+    swallowed it) stops the demo at its next poll, with every process stopped."""
+    interrupted = threading.Event()
+    started: list[int] = []
+
+    def interrupt_once_started() -> None:
+        deadline = time.monotonic() + 60
+        while len(kids := _children(os.getpid())) < 4 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        started.extend(kids)
+        interrupted.set()
+
+    t = threading.Thread(target=interrupt_once_started, daemon=True)
+    t.start()
+    t0 = time.monotonic()
+    with pytest.raises(KeyboardInterrupt):
+        run_demo(door=free_door(), timeout_s=60.0, workdir=tmp_path / "run",
+                 progress=io.StringIO(), interrupted=interrupted)
+    t.join(5)
+    assert interrupted.is_set() and len(started) >= 4, started
+    assert time.monotonic() - t0 < 60
+    gone = time.monotonic() + 10
+    while not all(_gone(c) for c in started) and time.monotonic() < gone:
+        time.sleep(0.05)
+    assert all(_gone(c) for c in started), [c for c in started if not _gone(c)]
 
 
 def _cmdline(pid: int) -> str:
