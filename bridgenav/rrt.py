@@ -54,6 +54,7 @@ from bridgenav.pibc import (
     all_safe,
     as_steel_region,
     poses_safe,
+    prepare_steel,
 )
 from bridgenav.robot import RobotModel, as_poses
 
@@ -735,6 +736,24 @@ def plan_leg(
     return _leg(index, wp, goal, fit[0], "rrt-connect", iterations, t0)
 
 
+#: How far around its feet a robot standing inside the margin may use the steel without it
+#: (m): enough to turn and drive back inside.
+WAY_BACK_M = 0.15
+
+
+def _with_way_back(region: SteelRegion, steel: shapely.Geometry, start: NDArray[np.float64],
+                   robot: RobotModel) -> SteelRegion:
+    """``region`` plus the raw ``steel`` within :data:`WAY_BACK_M` of the feet at ``start``,
+    when the start is on the raw steel: a robot that tracking or a corrected pose left inside
+    the margin (on steel, closer than the margin to an edge) drives back, where refusing
+    every path from there would strand it. ``region`` itself otherwise."""
+    raw = prepare_steel(steel)
+    if not poses_safe(raw, start[None], robot)[0]:
+        return region
+    near = shapely.intersection(raw.geometry, robot.footprint(start).buffer(WAY_BACK_M))
+    return prepare_steel(shapely.union(region.geometry, near))
+
+
 def _straight_via(
     chk: _Checker,
     start: NDArray[np.float64],
@@ -848,7 +867,9 @@ def plan_path(
         the route begins and the first leg first goes there from the start pose when the two
         differ, so there are K - 1 legs plus one when the start pose is off ``waypoints_xy[0]``.
     start_pose : (3,) array_like
-        The robot's pose ``[x_m, y_m, yaw_rad]``; it may need a turn in place first.
+        The robot's pose ``[x_m, y_m, yaw_rad]``; it may need a turn in place first. With
+        raw polygons, a start on the steel but inside the margin may use the steel within
+        :data:`WAY_BACK_M` of its feet without the margin, to drive back inside it.
     robot : RobotModel, optional
         Feet geometry (DESIGN.md defaults).
     seed : int or numpy Generator
@@ -913,6 +934,8 @@ def plan_path(
         [seed] * len(targets) if isinstance(seed, np.random.Generator)
         else [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(len(targets))]
     )
+    if not poses_safe(region, pose, robot)[0] and not isinstance(steel, SteelRegion):
+        region = _with_way_back(region, steel, pose[0], robot)
     if not poses_safe(region, pose, robot)[0]:
         first_goal = targets[0][1] if targets else wps[0]
         raise NoPathError(

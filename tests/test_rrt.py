@@ -143,6 +143,32 @@ class TestTurns:
         assert_safe(steel, path, margin_m=0.02)
 
 
+class TestStartInsideTheMargin:
+    """A start on the steel but closer than the margin to its edge (a tracking error, a
+    corrected pose) drives back inside the margin; a start off the steel is refused."""
+
+    def test_the_way_back_from_a_bar_end(self) -> None:
+        steel = bar(0.6, 3.0)                          # x 0..3; the feet reach 0.29 m back
+        start = [2.70, 0.0, np.pi]                     # the rear foot 1 cm from the end
+        margin = PlannerOptions(margin_m=0.02)
+        assert not poses_safe(prepare_steel(steel, margin_m=0.02), [start])[0]
+        path = plan_path(steel, [[2.7, 0.0], [1.5, 0.0], [0.3, 0.0]], start, options=margin)
+        assert np.allclose(path.poses[0], start)
+        assert poses_safe(prepare_steel(steel, margin_m=0.02), path.poses[1:]).all()
+        assert motion_safe(steel, path.poses)
+
+    def test_a_start_off_the_steel_is_still_refused(self) -> None:
+        with pytest.raises(NoPathError, match="does not have both feet on steel"):
+            plan_path(bar(0.6, 3.0), [[2.7, 0.0], [0.3, 0.0]], [2.72, 0.0, np.pi],
+                      options=PlannerOptions(margin_m=0.02))
+
+    def test_a_prepared_region_keeps_its_margin(self) -> None:
+        region = prepare_steel(bar(0.6, 3.0), margin_m=0.02)
+        with pytest.raises(NoPathError, match="does not have both feet on steel"):
+            plan_path(region, [[2.7, 0.0], [0.3, 0.0]], [2.70, 0.0, np.pi],
+                      options=PlannerOptions(margin_m=0.02))
+
+
 class TestInfeasible:
     def test_bar_narrower_than_a_foot(self) -> None:
         steel = shapely.union_all([bar(0.6, 1.0), shapely.box(1.0, -0.075, 2.5, 0.075)])

@@ -11,6 +11,7 @@ a mission that starts as soon as it sees a pose.
 
 from __future__ import annotations
 
+import math
 import struct
 import threading
 import time
@@ -22,6 +23,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+import shapely
 import zenoh
 
 from bridgenav.config import ZenohSettings
@@ -50,6 +52,7 @@ from bridgenav.msgs import (
     encode,
     keys,
 )
+from bridgenav.pibc import poses_safe, prepare_steel
 from bridgenav.services.launcher import Stack, free_door
 from bridgenav.services.runner import zenoh_config
 from bridgenav.sim.camera import DepthCamera
@@ -303,6 +306,28 @@ class TestPathPlanner:
         path = bench.wait_message(keys.path(A), PathMsg, pred=lambda m: m.plan_id == 3)
         assert np.allclose(path.poses[0], [0.5, 0.0, 0.0])
         assert path.poses[-1, 0] == pytest.approx(2.7, abs=0.1)
+        bench.alive("path_planner")
+
+    def test_a_start_inside_the_margin_is_planned_from(self, bench: Bench) -> None:
+        """The robot stands at the bar's end with its rear foot 1 cm from the perceived
+        outline, inside the 2 cm margin: it is planned from there, back inside the margin
+        (it used to be a NoPathError, "the start pose does not have both feet on steel",
+        which failed a mission across the link once in CI)."""
+        route_key, pose_key, structure_key = keys.route(A), keys.pose(A), keys.structure(A)
+        bench.record(keys.path(A))
+        bar = _bar_structure()                  # x from 0 to 3; the feet reach 0.29 m back
+        bench.put(structure_key, bar)
+        for _ in range(5):
+            bench.put(pose_key, _pose(2.7, 0.0, math.pi))
+            time.sleep(0.02)
+        bench.put(route_key, RouteMsg(header=_h("map"), plan_id=11, walk=(2, 1, 0),
+                                   edge_walk=(1, 0), length_m=2.4, deadhead_m=0.0,
+                                   method="exact", structure_stamp_ns=bar.header.stamp_ns))
+        path = bench.wait_message(keys.path(A), PathMsg, pred=lambda m: m.plan_id == 11)
+        assert np.allclose(path.poses[0], [2.7, 0.0, math.pi])
+        assert path.poses[-1, 0] == pytest.approx(0.3, abs=0.1)
+        inside = prepare_steel(shapely.box(0.0, -0.3, 3.0, 0.3), margin_m=0.02)
+        assert poses_safe(inside, path.poses[1:]).all(), path.poses
         bench.alive("path_planner")
 
     def test_a_bridge_route_is_planned_on_the_maps_steel_too(self, bench: Bench) -> None:
