@@ -7,6 +7,7 @@ liveliness, typed error events).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -632,7 +633,9 @@ class TestInsecureDoor:
 
 
 def _run_hub_until(settings: HubSettings, stop: threading.Event) -> None:
-    with runner.service(settings, stop=stop) as svc:
+    # a stop that comes while the session still opens (the client can connect first) ends
+    # the service before it is ready: a normal end here, not a thread's unhandled error
+    with contextlib.suppress(runner.Stopped), runner.service(settings, stop=stop) as svc:
         svc.ready()
         svc.wait()
 
