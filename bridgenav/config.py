@@ -518,6 +518,10 @@ class LocalizerSettings(ServiceSettings):
     map_period_s: Annotated[float, Field(ge=0, le=600)] = Field(
         1.0, description="map/steel is published on change at most this often"
     )
+    map_refresh_s: Annotated[float, Field(gt=0, le=3600)] = Field(
+        5.0, description="an unchanged map/steel is published again this long after the "
+        "last one (a mission that stopped to look again waits for a map after it stopped)"
+    )
     dead_reckoning_after_s: Annotated[float, Field(gt=0, le=600)] = Field(
         5.0, description="with no frame for this long the status says dead_reckoning"
     )

@@ -120,7 +120,7 @@ _FINAL = {MissionState.DONE, MissionState.FAILED, MissionState.STOPPED}
 #: whatever the clock: on a clock k times faster they are made k times longer, so that they
 #: bound the same wall time as on the wall clock.
 _WALL_BOUNDS = {
-    "localizer": ("map_period_s", "save_period_s"),
+    "localizer": ("map_period_s", "map_refresh_s", "save_period_s"),
     "route_planner": ("structure_wait_s",),
     "path_planner": ("structure_wait_s",),
     "motion_controller": ("trajectory_budget_s",),

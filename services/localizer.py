@@ -16,8 +16,9 @@
 - ``state/localization`` out (:class:`~bridgenav.msgs.LocalizationStatusMsg`) after each
   frame and every second: ``registered``, or ``dead_reckoning`` (no frame for
   ``dead_reckoning_after_s``, or the last frame did not register), with ``T_map_odom``.
-- ``map/steel`` out (:class:`~bridgenav.msgs.SteelMapMsg`) when a frame changed it, at most
-  every ``map_period_s``; latched, so a query on the same key gets the newest map
+- ``map/steel`` out (:class:`~bridgenav.msgs.SteelMapMsg`) when frames changed it, at most
+  every ``map_period_s`` (a change between two due frames goes with the next), and unchanged
+  again every ``map_refresh_s``; latched, so a query on the same key gets the newest map
   (:meth:`~bridgenav.services.runner.Service.fetch`).
 
 Frames that cannot be used are typed error events on ``events/localizer``: ``NoPlaneError``
@@ -98,9 +99,10 @@ class _Report:
     constrained: int
     message: str
     error: BridgenavError | None         # exceptions pickle: the type travels too
-    steel_map: SteelMapMsg | None        # when the frame changed the map and it is due
+    steel_map: SteelMapMsg | None        # when due and changed since the last one sent
     log: str
     save_error: str | None = None        # the last save failed (said once until it works)
+    changed: bool = False                # this frame changed the map
 
 
 @dataclass(frozen=True)
@@ -113,8 +115,10 @@ class _Start:
     log: str
 
 
-def _frame_report(loc: Localizer, data: bytes, map_due: bool) -> _Report:
-    """Decode one cloud, process it, and say what happened."""
+def _frame_report(loc: Localizer, data: bytes, map_due: bool, unsent: bool) -> _Report:
+    """Decode one cloud, process it, and say what happened; the map goes with it when it is
+    due and this frame changed it or ``unsent`` (an earlier change not sent yet, or a map
+    due again unchanged)."""
     try:
         cloud = decode(data, PointCloudMsg)
     except CodecError as err:
@@ -139,7 +143,7 @@ def _frame_report(loc: Localizer, data: bytes, map_due: bool) -> _Report:
     message = (f"{type(out.error).__name__}: {out.error}" if out.error is not None
                else reg.message if reg is not None else "")
     steel = (steel_map_message(loc.map, header=Header.now("map"))
-             if changed and map_due else None)
+             if map_due and (changed or unsent) else None)
     log = (f"frame {cloud.header.seq}: {out.mode}; pose ({out.pose[0]:.3f}, {out.pose[1]:.3f}, "
            f"{out.pose[2]:.3f})"
            + ("" if reg is None else
@@ -150,7 +154,7 @@ def _frame_report(loc: Localizer, data: bytes, map_due: bool) -> _Report:
         loc.map.frames_fused,
         None if reg is None else tuple(float(max(v, 0.0)) for v in reg.eigenvalues),
         0 if reg is None else reg.n_constrained, message[:2000],
-        out.error, steel, log)
+        out.error, steel, log, changed=changed)
 
 
 def _worker(conn: Connection, config: dict[str, Any], state_dir: Path | None,
@@ -191,12 +195,15 @@ def _worker(conn: Connection, config: dict[str, Any], state_dir: Path | None,
     unsaved_map, last_map_save = False, -np.inf
     failed: str | None = None  # a save error for the next reply, said once until it works
     said: str | None = None
+    unsent = False  # a change since the last map sent: frames between due times change it
     while True:
         try:
-            data, map_due = conn.recv()
+            data, map_due, refresh = conn.recv()
         except EOFError:
             return
-        conn.send(replace(_frame_report(loc, data, map_due), save_error=failed))
+        report = _frame_report(loc, data, map_due, unsent or refresh)
+        unsent = (unsent or report.changed) and report.steel_map is None
+        conn.send(replace(report, save_error=failed))
         if state_dir is None or not loc.map.frames_fused:
             continue  # nothing to keep before the first frame anchors the map
         # after the reply: saving never delays the frame's T_map_odom
@@ -308,8 +315,9 @@ def run(settings: LocalizerSettings) -> None:
                 for sample in clouds:
                     if svc.stopping:
                         return
-                    due = svc.clock.monotonic() - last_map >= settings.map_period_s
-                    ours.send((sample.payload.to_bytes(), due))
+                    since = svc.clock.monotonic() - last_map
+                    ours.send((sample.payload.to_bytes(), since >= settings.map_period_s,
+                               since >= settings.map_refresh_s))
                     report: _Report = ours.recv()
                     state.update(np.array(report.map_from_odom), report)
                     svc.log.info("%s", report.log)

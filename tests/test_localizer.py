@@ -208,6 +208,54 @@ class TestAlone:
         assert stack.procs["localizer"].alive()
 
 
+def test_a_change_between_due_frames_and_an_unchanged_map_are_published(
+        tmp_path: Path) -> None:
+    """map/steel goes out at most every ``map_period_s``: a frame that changed the map
+    before it was due is sent with the next due frame, even one that changes nothing (a
+    robot that stopped); an unchanged map goes out again every ``map_refresh_s``."""
+    door = free_door()
+    with Stack(tmp_path, door=door) as stack:
+        stack.start("hub")
+        stack.start("localizer", map_period_s=1.5, map_refresh_s=3.0, blend_s=0.0)
+        stack.wait_live(["hub", "localizer"], timeout_s=60.0)
+        rec = Recorder(door)
+        try:
+            rec.record(keys.steel_map(RID))
+            rec.record(keys.localization(RID))
+            s, cam = make_structure("cross"), DepthCamera()
+            view = cam.view_xy()
+            a = np.asarray(s.view_pose)
+            b = compose(a, [0.4, 0.0, 0.0])
+            shot_a, shot_b = cam.capture(s, a, seed=1), cam.capture(s, b, seed=2)
+
+            def fused(n: int) -> bool:
+                return any(m.frames_fused >= n
+                           for m in rec.messages(keys.localization(RID), LocalizationStatusMsg))
+
+            rec.put(keys.cloud(RID), _cloud(shot_a.points, a, shot_a.extrinsic, view, 0))
+            assert rec.wait(lambda: rec.got[keys.steel_map(RID)], 20), "no first map"
+            rec.put(keys.cloud(RID), _cloud(shot_b.points, b, shot_b.extrinsic, view, 1))
+            assert rec.wait(lambda: fused(2), 20)
+            assert len(rec.got[keys.steel_map(RID)]) == 1  # b's change is not due yet
+            t0 = time.monotonic()
+            seq = 2
+            while time.monotonic() - t0 < 6.0:  # the robot stands at b: nothing changes
+                rec.put(keys.cloud(RID), _cloud(shot_b.points, b, shot_b.extrinsic, view, seq))
+                seq += 1
+                rec.wait(lambda: False, 0.25)
+            maps = rec.messages(keys.steel_map(RID), SteelMapMsg)
+        finally:
+            rec.close()
+
+    def known_area(m: SteelMapMsg) -> float:
+        grid = StateGrid(m.states(), (m.origin_x_m, m.origin_y_m), m.resolution_m)
+        return SteelMap.from_states(grid).known_geometry().area
+
+    assert len(maps) >= 3, [m.header.stamp_ns for m in maps]
+    assert known_area(maps[1]) > known_area(maps[0]) + 0.1  # b's view, sent unchanged-later
+    assert known_area(maps[-1]) == pytest.approx(known_area(maps[1]))  # then unchanged
+
+
 def test_a_restarted_localizer_continues_its_map_and_correction(tmp_path: Path) -> None:
     door, state_dir = free_door(), tmp_path / "localizer-state"
     s, cam = make_structure("cross"), DepthCamera()
