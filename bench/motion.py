@@ -303,7 +303,7 @@ def bench_prepare(repeat: int) -> None:
             t = time.perf_counter()
             rows = rows_by_intersection(region)
             t_rows.append(time.perf_counter() - t)
-        inner = region.cells != 2
+        inner = region.cells != 2  # the raster's state of cells that meet the boundary
         agree = bool(((region.cells == 1) == rows)[inner].all())
         mo, mr = statistics.median(t_ours) * 1e3, statistics.median(t_rows) * 1e3
         print(f"| {shape} | {shapely.get_num_coordinates(geom)} | {region.cells.size} | "

@@ -148,7 +148,8 @@ def prepare_steel(
     Boundary cells are found by walking the boundary at half a cell and marking each visited
     cell with its eight neighbours; every other cell lies wholly on one side, which one is the
     answer at its centre, found for every row at once by an even-odd scanline fill through the
-    cell centres. O(P / cell + V log V + cells) with P the boundary length and V its vertices.
+    cell centres. O(P / cell + C log C + cells) with P the boundary length and C the rings'
+    crossings of the rows of cell centres.
 
     Examples
     --------

@@ -17,6 +17,10 @@ pose where the previous leg ended:
 3. shortcut smoothing of the found polyline (vertex to vertex, then between random points
    along it, then vertex to vertex again).
 
+A start on the steel but inside the margin (a tracking error, a corrected pose) is not
+refused: the legs that start there may use the steel within :data:`WAY_BACK_M` of the feet
+without the margin, to drive back inside it.
+
 Every candidate path is checked by PIBC (:mod:`bridgenav.pibc`) along its whole motion, sampled
 at <= 1 cm and <= 2 degrees, and the headings along a polyline are chosen by a small dynamic
 programme (forwards or reverse per segment, clockwise or counter-clockwise per turn, least total
@@ -747,10 +751,12 @@ def _with_way_back(region: SteelRegion, steel: shapely.Geometry, start: NDArray[
     when the start is on the raw steel: a robot that tracking or a corrected pose left inside
     the margin (on steel, closer than the margin to an edge) drives back, where refusing
     every path from there would strand it. ``region`` itself otherwise."""
-    raw = prepare_steel(steel)
-    if not poses_safe(raw, start[None], robot)[0]:
+    feet = robot.footprint(start)
+    near = shapely.intersection(
+        shapely.union_all(shapely.make_valid(np.asarray(shapely.get_parts(steel)))),
+        feet.buffer(WAY_BACK_M))
+    if not shapely.covers(near, feet):
         return region
-    near = shapely.intersection(raw.geometry, robot.footprint(start).buffer(WAY_BACK_M))
     return prepare_steel(shapely.union(region.geometry, near))
 
 
@@ -934,9 +940,10 @@ def plan_path(
         [seed] * len(targets) if isinstance(seed, np.random.Generator)
         else [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(len(targets))]
     )
+    back = region
     if not poses_safe(region, pose, robot)[0] and not isinstance(steel, SteelRegion):
-        region = _with_way_back(region, steel, pose[0], robot)
-    if not poses_safe(region, pose, robot)[0]:
+        back = _with_way_back(region, steel, pose[0], robot)
+    if not poses_safe(back, pose, robot)[0]:
         first_goal = targets[0][1] if targets else wps[0]
         raise NoPathError(
             f"{_leg_name(0, pose[0, :2], first_goal)}: the start pose ({pose[0, 0]:.3f}, "
@@ -948,8 +955,11 @@ def plan_path(
     first = 0
     for k, ((prev, wp), rng) in enumerate(zip(targets, streams, strict=True)):
         nxt = targets[k + 1][1] if k + 1 < len(targets) else None
+        # only the legs that start inside the margin may use the way back
+        here = back if back is not region and not poses_safe(region, current[None], robot)[0] \
+            else region
         leg = plan_leg(
-            region, current, wp, next_xy=nxt, robot=robot, index=k, previous_xy=prev,
+            here, current, wp, next_xy=nxt, robot=robot, index=k, previous_xy=prev,
             seed=rng, options=opt,
         )
         legs.append(dataclasses.replace(leg, first_pose=first))

@@ -125,7 +125,8 @@ class WholeBridge:
         mission fails: a route to a part it cannot cover would otherwise repeat forever.
     settle_s : after a route ends, the next frame is planned from a map stamped at least this
         much later, so it holds a frame the camera took from where the robot stopped (the
-        camera streams; the localiser publishes the map when a frame changed it).
+        camera streams; the localiser publishes the map when frames changed it, and again
+        unchanged every ``map_refresh_s``).
     next_id : the first stable cluster id (the store's counter).
     stages : which process serves each stage (what a lost process means for the plan).
     """

@@ -437,6 +437,8 @@ class Stack:
         LaunchError
             A process exited first (with its log's tail), or the deadline passed (naming
             the processes still missing).
+        KeyboardInterrupt
+            :attr:`interrupted` was set.
         """
         wanted = list(names)
         obs = self.observer()

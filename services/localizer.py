@@ -11,8 +11,8 @@
   :func:`bridgenav.localization.plane_frame`, then
   :meth:`bridgenav.localization.Localizer.process` (register to the map from the odometry
   guess, update ``T_map_odom`` along the constrained directions, fuse the frame). The
-  worker answers with the new ``T_map_odom``, the status, the map when it changed and the
-  error, if any.
+  worker answers with the new ``T_map_odom``, the status, the map when it is to be published
+  (below) and the error, if any.
 - ``state/localization`` out (:class:`~bridgenav.msgs.LocalizationStatusMsg`) after each
   frame and every second: ``registered``, or ``dead_reckoning`` (no frame for
   ``dead_reckoning_after_s``, or the last frame did not register), with ``T_map_odom``.
@@ -99,7 +99,7 @@ class _Report:
     constrained: int
     message: str
     error: BridgenavError | None         # exceptions pickle: the type travels too
-    steel_map: SteelMapMsg | None        # when due and changed since the last one sent
+    steel_map: SteelMapMsg | None        # when due, and changed since the last sent or stale
     log: str
     save_error: str | None = None        # the last save failed (said once until it works)
     changed: bool = False                # this frame changed the map
@@ -143,7 +143,7 @@ def _frame_report(loc: Localizer, data: bytes, map_due: bool, unsent: bool) -> _
     message = (f"{type(out.error).__name__}: {out.error}" if out.error is not None
                else reg.message if reg is not None else "")
     steel = (steel_map_message(loc.map, header=Header.now("map"))
-             if map_due and (changed or unsent) else None)
+             if map_due and (changed or unsent) and loc.map.frames_fused else None)
     log = (f"frame {cloud.header.seq}: {out.mode}; pose ({out.pose[0]:.3f}, {out.pose[1]:.3f}, "
            f"{out.pose[2]:.3f})"
            + ("" if reg is None else

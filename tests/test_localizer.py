@@ -208,52 +208,46 @@ class TestAlone:
         assert stack.procs["localizer"].alive()
 
 
-def test_a_change_between_due_frames_and_an_unchanged_map_are_published(
-        tmp_path: Path) -> None:
-    """map/steel goes out at most every ``map_period_s``: a frame that changed the map
-    before it was due is sent with the next due frame, even one that changes nothing (a
-    robot that stopped); an unchanged map goes out again every ``map_refresh_s``."""
+def test_an_unchanged_map_is_published_again(tmp_path: Path) -> None:
+    """map/steel goes out when frames changed it, at most every ``map_period_s``, and
+    unchanged again every ``map_refresh_s``: a robot that stopped to look again, whose frames
+    change nothing, still gets a map after it stopped (frames that cannot be fused here)."""
     door = free_door()
     with Stack(tmp_path, door=door) as stack:
         stack.start("hub")
-        stack.start("localizer", map_period_s=1.5, map_refresh_s=3.0, blend_s=0.0)
+        stack.start("localizer", map_period_s=0.5, map_refresh_s=2.0, blend_s=0.0)
         stack.wait_live(["hub", "localizer"], timeout_s=60.0)
         rec = Recorder(door)
         try:
             rec.record(keys.steel_map(RID))
-            rec.record(keys.localization(RID))
+            rec.record(keys.events(RID, "localizer"))
             s, cam = make_structure("cross"), DepthCamera()
             view = cam.view_xy()
             a = np.asarray(s.view_pose)
-            b = compose(a, [0.4, 0.0, 0.0])
-            shot_a, shot_b = cam.capture(s, a, seed=1), cam.capture(s, b, seed=2)
-
-            def fused(n: int) -> bool:
-                return any(m.frames_fused >= n
-                           for m in rec.messages(keys.localization(RID), LocalizationStatusMsg))
-
-            rec.put(keys.cloud(RID), _cloud(shot_a.points, a, shot_a.extrinsic, view, 0))
+            shot = cam.capture(s, a, seed=1)
+            rec.put(keys.cloud(RID), _cloud(shot.points, a, shot.extrinsic, view, 0))
             assert rec.wait(lambda: rec.got[keys.steel_map(RID)], 20), "no first map"
-            rec.put(keys.cloud(RID), _cloud(shot_b.points, b, shot_b.extrinsic, view, 1))
-            assert rec.wait(lambda: fused(2), 20)
-            assert len(rec.got[keys.steel_map(RID)]) == 1  # b's change is not due yet
-            t0 = time.monotonic()
-            seq = 2
-            while time.monotonic() - t0 < 6.0:  # the robot stands at b: nothing changes
-                rec.put(keys.cloud(RID), _cloud(shot_b.points, b, shot_b.extrinsic, view, seq))
+            noise = np.random.default_rng(0).uniform(-2, 2, (5000, 3)).astype(np.float32)
+            t0, seq = time.monotonic(), 1
+            while time.monotonic() - t0 < 5.0:  # frames with no plane: nothing is fused
+                rec.put(keys.cloud(RID), _cloud(noise, a, shot.extrinsic, view, seq))
                 seq += 1
                 rec.wait(lambda: False, 0.25)
             maps = rec.messages(keys.steel_map(RID), SteelMapMsg)
+            events = rec.messages(keys.events(RID, "localizer"), ErrorEventMsg)
         finally:
             rec.close()
-
-    def known_area(m: SteelMapMsg) -> float:
-        grid = StateGrid(m.states(), (m.origin_x_m, m.origin_y_m), m.resolution_m)
-        return SteelMap.from_states(grid).known_geometry().area
-
-    assert len(maps) >= 3, [m.header.stamp_ns for m in maps]
-    assert known_area(maps[1]) > known_area(maps[0]) + 0.1  # b's view, sent unchanged-later
-    assert known_area(maps[-1]) == pytest.approx(known_area(maps[1]))  # then unchanged
+    assert any(e.error_type == "NoPlaneError" for e in events)
+    # before, a map went out only when a frame had changed it: this one alone
+    assert len(maps) >= 2, [m.header.stamp_ns for m in maps]
+    gaps = np.diff([m.header.stamp_ns for m in maps]) / 1e9
+    assert (gaps > 1.5).all(), gaps            # the refresh, not a change, sent them
+    first = maps[0]
+    for m in maps[1:]:
+        assert (m.origin_x_m, m.origin_y_m, m.rows, m.cols) == (
+            first.origin_x_m, first.origin_y_m, first.rows, first.cols)
+        assert (m.states() == first.states()).all()
+        assert m.frames_fused == first.frames_fused == 1
 
 
 def test_a_restarted_localizer_continues_its_map_and_correction(tmp_path: Path) -> None:

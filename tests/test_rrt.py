@@ -157,6 +157,15 @@ class TestStartInsideTheMargin:
         assert poses_safe(prepare_steel(steel, margin_m=0.02), path.poses[1:]).all()
         assert motion_safe(steel, path.poses)
 
+    def test_only_legs_starting_inside_the_margin_use_the_way_back(self) -> None:
+        # there and back: the leg that returns to the bar's end keeps the margin there
+        steel, margin = bar(0.6, 3.0), PlannerOptions(margin_m=0.02)
+        path = plan_path(steel, [[2.7, 0.0], [0.3, 0.0], [2.7, 0.0]], [2.70, 0.0, np.pi],
+                         options=margin)
+        assert path.margin_m == 0.02
+        assert poses_safe(prepare_steel(steel, margin_m=0.02), path.poses[1:]).all()
+        assert path.poses[-1, 0] < 2.70
+
     def test_a_start_off_the_steel_is_still_refused(self) -> None:
         with pytest.raises(NoPathError, match="does not have both feet on steel"):
             plan_path(bar(0.6, 3.0), [[2.7, 0.0], [0.3, 0.0]], [2.72, 0.0, np.pi],

@@ -220,6 +220,17 @@ def test_frame_dict_brings_the_cloud_into_map():
     assert d["n_points"] == len(f.points) and d["n_outliers"] == CFG.n_outliers
 
 
+def test_one_camera_filming_two_structures_takes_each_as_a_fresh_camera_does() -> None:
+    # the camera keeps the steel it prepared for the last structure: switching must not
+    # reuse it
+    cross, tee = make_structure("cross"), make_structure("T")
+    cam = DepthCamera()
+    for s in (cross, tee, cross):
+        got = cam.capture(s, s.view_pose, seed=4).points
+        fresh = DepthCamera().capture(s, s.view_pose, seed=4).points
+        assert got.shape == fresh.shape and np.array_equal(got, fresh), s.name
+
+
 def test_paper_extrinsic_looks_backwards_33_degrees_down():
     axis = mount("paper").rotation @ np.array([0.0, 0.0, 1.0])
     assert axis[0] < 0 and abs(axis[1]) < 1e-9
