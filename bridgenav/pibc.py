@@ -35,6 +35,7 @@ __all__ = [
     "all_safe",
     "as_steel_region",
     "densify_poses",
+    "merged_steel",
     "motion_safe",
     "poses_safe",
     "prepare_steel",
@@ -163,10 +164,7 @@ def prepare_steel(
         raise InvalidInputError(f"margin_m = {margin_m!r}; expected a finite value >= 0")
     if not (math.isfinite(cell_m) and cell_m > 0):
         raise InvalidInputError(f"cell_m = {cell_m!r}; expected a finite value > 0")
-    polys = [g for g in shapely.get_parts(steel) if g.geom_type in ("Polygon", "MultiPolygon")]
-    if len(polys) != len(shapely.get_parts(steel)):
-        raise InvalidInputError(f"steel must be polygonal, got {steel.geom_type}")
-    region = shapely.union_all(shapely.make_valid(np.asarray(polys, dtype=object)))
+    region = merged_steel(steel)
     if margin_m > 0:
         region = shapely.buffer(region, -margin_m, join_style="mitre")
     if region.is_empty or region.area <= 0:
@@ -187,6 +185,22 @@ def prepare_steel(
     cells.flags.writeable = False
     origin.flags.writeable = False
     return SteelRegion(region, float(margin_m), float(cell_m), origin, cells)
+
+
+def merged_steel(steel: shapely.Geometry) -> shapely.Geometry:
+    """The steel polygons (a Polygon, MultiPolygon or collection of them, possibly invalid or
+    overlapping) as one valid geometry: made valid, then merged. O(V log V).
+
+    Raises
+    ------
+    InvalidInputError
+        ``steel`` holds a part that is not polygonal.
+    """
+    parts = shapely.get_parts(steel)
+    polys = [g for g in parts if g.geom_type in ("Polygon", "MultiPolygon")]
+    if len(polys) != len(parts):
+        raise InvalidInputError(f"steel must be polygonal, got {steel.geom_type}")
+    return shapely.union_all(shapely.make_valid(np.asarray(polys, dtype=object)))
 
 
 def _fill_rows(

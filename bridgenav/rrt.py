@@ -57,6 +57,7 @@ from bridgenav.pibc import (
     SteelRegion,
     all_safe,
     as_steel_region,
+    merged_steel,
     poses_safe,
     prepare_steel,
 )
@@ -752,9 +753,7 @@ def _with_way_back(region: SteelRegion, steel: shapely.Geometry, start: NDArray[
     the margin (on steel, closer than the margin to an edge) drives back, where refusing
     every path from there would strand it. ``region`` itself otherwise."""
     feet = robot.footprint(start)
-    near = shapely.intersection(
-        shapely.union_all(shapely.make_valid(np.asarray(shapely.get_parts(steel)))),
-        feet.buffer(WAY_BACK_M))
+    near = shapely.intersection(merged_steel(steel), feet.buffer(WAY_BACK_M))
     if not shapely.covers(near, feet):
         return region
     return prepare_steel(shapely.union(region.geometry, near))
