@@ -13,6 +13,9 @@ cells through the 2-D perception, :func:`bridgenav.pipeline.perceive_xy`), and
   (the steel goes on into space no frame has seen), not a free ``end``; so is a stretch of
   the known area's edge that lies on steel with no bar end near it (a bar the perception cut
   too short to end in a vertex);
+- **on the steel only**: an edge the perception drew across ground that the map does not
+  show to be steel (two pieces of a bar seen apart, joined) is left out
+  (:data:`OFF_STEEL_M`), so no route leads along it; the pieces end at frontiers instead;
 - **vanished**: a cluster of the previous graph whose centreline now lies on ground the map
   has seen and that no steel covers: the frame contradicts the map, and the mission says so.
 
@@ -59,6 +62,13 @@ ClusterKind = Literal["bar", "junction"]
 FRONTIER_TOL_M = 0.15
 #: A stretch of the known area's edge on steel at least this long is a frontier (metres).
 FRONTIER_MIN_M = 0.2
+#: An edge with more than this of its length farther than :data:`ON_STEEL_TOL_M` from the
+#: map's steel is not travelled (metres): the perception joined two pieces of steel across
+#: ground no frame has shown to be steel.
+OFF_STEEL_M = 0.15
+#: How far outside the map's steel an edge may pass and still be on it (metres): the
+#: cluster outlines lie within ~2 cm of the map's contour at 2 cm cells.
+ON_STEEL_TOL_M = 0.05
 
 
 @dataclass(frozen=True, slots=True)
@@ -224,8 +234,15 @@ def grow_bridge_graph(
     if previous is not None and not isinstance(previous, BridgeGraph):
         raise InvalidInputError(f"previous must be a BridgeGraph, got {type(previous).__name__}")
 
+    polygons = [c.polygon for c in structure.clusters]
+    region = structure.steel
+    if steel is not None:
+        polygons = [_clipped(p, steel) for p in polygons]
+        region = shapely.union_all(np.array(polygons, dtype=object))
     cut = _frontier_cut(structure, known, frontier_min_m)
-    graph = _with_frontiers(structure, structure.graph, cut, frontier_tol_m)
+    on_steel = region.buffer(ON_STEEL_TOL_M)
+    graph = _on_steel(structure.graph, on_steel)
+    graph = _on_steel(_with_frontiers(structure, graph, cut, frontier_tol_m), on_steel)
     lines = _centrelines(graph, structure)
     counter = max(int(next_id), previous.next_id if previous is not None else 0)
     ids, counter, new = _stable_ids(structure, lines, previous, counter, match_tol_m, min_overlap)
@@ -237,11 +254,6 @@ def grow_bridge_graph(
                          if e.u in frontier_vertices or e.v in frontier_vertices}
     touching = (shapely.distance(cut, np.array([c.polygon for c in structure.clusters]))
                 <= frontier_tol_m if not cut.is_empty else np.zeros(len(structure.clusters), bool))
-    polygons = [c.polygon for c in structure.clusters]
-    region = structure.steel
-    if steel is not None:
-        polygons = [_clipped(p, steel) for p in polygons]
-        region = shapely.union_all(np.array(polygons, dtype=object))
     clusters = tuple(sorted(
         (BridgeCluster(ids[c.id], c.kind, polygons[k], lines[c.id],
                        ids[c.id] in frontier_clusters or bool(touching[k]))
@@ -259,6 +271,25 @@ def _clipped(polygon: Polygon, steel: Any) -> Polygon:
     parts = [g for g in shapely.get_parts(shapely.intersection(polygon, steel))
              if isinstance(g, Polygon) and not g.is_empty]
     return max(parts, key=lambda g: g.area) if parts else polygon
+
+
+def _on_steel(graph: StructureGraph, region: Any) -> StructureGraph:
+    """``graph`` without the edges that leave ``region`` for more than :data:`OFF_STEEL_M`
+    and without the vertices that leaves with no edge. The perception of a map seen only in
+    pieces may join two pieces across ground no frame has shown: a route along such an edge
+    leads the path planner to a leg it cannot plan, frame after frame (measured on the
+    girders: a bar joined to a junction 3.5 m away across unseen steel), while without it the
+    piece ends at a frontier that a frame can look past. O(E) shapely differences."""
+    if not graph.edges:
+        return graph
+    xy = {v.id: (v.x_m, v.y_m) for v in graph.vertices}
+    lines = shapely.linestrings([[xy[e.u], xy[e.v]] for e in graph.edges])
+    off = shapely.length(shapely.difference(lines, region)) > OFF_STEEL_M
+    if not off.any():
+        return graph
+    edges = tuple(e for e, bad in zip(graph.edges, off, strict=True) if not bad)
+    used = {e.u for e in edges} | {e.v for e in edges}
+    return StructureGraph(tuple(v for v in graph.vertices if v.id in used), edges)
 
 
 def _frontier_cut(structure: Structure, known: Any, min_m: float) -> Any:
@@ -301,7 +332,9 @@ def _with_frontiers(structure: Structure, graph: StructureGraph, cut: Any,
             continue
         owner = min(structure.clusters, key=lambda c: c.polygon.distance(mid))
         own = [e for e in edges if e.cluster == owner.id]
-        ends = {e.u for e in own} | {e.v for e in own} | {owner.id}
+        ends = {e.u for e in own} | {e.v for e in own} | ({owner.id} & where.keys())
+        if not ends:
+            continue
         anchor = min(ends, key=lambda i: float(np.hypot(*(where[i] - p))))
         length = float(np.hypot(*(where[anchor] - p)))
         vertices.append(Vertex(next_vertex, float(p[0]), float(p[1]), "frontier"))

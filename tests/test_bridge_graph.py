@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import shapely
@@ -109,6 +111,32 @@ class TestGrowth:
         assert shapely.area(shapely.difference(clipped.steel, outline)) < 1e-6
         assert [c.id for c in clipped.clusters] == [c.id for c in loose.clusters]
         assert clipped.graph == loose.graph
+
+    def test_an_edge_across_ground_not_seen_as_steel_is_dropped(self) -> None:
+        """The perception of a map seen in pieces joined a girder to a junction 3.5 m away
+        across steel no frame had shown; routes along that edge failed in the path planner
+        frame after frame. Here two pieces of an L, its corner unseen, are joined by such an
+        edge: the bridge graph drops it, and each piece ends at a frontier at the gap."""
+        a, b = shapely.box(0.0, 0.0, 2.0, 0.6), shapely.box(2.6, 0.8, 3.2, 3.0)
+        m = _map_of(shapely.union(a, b), [a.buffer(0.05), b.buffer(0.05)])
+        known = m.known_geometry()
+        seen = perceive_xy(steel_cells(m), view=known)
+        g = seen.graph
+        ends = {v.id: v for v in g.vertices if v.kind in ("end", "frontier")}
+        inner_a = max((v for v in ends.values() if v.y_m < 0.7), key=lambda v: v.x_m)
+        inner_b = min((v for v in ends.values() if v.x_m > 2.5), key=lambda v: v.y_m)
+        across = Edge(max(e.id for e in g.edges) + 1, inner_a.id, inner_b.id,
+                      float(np.hypot(inner_b.x_m - inner_a.x_m, inner_b.y_m - inner_a.y_m)),
+                      next(e.cluster for e in g.edges if inner_a.id in (e.u, e.v)))
+        joined = dataclasses.replace(seen, graph=StructureGraph(g.vertices, (*g.edges, across)))
+        kept = grow_bridge_graph(seen, known, steel=m.steel_geometry())
+        bridge = grow_bridge_graph(joined, known, steel=m.steel_geometry())
+        pairs = {frozenset((e.u, e.v)) for e in bridge.graph.edges}
+        assert frozenset((inner_a.id, inner_b.id)) not in pairs
+        assert bridge.graph == kept.graph and bridge.frontiers == kept.frontiers
+        near_gap = [v for v in map(bridge.graph.vertex, bridge.frontiers)
+                    if 1.8 < v.x_m < 3.0 and v.y_m < 1.1]
+        assert len(near_gap) == 2, bridge.frontiers
 
     @pytest.mark.parametrize(("kw", "match"), [
         ({"structure": "nope"}, "Structure"),
