@@ -66,7 +66,15 @@ class NoRouteError(InfeasibleError):
 
 
 class NoPathError(InfeasibleError):
-    """No footprint-safe path joins two poses within the planner's budget."""
+    """No footprint-safe path joins two poses within the planner's budget.
+
+    ``partial``: how far the plan got (:class:`bridgenav.rrt.PartialPath`, None when there
+    is nothing to tell): the robot may drive that far and look again.
+    """
+
+    def __init__(self, message: str, *, partial: object = None) -> None:
+        super().__init__(message)
+        self.partial = partial
 
 
 class TurnImpossibleError(NoPathError):

@@ -32,17 +32,25 @@ from typing import Literal
 
 import networkx as nx
 import numpy as np
+import shapely
 from numpy.typing import ArrayLike, NDArray
 
 from bridgenav.bridge_graph import BridgeGraph, Progress
 from bridgenav.errors import InvalidInputError
-from bridgenav.pibc import as_steel_region, motion_safe, poses_safe, prepare_steel
+from bridgenav.pibc import (
+    as_steel_region,
+    densify_poses,
+    motion_safe,
+    poses_safe,
+    prepare_steel,
+)
 from bridgenav.postman import Route, inspection_route
 from bridgenav.robot import RobotModel, as_poses
+from bridgenav.rrt import PartialPath
 from bridgenav.structure_graph import Edge, StructureGraph, Vertex
 
-__all__ = ["POLICIES", "FrontierCandidate", "FrontierPolicy", "NextRoute", "Unreachable",
-           "face_frontier", "next_frame_route"]
+__all__ = ["LOOK_CLOSER_M", "POLICIES", "FrontierCandidate", "FrontierPolicy", "NextRoute",
+           "Unreachable", "face_frontier", "next_frame_route", "stop_short"]
 
 FrontierPolicy = Literal["nearest", "cheapest", "lookahead"]
 POLICIES: tuple[str, ...] = ("nearest", "cheapest", "lookahead")
@@ -52,6 +60,9 @@ START_SNAP_M = 0.3
 #: Frames taken within ``stale_m`` of a frontier's approach, whatever their heading, after
 #: which it is stale (:func:`next_frame_route`).
 STALE_LOOKS = 3
+#: A failed leg whose waypoint lies this close to the frontier drives as far towards it as
+#: its search reached (metres; :func:`stop_short`).
+LOOK_CLOSER_M = 0.6
 #: Within this of the edge (the inspection tolerance), the joined vertex is the robot's own
 #: position rather than its projection on the edge (metres).
 _ON_EDGE_M = 0.1
@@ -520,3 +531,51 @@ def face_frontier(
                 forward = tail + np.array([0.0, 0.0, half])
                 return np.vstack([path, tail[::-1][1:], spin[1:], forward[1:]])
     return path
+
+
+def stop_short(partial: PartialPath, unseen: object, *, robot: RobotModel | None = None,
+               near_m: float = LOOK_CLOSER_M,
+               clear_m: float = FRONTIER_BACKOFF_M) -> NDArray[np.float64] | None:
+    """How far a route whose path failed near the frontier still takes the robot.
+
+    When the failed leg's waypoint lies within ``near_m`` of ``unseen`` (the frontier's cut:
+    the known area's edge on steel), what stops the leg may be steel no frame has shown yet
+    (a bar seen along half its width, a junction at the edge of the view): the robot drives
+    towards it as far as the search reached, but no foot nearer the cut than ``clear_m``
+    (the map's edge there may be off by the localisation's error: on the grid at 4x a foot
+    went off the true steel without this), and looks again from there (measured on the grid
+    in ``simulate_mission``: a half-seen outer bar failed every leg into it for 55 frames;
+    with this the grid was inspected completely). Elsewhere the map is complete around the
+    waypoint and a look from closer shows nothing new (on the girders, driving there
+    stranded the robot in a junction's corner): None.
+
+    Parameters
+    ----------
+    partial : PartialPath
+        :attr:`bridgenav.errors.NoPathError.partial` of :func:`bridgenav.rrt.plan_path`.
+    unseen : shapely geometry
+        The frontier's cut (:attr:`bridgenav.bridge_graph.BridgeGraph.cut`); empty: none.
+    robot : feet (DESIGN.md defaults).
+    near_m : how close to the cut the waypoint must lie.
+    clear_m : how close to it a foot may come.
+
+    Returns
+    -------
+    (K, 3) float64 poses from the start: ``partial.reached``, densified
+    (:func:`bridgenav.pibc.densify_poses`), up to its first pose with a foot nearer the cut
+    than ``clear_m`` (K = 1 when that is the start); None when the waypoint is not near the
+    cut. O(K) foot distances to ``unseen``, one vectorised shapely call.
+    """
+    if not isinstance(partial, PartialPath):
+        raise InvalidInputError(f"expected a PartialPath, got {type(partial).__name__}")
+    if not isinstance(unseen, shapely.Geometry):
+        raise InvalidInputError(f"unseen must be a shapely geometry, got {type(unseen).__name__}")
+    if unseen.is_empty or float(shapely.distance(
+            unseen, shapely.points(partial.waypoint_xy))) > near_m:
+        return None
+    robot = RobotModel() if robot is None else robot
+    poses = densify_poses(partial.reached)
+    feet = shapely.polygons(robot.footprint_corners(poses).reshape(-1, 4, 2))
+    close = (shapely.distance(unseen, feet).reshape(-1, 2) < clear_m).any(axis=1)
+    first = int(np.argmax(close)) if close.any() else len(poses)
+    return poses[:max(first, 1)]

@@ -63,7 +63,7 @@ from bridgenav.pibc import (
 )
 from bridgenav.robot import RobotModel, as_poses
 
-__all__ = ["Leg", "Path", "PlannerOptions", "path_length_m", "plan_leg", "plan_path"]
+__all__ = ["Leg", "PartialPath", "Path", "PlannerOptions", "path_length_m", "plan_leg", "plan_path"]
 
 LegMethod = Literal["none", "straight", "rrt-connect"]
 _TWO_PI = 2.0 * math.pi
@@ -449,18 +449,23 @@ def _rrt_connect(
     max_iterations: int,
     step_m: float,
     bounds: tuple[float, float, float, float],
-) -> tuple[NDArray[np.float64] | None, int]:
-    """RRT-Connect over positions; returns the polyline from start to goal (or None) and the
-    number of iterations used."""
+) -> tuple[NDArray[np.float64] | None, int, NDArray[np.float64]]:
+    """RRT-Connect over positions; returns the polyline from start to goal (or None), the
+    number of iterations used, and the start tree's branch to its node nearest the goal."""
     ta, tb = _Tree(start_xy, h0), _Tree(goal_xy, _FREE)
     a_is_start = True
     minx, miny, maxx, maxy = bounds
     centres = np.vstack([start_xy, goal_xy])
     spots = _turn_spots(chk, centres)
     batch: list[NDArray[np.float64]] = []
+    def nearest() -> NDArray[np.float64]:
+        tree = ta if a_is_start else tb
+        i = int(np.argmin(np.hypot(*(tree.xy[:tree.n] - goal_xy).T)))
+        return tree.xy[tree.branch(i)]
+
     for it in range(1, max_iterations + 1):
         if time.perf_counter() > deadline:
-            return None, it - 1
+            return None, it - 1, nearest()
         if not batch:
             batch = list(_samples(chk.region, rng, bounds=(minx, miny, maxx, maxy),
                                   centres=centres, spots=spots, robot=chk.robot))
@@ -481,10 +486,10 @@ def _rrt_connect(
                 # a safe assignment (other turn directions, reverse instead of forwards)
                 # where the stored headings meet badly.
                 if _assign_headings(chk, pts, h0) is not None:
-                    return pts, it
+                    return pts, it, pts
         ta, tb = tb, ta
         a_is_start = not a_is_start
-    return None, max_iterations
+    return None, max_iterations, nearest()
 
 
 def _turn_spots(
@@ -671,6 +676,23 @@ def _leg_name(index: int, a: NDArray[np.float64], b: NDArray[np.float64]) -> str
     )
 
 
+@dataclass(frozen=True, slots=True)
+class PartialPath:
+    """How far a plan that failed got (:attr:`bridgenav.errors.NoPathError.partial`).
+
+    Attributes
+    ----------
+    planned : (K, 3) the poses from the start through the legs planned before the failed one.
+    reached : (K', 3) ``planned`` and then the failed leg's safe poses to the one its search
+        reached nearest its waypoint (``planned`` itself when it reached nothing).
+    waypoint_xy : (2,) the failed leg's waypoint.
+    """
+
+    planned: NDArray[np.float64]
+    reached: NDArray[np.float64]
+    waypoint_xy: NDArray[np.float64]
+
+
 def plan_leg(
     region: SteelRegion,
     start_pose: ArrayLike,
@@ -716,7 +738,8 @@ def plan_leg(
     if goal is None:
         raise NoPathError(
             f"{name}: no pose within {opt.goal_tolerance_m} m of the waypoint has both feet on "
-            "steel (is the bar narrower than a foot?)"
+            "steel (is the bar narrower than a foot?)",
+            partial=PartialPath(start[None], _straight_towards(chk, start, wp), wp),
         )
     if math.hypot(*(goal - start[:2])) < 1e-9:
         return _leg(index, wp, goal, start[None], "none", 0, t0)
@@ -727,12 +750,15 @@ def plan_leg(
     minx, miny, maxx, maxy = region.geometry.bounds
     lo = np.maximum(np.minimum(start[:2], goal) - margin, (minx, miny))
     hi = np.minimum(np.maximum(start[:2], goal) + margin, (maxx, maxy))
-    pts, iterations = _rrt_connect(
+    pts, iterations, nearest = _rrt_connect(
         chk, start[:2], h0, goal, rng, deadline=deadline, max_iterations=opt.max_iterations,
         step_m=opt.step_m, bounds=(lo[0], lo[1], hi[0], hi[1]),
     )
     if pts is None:
-        _raise_infeasible(region, robot, start, goal, name, iterations, time.perf_counter() - t0)
+        fit = _assign_headings(chk, nearest, h0) if len(nearest) > 1 else None
+        reached = start[None] if fit is None else fit[0]
+        _raise_infeasible(region, robot, start, goal, name, iterations, time.perf_counter() - t0,
+                          PartialPath(start[None], reached, wp))
     smooth_deadline = time.perf_counter() + max(0.2, deadline - time.perf_counter())
     pts = _shortcut(chk, pts, h0, rng, rounds=opt.shortcut_rounds, deadline=smooth_deadline)
     fit = _assign_headings(chk, pts, h0)
@@ -757,6 +783,28 @@ def _with_way_back(region: SteelRegion, steel: shapely.Geometry, start: NDArray[
     if not shapely.covers(near, feet):
         return region
     return prepare_steel(shapely.union(region.geometry, near))
+
+
+def _straight_towards(chk: _Checker, start: NDArray[np.float64], wp: NDArray[np.float64],
+                      *, tol_m: float = 0.01) -> NDArray[np.float64]:
+    """The poses of the longest safe straight move from ``start`` towards ``wp`` (a turn in
+    place to face it, forwards or reverse, then the move): how far a leg whose waypoint has
+    no safe pose gets. Bisection to ``tol_m``: O(log(L / tol) x L / 1 cm) PIBC poses."""
+    h0 = float(start[2])
+    length = math.hypot(*(wp - start[:2]))
+    best = start[None]
+    if length < 1e-9:
+        return best
+    lo, hi = 0.0, length
+    while hi - lo > tol_m:
+        mid = (lo + hi) / 2
+        fit = _assign_headings(chk, np.vstack([start[:2], start[:2] + (wp - start[:2])
+                                               * (mid / length)]), h0)
+        if fit is None:
+            hi = mid
+        else:
+            lo, best = mid, fit[0]
+    return best
 
 
 def _straight_via(
@@ -828,10 +876,12 @@ def _raise_infeasible(
     name: str,
     iterations: int,
     elapsed_s: float,
+    partial: PartialPath | None = None,
 ) -> None:
     """Tell a turn that cannot be made apart from steel that cannot be driven at all: when
     start and goal lie in one piece of the steel shrunk by half a foot width, the bars are wide
-    enough to drive along and what fails is turning in place."""
+    enough to drive along and what fails is turning in place. ``partial``: the error's
+    :attr:`~bridgenav.errors.NoPathError.partial`."""
     shrunk = shapely.buffer(region.geometry, -robot.foot_width_m / 2, join_style="mitre")
     parts = shapely.get_parts(shrunk)
     tol = 1e-3
@@ -842,11 +892,11 @@ def _raise_infeasible(
     if same:
         raise TurnImpossibleError(
             f"{name}: the steel is wide enough to drive along, but no mobile-mode turn keeps "
-            f"both feet on steel ({budget}); this needs inch-worm mode"
+            f"both feet on steel ({budget}); this needs inch-worm mode", partial=partial
         )
     raise NoPathError(
         f"{name}: no footprint-safe path ({budget}); the steel between the two is narrower "
-        f"than a foot ({robot.foot_width_m} m) or not connected"
+        f"than a foot ({robot.foot_width_m} m) or not connected", partial=partial
     )
 
 
@@ -894,7 +944,8 @@ def plan_path(
     NoPathError
         A leg has no footprint-safe path: the start pose is unsafe, no safe pose exists near a
         waypoint (a bar narrower than a foot), or the steel between is too narrow. The message
-        names the leg (index and waypoints).
+        names the leg (index and waypoints); ``partial`` (:class:`PartialPath`) says how far
+        the plan got, when the start pose is safe.
     TurnImpossibleError
         The steel is wide enough to drive along, but no mobile-mode turn is safe within the
         budget (a junction too small to turn in); a subclass of NoPathError.
@@ -957,10 +1008,16 @@ def plan_path(
         # only the legs that start inside the margin may use the way back
         here = back if back is not region and not poses_safe(region, current[None], robot)[0] \
             else region
-        leg = plan_leg(
-            here, current, wp, next_xy=nxt, robot=robot, index=k, previous_xy=prev,
-            seed=rng, options=opt,
-        )
+        try:
+            leg = plan_leg(
+                here, current, wp, next_xy=nxt, robot=robot, index=k, previous_xy=prev,
+                seed=rng, options=opt,
+            )
+        except NoPathError as err:
+            done = np.vstack(chunks)
+            got = err.partial.reached[1:] if isinstance(err.partial, PartialPath) else done[:0]
+            err.partial = PartialPath(done, np.vstack([done, got]), wp)
+            raise
         legs.append(dataclasses.replace(leg, first_pose=first))
         chunks.append(leg.poses[1:])
         first += len(leg.poses) - 1

@@ -166,6 +166,7 @@ class WholeBridge:
     _last_state: tuple[object, ...] = ()
     _stamp_ns: int = 0
     _lost: set[str] = field(default_factory=set)
+    _short: bool = False
 
     # -- inputs ------------------------------------------------------------------------
     def start(self, now_s: float, *, stamp_ns: int) -> None:
@@ -230,12 +231,16 @@ class WholeBridge:
         return self._enter(Phase.PLANNING_PATH, now_s, self.deadlines.path_s,
                            f"{self._line()}: route planned, waiting for the path")
 
-    def on_path(self, now_s: float, plan_id: int) -> bool:
-        """The path of ``plan_id`` arrived."""
+    def on_path(self, now_s: float, plan_id: int, stops_short: str = "") -> bool:
+        """The path of ``plan_id`` arrived. A path that ``stops_short`` of the route's end
+        (the reason) is driven, and the frame after it is planned from where it stopped, as
+        after an aborted route: it is not a look at the frontier."""
         if self.phase is not Phase.PLANNING_PATH or not self._current(plan_id):
             return False
+        self._short = bool(stops_short)
+        what = (f"path stops short ({stops_short[:200]})" if stops_short else "path planned")
         return self._enter(Phase.EXECUTING, now_s, self.deadlines.trajectory_s,
-                           f"{self._line()}: path planned, waiting for the trajectory")
+                           f"{self._line()}: {what}, waiting for the trajectory")
 
     def on_trajectory(self, now_s: float, plan_id: int, duration_s: float) -> bool:
         """The controller's trajectory of ``plan_id``: sets the execution deadline."""
@@ -255,9 +260,12 @@ class WholeBridge:
             return False
         if state not in ("done", "aborted"):
             return False
-        why = "route done" if state == "done" else f"route aborted ({message})"
+        if state != "done":
+            why = f"route aborted ({message})"
+        else:
+            why = "stopped short of the route's end" if self._short else "route done"
         self._idle = self._refused = 0
-        self._arrived = state == "done"
+        self._arrived = state == "done" and not self._short
         self._wait_for_frame(now_s, stamp_ns + round(self.settle_s * 1e9),
                              f"{self._line()}: {why}, waiting for the map")
         return True

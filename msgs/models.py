@@ -485,7 +485,12 @@ class RouteMsg(BaseMsg):
 
 
 class PathMsg(BaseMsg):
-    """Footprint-safe poses along the route: (M, 3) float64 ``[x_m, y_m, yaw_rad]`` in ``map``."""
+    """Footprint-safe poses along the route: (M, 3) float64 ``[x_m, y_m, yaw_rad]`` in ``map``.
+
+    ``stops_short``: empty for a path along the whole route; else why it ends before the
+    route's end (a whole-bridge route whose leg near the frontier failed: the robot drives as
+    far as the planner got and the mission plans again from the next map).
+    """
 
     allowed_frames: ClassVar[frozenset[str]] = frozenset({"map"})
     #: 200 000 poses: 2 km at the planner's 1 cm spacing.
@@ -494,6 +499,7 @@ class PathMsg(BaseMsg):
     plan_id: Id
     poses: Poses3
     length_m: NonNegFloat
+    stops_short: str = Field(default="", max_length=2000)
 
 
 class TrajectoryMsg(BaseMsg):

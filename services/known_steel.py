@@ -33,13 +33,18 @@ __all__ = ["KnownSteel"]
 class KnownSteel:
     """The robot's steel as a prepared :class:`SteelRegion` (None before any is known), and
     as shapely polygons (:attr:`geometry`; with ``prepare=False`` only those, for a reader
-    that plans rather than checks)."""
+    that plans rather than checks). With ``known=True``, :attr:`known` is the area the map has
+    observed (None until a map arrives), for a planner that needs to know where the unseen
+    begins."""
 
-    def __init__(self, svc: Service, *, poll_s: float = 0.05, prepare: bool = True) -> None:
+    def __init__(self, svc: Service, *, poll_s: float = 0.05, prepare: bool = True,
+                 known: bool = False) -> None:
         self._svc = svc
         self._poll_s = poll_s
         self._prepare = prepare
+        self._with_known = known
         self.geometry: shapely.Geometry | None = None
+        self.known: shapely.Geometry | None = None
         self._structures = Latest(svc, keys.structure(svc.robot_id), StructureMsg)
         self._map = Latest(svc, keys.steel_map(svc.robot_id), SteelMapMsg)
         self._perceived: shapely.Geometry | None = None
@@ -77,7 +82,10 @@ class KnownSteel:
 
     def _take_map(self, msg: SteelMapMsg) -> None:
         grid = StateGrid(msg.states(), (msg.origin_x_m, msg.origin_y_m), msg.resolution_m)
-        self._set(SteelMap.from_states(grid).steel_geometry())
+        fused = SteelMap.from_states(grid)
+        if self._with_known:
+            self.known = fused.known_geometry()
+        self._set(fused.steel_geometry())
         self._from_map = True
         self.source = f"map/steel of {msg.frames_fused} frames"
 

@@ -444,7 +444,7 @@ class _BridgeMission:
             (svc.subscriber(keys.route(rid), RouteMsg), RouteMsg,
              lambda m, now: self.wb.on_route(now, m.plan_id)),
             (svc.subscriber(keys.path(rid), PathMsg), PathMsg,
-             lambda m, now: self.wb.on_path(now, m.plan_id)),
+             lambda m, now: self.wb.on_path(now, m.plan_id, m.stops_short)),
             (svc.subscriber(keys.trajectory(rid), TrajectoryMsg), TrajectoryMsg,
              lambda m, now: self.wb.on_trajectory(now, m.plan_id, m.duration_s)),
             (svc.subscriber(keys.progress(rid), ControlProgressMsg), ControlProgressMsg,

@@ -18,9 +18,14 @@ which the map's steel at a junction seen askew can have (measured on the grid: 9
 a row refused there). So the planner takes in the map too (zlib-compressed cells, tens of
 kB, on change; outlined in a worker thread).
 
-An infeasible leg is a typed error (``NoPathError`` or ``TurnImpossibleError``, naming the
-leg) on ``events/path_planner``, which the mission turns into a FAILED status with that
-reason; a route whose structure or a fresh pose does not arrive in time is a
+A whole-bridge route whose leg fails near the frontier (the known area's edge on steel:
+what stops it may be steel no frame has shown yet) gets a path that *stops short*
+(``PathMsg.stops_short``, the reason; :func:`bridgenav.frontier.stop_short`): as far as the
+planner got, for the mission to drive and look again from there. Any other infeasible leg is
+a typed error (``NoPathError`` or ``TurnImpossibleError``, naming the leg) on
+``events/path_planner``, which the mission turns into a FAILED status with that reason (or,
+on a whole-bridge route, into a re-plan without the cluster it heads into);
+a route whose structure or a fresh pose does not arrive in time is a
 ``MissingInputError``. Nothing is ever silently dropped.
 """
 
@@ -34,10 +39,11 @@ import shapely
 
 from bridgenav.config import PathPlannerSettings
 from bridgenav.errors import NoPathError
-from bridgenav.frontier import face_frontier
+from bridgenav.frontier import face_frontier, stop_short
 from bridgenav.msgs import PathMsg, RobotPoseMsg, RouteMsg, StructureMsg, keys
 from bridgenav.planning import route_waypoints
-from bridgenav.rrt import path_length_m, plan_path
+from bridgenav.robot import RobotModel
+from bridgenav.rrt import PartialPath, path_length_m, plan_path
 from bridgenav.services import runner
 from bridgenav.services.common import Latest, Waiting, drain, steel_of
 from bridgenav.services.common import walk_xy as route_xy
@@ -48,6 +54,12 @@ __all__ = ["run"]
 _POLL_S = 0.02
 _KEEP_STRUCTURES = 8
 _POSE_FRESH_S = 1.0
+#: A path that stops short is driven when it is at least this long (m): a shorter one shows
+#: the camera nothing new, and the failure goes to the mission instead.
+_SHORT_MIN_M = 0.05
+#: The known area's edge within this of the steel is the frontier's cut (m), as in
+#: :func:`bridgenav.bridge_graph.grow_bridge_graph`.
+_CUT_ON_STEEL_M = 0.03
 
 
 def run(settings: PathPlannerSettings) -> None:
@@ -61,7 +73,7 @@ def run(settings: PathPlannerSettings) -> None:
         pose = Latest(svc, keys.pose(rid), RobotPoseMsg)
         out = svc.publisher(keys.path(rid), PathMsg)
         recent: deque[StructureMsg] = deque(maxlen=_KEEP_STRUCTURES)
-        mapped = KnownSteel(svc, prepare=False).start()
+        mapped = KnownSteel(svc, prepare=False, known=True).start()
         bridge_stamps: deque[int] = deque(maxlen=_KEEP_STRUCTURES)
         waiting = Waiting[RouteMsg](svc, str(routes.key_expr), settings.structure_wait_s)
         options = settings.planner.options()
@@ -84,8 +96,20 @@ def run(settings: PathPlannerSettings) -> None:
                 if steel.is_empty:
                     raise NoPathError(f"route {route.plan_id}: the bridge graph's clusters and "
                                       f"{mapped.source} share no steel")
-            path = plan_path(steel, route_waypoints(route_xy(structure, route.walk)), here,
-                             robot=robot, seed=settings.seed, options=options)
+            waypoints = route_waypoints(route_xy(structure, route.walk))
+            try:
+                path = plan_path(steel, waypoints, here, robot=robot, seed=settings.seed,
+                                 options=options)
+            except NoPathError as err:
+                short = _stops_short(route, err, steel, mapped.known, robot)
+                if short is None:
+                    raise
+                out.put(PathMsg(header=out.header("map"), plan_id=route.plan_id,
+                                poses=np.ascontiguousarray(short),
+                                length_m=path_length_m(short), stops_short=str(err)[:2000]))
+                svc.log.warning("route %d: path stops short after %.2f m, near the frontier: "
+                                "%s", route.plan_id, path_length_m(short), err)
+                return None
             poses = path.poses
             if route.face_xy is not None:  # a whole-bridge route: end looking at the frontier
                 poses = face_frontier(poses, route.face_xy, steel, robot=robot,
@@ -111,6 +135,20 @@ def run(settings: PathPlannerSettings) -> None:
             pose.poll()
             waiting.add(drain(svc, routes, RouteMsg))
             waiting.serve(answer)
+
+
+def _stops_short(route: RouteMsg, err: NoPathError, steel: shapely.Geometry,
+                 known: shapely.Geometry | None, robot: RobotModel) -> np.ndarray | None:
+    """The poses of a whole-bridge route's path that stops short
+    (:func:`bridgenav.frontier.stop_short`, the frontier's cut being the known area's edge on
+    the steel), or None when there is none worth driving (not a whole-bridge route, no map
+    yet, the failed leg's waypoint far from the cut, under :data:`_SHORT_MIN_M`): the failure
+    is then reported as it is."""
+    if route.face_xy is None or known is None or not isinstance(err.partial, PartialPath):
+        return None
+    cut = shapely.intersection(known.boundary, shapely.buffer(steel, _CUT_ON_STEEL_M))
+    poses = stop_short(err.partial, cut, robot=robot)
+    return poses if poses is not None and path_length_m(poses) >= _SHORT_MIN_M else None
 
 
 def _structure_for(route: RouteMsg, recent: deque[StructureMsg]) -> StructureMsg | None:

@@ -13,8 +13,10 @@ from bridgenav.bridge_graph import (
     inspection_progress,
 )
 from bridgenav.errors import InvalidInputError
-from bridgenav.frontier import POLICIES, STALE_LOOKS, next_frame_route
+from bridgenav.frontier import POLICIES, STALE_LOOKS, next_frame_route, stop_short
 from bridgenav.pipeline import perceive_xy
+from bridgenav.robot import RobotModel
+from bridgenav.rrt import PartialPath
 from bridgenav.sim.mission import simulate_mission, steel_cells
 from bridgenav.sim.structures import make_structure
 from bridgenav.steel_map import SteelMap
@@ -201,3 +203,39 @@ def test_the_missions_setting_offers_every_policy() -> None:
     annotation = MissionSettings.model_fields["frontier_policy"].annotation
     assert set(get_args(annotation)) == set(POLICIES)
     assert MissionSettings().frontier_policy in POLICIES
+
+
+class TestStopShort:
+    """What a failed whole-bridge path still drives: as far as the search got when the failed
+    leg's waypoint lies near the frontier, else only the legs planned before it."""
+
+    # along x to 1.6 m; the failed leg's waypoint at 2 m
+    PART = PartialPath(np.array([[0.0, 0.0, 0.0], [0.5, 0.0, 0.0]]),
+                       np.array([[0.0, 0.0, 0.0], [0.5, 0.0, 0.0], [1.6, 0.0, 0.0]]),
+                       np.array([2.0, 0.0]))
+
+    def test_near_the_frontier_it_drives_as_far_as_the_search_got(self) -> None:
+        cut = shapely.LineString([(2.5, -0.3), (2.5, 0.3)])          # 0.5 m past the waypoint
+        poses = stop_short(self.PART, cut)
+        assert poses is not None and np.allclose(poses[-1], [1.6, 0.0, 0.0])
+        assert np.allclose(poses[0], [0.0, 0.0, 0.0]) and len(poses) > 100  # every 1 cm
+        assert stop_short(self.PART, cut, near_m=0.4) is None
+
+    def test_but_no_foot_nearer_the_cut_than_the_clearance(self) -> None:
+        cut = shapely.LineString([(1.9, -0.3), (1.9, 0.3)])          # the front foot ends at
+        poses = stop_short(self.PART, cut)                            # x + 0.29: x <= 1.51
+        assert poses is not None
+        assert 1.49 <= poses[-1, 0] <= 1.51, poses[-1]
+        front = RobotModel().footprint_corners(poses)[:, :, 0].max(axis=1)
+        assert (1.9 - front >= 0.1 - 1e-9).all()
+
+    def test_far_from_it_or_with_no_frontier_it_does_not(self) -> None:
+        far = shapely.LineString([(9.0, -0.3), (9.0, 0.3)])
+        assert stop_short(self.PART, far) is None
+        assert stop_short(self.PART, shapely.MultiLineString()) is None
+
+    def test_bad_input(self) -> None:
+        with pytest.raises(InvalidInputError, match="PartialPath"):
+            stop_short("nope", shapely.MultiLineString())  # type: ignore[arg-type]
+        with pytest.raises(InvalidInputError, match="unseen"):
+            stop_short(self.PART, "nope")

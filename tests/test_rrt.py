@@ -13,7 +13,7 @@ import shapely
 from bridgenav.errors import InvalidInputError, NoPathError, TurnImpossibleError
 from bridgenav.pibc import motion_safe, poses_safe, prepare_steel
 from bridgenav.robot import RobotModel
-from bridgenav.rrt import Path, PlannerOptions, path_length_m, plan_path
+from bridgenav.rrt import PartialPath, Path, PlannerOptions, path_length_m, plan_path
 
 
 def no_margin(**options: float) -> PlannerOptions:
@@ -141,6 +141,32 @@ class TestTurns:
         path = plan_path(region, wps, [-1.0, 0.0, 0.0])  # the default margin is 0.02 m
         assert path.margin_m == 0.02
         assert_safe(steel, path, margin_m=0.02)
+
+
+class TestPartialPath:
+    """A failed plan says how far it got: the legs before the failed one, and that leg as far
+    as its search reached towards its waypoint (for a robot that looks again from there)."""
+
+    def test_a_gap_stops_the_second_leg_at_the_first_pieces_end(self) -> None:
+        steel = shapely.union(shapely.box(0.0, -0.3, 3.0, 0.3), shapely.box(3.6, -0.3, 5.0, 0.3))
+        opts = PlannerOptions(margin_m=0.02, max_iterations=300)
+        with pytest.raises(NoPathError) as caught:
+            plan_path(steel, [[0.5, 0.0], [1.5, 0.0], [4.5, 0.0]], [0.5, 0.0, 0.0], options=opts)
+        part = caught.value.partial
+        assert isinstance(part, PartialPath)
+        assert np.allclose(part.planned[0], [0.5, 0.0, 0.0])
+        assert np.allclose(part.planned[-1, :2], [1.5, 0.0], atol=0.05)   # leg 0 was planned
+        assert np.allclose(part.reached[:len(part.planned)], part.planned)
+        assert part.reached[-1, 0] > 2.5                               # on towards the gap
+        assert np.allclose(part.waypoint_xy, [4.5, 0.0])
+        region = prepare_steel(steel, margin_m=0.02)
+        assert poses_safe(region, part.reached).all() and motion_safe(region, part.reached)
+
+    def test_an_unsafe_start_has_nothing_to_tell(self) -> None:
+        with pytest.raises(NoPathError) as caught:
+            plan_path(bar(0.6, 3.0), [[2.7, 0.0], [0.3, 0.0]], [2.72, 0.0, np.pi],
+                      options=PlannerOptions(margin_m=0.02))
+        assert caught.value.partial is None
 
 
 class TestStartInsideTheMargin:

@@ -374,6 +374,37 @@ class TestPathPlanner:
                 break
         path = bench.wait_message(keys.path(PP), PathMsg, pred=lambda m: m.plan_id >= 2)
         assert path.poses[-1, 0] == pytest.approx(2.7, abs=0.1)
+        assert path.stops_short == ""
+        bench.alive("bridge_path_planner")
+
+    def test_a_bridge_route_into_the_unseen_stops_short(self, bench: Bench) -> None:
+        """The map has seen the bar only up to x = 2.3 (a frame's edge across it): the route's
+        end at x = 2.7 has no safe pose on known steel, but it lies at the frontier, so the
+        path goes as far as the known steel allows and says why it stops short, for the
+        mission to look again from there, instead of a NoPathError that drops the bar."""
+        route_key, pose_key = keys.route(PP), keys.pose(PP)
+        bench.record(keys.path(PP))
+        cells = np.full((40, 200), 2, dtype=np.uint8)        # x -0.5..3.5, y -0.4..0.4
+        cells[5:35, 25:175] = 1                              # the bar: y -0.3..0.3, x 0..3
+        cells[:, 140:] = 0                                   # x 2.3.. never seen
+        bench.put(keys.steel_map(PP), SteelMapMsg(
+            header=_h("map"), resolution_m=0.02, origin_x_m=-0.5, origin_y_m=-0.4, rows=40,
+            cols=200, cells_zlib=SteelMapMsg.compress(cells), frames_fused=2))
+        time.sleep(1.5)                                        # the planner takes it in
+        bar = _bar_structure()
+        bench.put(keys.bridge(PP), bar)
+        for _ in range(5):
+            bench.put(pose_key, _pose(0.5, 0.0, 0.0))
+            time.sleep(0.02)
+        bench.put(route_key, RouteMsg(
+            header=_h("map"), plan_id=21, walk=(0, 1, 2), edge_walk=(0, 1), length_m=2.4,
+            deadhead_m=0.0, method="exact", structure_stamp_ns=bar.header.stamp_ns,
+            face_xy=(3.0, 0.0)))
+        path = bench.wait_message(keys.path(PP), PathMsg, pred=lambda m: m.plan_id == 21)
+        assert "no pose within" in path.stops_short and "(2.700, 0.000)" in path.stops_short
+        assert 1.7 < path.poses[-1, 0] <= 2.3 - 0.29 - 0.1 + 0.01, path.poses[-1]  # clearance
+        seen = prepare_steel(shapely.box(0.0, -0.3, 2.3, 0.3))  # no foot past the seen steel
+        assert poses_safe(seen, path.poses).all()
         bench.alive("bridge_path_planner")
 
 

@@ -38,11 +38,12 @@ HALF = shapely.box(-1.0, -2.0, 2.0, 0.4)  # the I up to just past its web: front
 WHOLE = shapely.box(-1.0, -2.0, 2.0, 2.0)
 
 
-def _drive(wb: WholeBridge, goal, t_s: float) -> np.ndarray:  # type: ignore[no-untyped-def]
+def _drive(wb: WholeBridge, goal, t_s: float,  # type: ignore[no-untyped-def]
+           stops_short: str = "") -> np.ndarray:
     """The goal's route and path arrive at ``t_s``, and the robot drives its walk ideally
     (a pose every 1 cm); the last pose."""
     wb.on_route(t_s, goal.goal_id)
-    wb.on_path(t_s, goal.goal_id)
+    wb.on_path(t_s, goal.goal_id, stops_short)
     for p in _along(goal.graph, wb._plan.route.route.walk):
         wb.on_pose(p)
     return wb.executed[-1]
@@ -168,6 +169,26 @@ class TestOneFrameAfterAnother:
         assert len(wb.unreachable) == 2
         assert all("did not see past it" in u.reason for u in wb.unreachable)
         assert "not reached: cluster" in wb.message
+
+    def test_frames_after_paths_that_stop_short_are_not_looks_at_a_frontier(self) -> None:
+        """As the test above, but every path stops short of its route's end (the planner
+        drove as far as it got near the frontier): the frames after them do not make the
+        frontiers stale, and the mission goes on planning to them instead of ending."""
+        wb = WholeBridge()
+        wb.on_pose(START)
+        wb.start(0.0, stamp_ns=0)
+        steel, known = _map(HALF)
+        end = START
+        for k in range(2 * STALE_LOOKS):
+            stamp = 1 + k * int(10e9)
+            goal = wb.on_map(1.0 + k, stamp, steel, known, end)
+            assert goal is not None, wb.message
+            assert goal.graph.vertex(goal.end).kind == "frontier"
+            end = _drive(wb, goal, 2.0 + k, stops_short="leg 1: no footprint-safe path")
+            assert "path stops short (leg 1: no footprint-safe path)" in wb.message
+            wb.on_progress(3.0 + k, goal.goal_id, "done", stamp_ns=stamp + 1)
+            assert "stopped short of the route's end" in wb.message
+        assert wb.phase is Phase.WAITING_FOR_FRAME and wb.unreachable == (), wb.message
 
     def test_replans_from_where_the_robot_stopped_are_not_looks_at_a_frontier(self) -> None:
         """Only a frame at a route's end is a look: paths refused again and again while the

@@ -1,4 +1,4 @@
-"""A whole-bridge mission end to end (issue 10): the truss, larger than any one view,
+"""Whole-bridge missions end to end (issue 10): the truss and the grid, larger than any one
 inspected frame after frame by real processes over Zenoh on loopback, odometry
 drifting, on a simulated clock four times as fast as the wall clock
 (:class:`bridgenav.config.SimClock`: every process reads its time from it, so the simulator
@@ -8,11 +8,10 @@ and the safety checks hold as in real time).
 It is judged as ``bridgenav demo --shape truss`` judges it: the mission DONE, every bar it
 perceived and every true bar inspected (the inspection rule on the truth graph, from the
 executed poses), and no foot off the true steel in any ``sim/truth_pose`` the observer
-received. It takes 5 to 7 minutes, which would take ``make test`` past its 15-minute budget
-on CI's two cores (measured: 16.5 minutes with it), so it is marked ``long`` and run by
-``make test-long``. The grid is not here: in real time it was done (33/33), but on this
-4x clock it failed twice (30/33 and 31/33 bars, the rest reported unreachable), so it is
-measured by ``bridgenav demo --shape grid`` (issue 10's note).
+received. The grid is judged the same way. They take about 5 and 8 minutes on a quiet
+machine, which would take ``make test`` past its 15-minute budget on CI's two cores
+(measured: 16.5 minutes with the truss alone), so they are marked ``long`` and run by
+``make test-long``.
 """
 
 from __future__ import annotations
@@ -32,12 +31,13 @@ pytestmark = [pytest.mark.integration, pytest.mark.mission, pytest.mark.long]
 SCALE = 4.0
 
 
-@pytest.mark.timeout(1500)
-def test_the_truss_is_inspected_completely_frame_after_frame(tmp_path: Path) -> None:
-    shape, bars = "truss", 25
+@pytest.mark.timeout(2400)
+@pytest.mark.parametrize(("shape", "bars"), [("truss", 25), ("grid", 33)])
+def test_the_structure_is_inspected_completely_frame_after_frame(
+        tmp_path: Path, shape: str, bars: int) -> None:
     out = io.StringIO()
     t0 = time.monotonic()
-    result = run_demo(shape=shape, seed=1, door=free_door(), timeout_s=1200.0,
+    result = run_demo(shape=shape, seed=1, door=free_door(), timeout_s=2100.0,
                       workdir=tmp_path, progress=out, clock_scale=SCALE)
     wall_s = time.monotonic() - t0
     log = out.getvalue()

@@ -18,8 +18,11 @@ clock taken out, so that policies can be compared on whole missions in seconds:
    (ideal tracking), and the camera's frames along it (``frame_rate_hz``) are fused too;
 5. repeat at the route's end until no frontier and nothing reachable is left.
 
-A leg with no footprint-safe path excludes the cluster it heads into, with the planner's
-message as the reason, and the frame is re-planned without it.
+A leg with no footprint-safe path near the frontier's cut drives as far as its search got
+(:func:`bridgenav.frontier.stop_short`), as the stack's path planner does; elsewhere the legs
+before it are driven, and when they take the robot nowhere the failed leg excludes the
+cluster it heads into, with the planner's message as the reason, and the frame is re-planned
+without it.
 """
 
 from __future__ import annotations
@@ -41,12 +44,13 @@ from bridgenav.frontier import (
     Unreachable,
     face_frontier,
     next_frame_route,
+    stop_short,
 )
 from bridgenav.pibc import poses_safe, prepare_steel
 from bridgenav.pipeline import perceive_xy
 from bridgenav.planning import route_waypoints
 from bridgenav.robot import RobotModel, as_poses
-from bridgenav.rrt import PlannerOptions, path_length_m, plan_leg
+from bridgenav.rrt import PlannerOptions, path_length_m, plan_path
 from bridgenav.sim.camera import DepthCamera
 from bridgenav.sim.structures import SteelStructure
 from bridgenav.steel_map import STEEL, UNKNOWN, SteelMap
@@ -294,7 +298,7 @@ def simulate_mission(
             # the steel under the feet is known steel: the robot stands on it
             standing = shapely.union(bridge.steel, robot.footprint(pose).buffer(margin_m + 0.005))
             poses, failed = plan_far(standing, route_waypoints(walk), pose, robot=robot,
-                                     seed=seed + index, options=planner)
+                                     seed=seed + index, options=planner, unseen=bridge.cut)
             if failed is not None and path_length_m(poses) < 0.05:
                 excluded[_blamed(nxt, failed)] = f"{type(failed).__name__}: {failed}"
                 continue
@@ -341,31 +345,21 @@ def simulate_mission(
 
 def plan_far(
     steel: shapely.Geometry, waypoints_xy: NDArray[np.float64], start_pose: ArrayLike, *,
-    robot: RobotModel, seed: int, options: PlannerOptions,
+    robot: RobotModel, seed: int, options: PlannerOptions, unseen: shapely.Geometry,
 ) -> tuple[NDArray[np.float64], NoPathError | None]:
-    """:func:`bridgenav.rrt.plan_path` leg by leg (:func:`~bridgenav.rrt.plan_leg`, same
-    seeds), keeping the legs planned before one that fails: the poses as far as the plan is
-    feasible, and the failure (None when every leg was planned)."""
-    region = prepare_steel(steel, margin_m=options.margin_m)
-    pose = as_poses(start_pose)[0]
-    wps = np.asarray(waypoints_xy, dtype=np.float64).reshape(-1, 2)
-    targets: list[tuple[NDArray[np.float64] | None, NDArray[np.float64]]] = [
-        (wps[k], wps[k + 1]) for k in range(len(wps) - 1)]
-    if math.hypot(*(wps[0] - pose[:2])) > 1e-9:
-        targets = [(None, wps[0]), *targets]
-    streams = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(len(targets))]
-    chunks = [pose[None]]
-    current = pose
-    for k, ((prev, wp), rng) in enumerate(zip(targets, streams, strict=True)):
-        nxt = targets[k + 1][1] if k + 1 < len(targets) else None
-        try:
-            leg = plan_leg(region, current, wp, next_xy=nxt, robot=robot, index=k,
-                           previous_xy=prev, seed=rng, options=options)
-        except NoPathError as err:
-            return np.vstack(chunks), err
-        chunks.append(leg.poses[1:])
-        current = leg.poses[-1]
-    return np.vstack(chunks), None
+    """:func:`bridgenav.rrt.plan_path`, and when it fails, the poses to drive: the legs
+    planned before the failed one, and that leg as far as its search reached when its
+    waypoint lies near ``unseen``, the frontier's cut (:func:`bridgenav.frontier.stop_short`);
+    with the failure (None when every leg was planned)."""
+    try:
+        path = plan_path(steel, waypoints_xy, start_pose, robot=robot, seed=seed,
+                         options=options)
+    except NoPathError as err:
+        if err.partial is None:
+            return as_poses(start_pose)[:1], err
+        short = stop_short(err.partial, unseen, robot=robot)
+        return (err.partial.planned if short is None else short), err
+    return path.poses, None
 
 
 def _ro(a: NDArray[np.float64]) -> NDArray[np.float64]:
