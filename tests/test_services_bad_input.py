@@ -194,6 +194,18 @@ def _bar_structure(width_m: float = 0.6, length_m: float = 3.0) -> StructureMsg:
     )
 
 
+def _bar_map(unseen: slice | None = None) -> SteelMapMsg:
+    """The map of :func:`_bar_structure`'s bar seen whole, but for the cell columns
+    ``unseen`` (x = -0.5 + 0.02 * column) that no frame has shown."""
+    cells = np.full((40, 200), 2, dtype=np.uint8)            # x -0.5..3.5, y -0.4..0.4
+    cells[5:35, 25:175] = 1                                  # the bar: y -0.3..0.3, x 0..3
+    if unseen is not None:
+        cells[:, unseen] = 0
+    return SteelMapMsg(header=_h("map"), resolution_m=0.02, origin_x_m=-0.5, origin_y_m=-0.4,
+                       rows=40, cols=200, cells_zlib=SteelMapMsg.compress(cells),
+                       frames_fused=3)
+
+
 def _two_bars_apart() -> StructureMsg:
     """Two bars 2 m apart: no walk covers both."""
     s = _bar_structure()
@@ -334,42 +346,22 @@ class TestPathPlanner:
         """A whole-bridge route to a frontier is planned where the bridge graph's clusters
         (``mission/bridge``) and the map's steel agree: a hole across the bar in the map,
         which the cluster's outline does not show, blocks it until the map has steel there."""
-        route_key, pose_key = keys.route(PP), keys.pose(PP)
+        route_key = keys.route(PP)
         bench.record(keys.path(PP))
-
-        def steel_map(hole: bool) -> SteelMapMsg:
-            cells = np.full((40, 200), 2, dtype=np.uint8)    # x -0.5..3.5, y -0.4..0.4
-            cells[5:35, 25:175] = 1                            # the bar: y -0.3..0.3, x 0..3
-            if hole:
-                cells[:, 90:110] = 0                           # x 1.3..1.7 never seen
-            return SteelMapMsg(header=_h("map"), resolution_m=0.02, origin_x_m=-0.5,
-                               origin_y_m=-0.4, rows=40, cols=200,
-                               cells_zlib=SteelMapMsg.compress(cells), frames_fused=3)
-
-        def plan(plan_id: int) -> None:
-            bar = _bar_structure()
-            bench.put(keys.bridge(PP), bar)
-            for _ in range(5):
-                bench.put(pose_key, _pose(0.5, 0.0, 0.0))
-                time.sleep(0.02)
-            bench.put(route_key, RouteMsg(
-                header=_h("map"), plan_id=plan_id, walk=(0, 1, 2), edge_walk=(0, 1),
-                length_m=2.4, deadhead_m=0.0, method="exact",
-                structure_stamp_ns=bar.header.stamp_ns, face_xy=(3.0, 0.0)))
 
         def planned(plan_id: int) -> bool:
             return any(decode(d, PathMsg).plan_id == plan_id for _, d in bench.got[keys.path(PP)])
 
-        bench.put(keys.steel_map(PP), steel_map(hole=True))
+        bench.put(keys.steel_map(PP), _bar_map(unseen=slice(90, 110)))  # x 1.3..1.7
         time.sleep(1.5)                                        # the planner takes it in
-        plan(1)
+        _bridge_route(bench, 1)
         ev = bench.wait_event(PP, "bridge_path_planner", route_key, "NoPathError")
         assert "leg" in ev.message and not planned(1)
         # the map now has steel there: the same route is planned (once the planner has
         # taken the new map in; a route it planned on the old one fails like the first)
-        bench.put(keys.steel_map(PP), steel_map(hole=False))
+        bench.put(keys.steel_map(PP), _bar_map())
         for plan_id in range(2, 8):
-            plan(plan_id)
+            _bridge_route(bench, plan_id)
             if bench.wait(lambda k=plan_id: planned(k), 5.0):
                 break
         path = bench.wait_message(keys.path(PP), PathMsg, pred=lambda m: m.plan_id >= 2)
@@ -382,30 +374,30 @@ class TestPathPlanner:
         end at x = 2.7 has no safe pose on known steel, but it lies at the frontier, so the
         path goes as far as the known steel allows and says why it stops short, for the
         mission to look again from there, instead of a NoPathError that drops the bar."""
-        route_key, pose_key = keys.route(PP), keys.pose(PP)
         bench.record(keys.path(PP))
-        cells = np.full((40, 200), 2, dtype=np.uint8)        # x -0.5..3.5, y -0.4..0.4
-        cells[5:35, 25:175] = 1                              # the bar: y -0.3..0.3, x 0..3
-        cells[:, 140:] = 0                                   # x 2.3.. never seen
-        bench.put(keys.steel_map(PP), SteelMapMsg(
-            header=_h("map"), resolution_m=0.02, origin_x_m=-0.5, origin_y_m=-0.4, rows=40,
-            cols=200, cells_zlib=SteelMapMsg.compress(cells), frames_fused=2))
+        bench.put(keys.steel_map(PP), _bar_map(unseen=slice(140, None)))  # x 2.3.. unseen
         time.sleep(1.5)                                        # the planner takes it in
-        bar = _bar_structure()
-        bench.put(keys.bridge(PP), bar)
-        for _ in range(5):
-            bench.put(pose_key, _pose(0.5, 0.0, 0.0))
-            time.sleep(0.02)
-        bench.put(route_key, RouteMsg(
-            header=_h("map"), plan_id=21, walk=(0, 1, 2), edge_walk=(0, 1), length_m=2.4,
-            deadhead_m=0.0, method="exact", structure_stamp_ns=bar.header.stamp_ns,
-            face_xy=(3.0, 0.0)))
+        _bridge_route(bench, 21)
         path = bench.wait_message(keys.path(PP), PathMsg, pred=lambda m: m.plan_id == 21)
         assert "no pose within" in path.stops_short and "(2.700, 0.000)" in path.stops_short
         assert 1.7 < path.poses[-1, 0] <= 2.3 - 0.29 - 0.1 + 0.01, path.poses[-1]  # clearance
         seen = prepare_steel(shapely.box(0.0, -0.3, 2.3, 0.3))  # no foot past the seen steel
         assert poses_safe(seen, path.poses).all()
         bench.alive("bridge_path_planner")
+
+
+def _bridge_route(bench: Bench, plan_id: int) -> None:
+    """A whole-bridge route along :func:`_bar_structure` to a frontier past its end at x = 3,
+    from the robot at x = 0.5, for the bridge path planner."""
+    bar = _bar_structure()
+    bench.put(keys.bridge(PP), bar)
+    for _ in range(5):  # a fresh pose for the planner
+        bench.put(keys.pose(PP), _pose(0.5, 0.0, 0.0))
+        time.sleep(0.02)
+    bench.put(keys.route(PP), RouteMsg(
+        header=_h("map"), plan_id=plan_id, walk=(0, 1, 2), edge_walk=(0, 1), length_m=2.4,
+        deadhead_m=0.0, method="exact", structure_stamp_ns=bar.header.stamp_ns,
+        face_xy=(3.0, 0.0)))
 
 
 class _Poses:
