@@ -15,7 +15,8 @@ cells through the 2-D perception, :func:`bridgenav.pipeline.perceive_xy`), and
   too short to end in a vertex);
 - **on the steel only**: an edge the perception drew across ground that the map does not
   show to be steel (two pieces of a bar seen apart, joined) is left out
-  (:data:`OFF_STEEL_M`), so no route leads along it; the pieces end at frontiers instead;
+  (:data:`OFF_STEEL_M`), so no route leads along it; where that ground is unseen the pieces
+  end at frontiers instead, where it is seen bare they end;
 - **vanished**: a cluster of the previous graph whose centreline now lies on ground the map
   has seen and that no steel covers: the frame contradicts the map, and the mission says so.
 
@@ -51,6 +52,7 @@ __all__ = [
     "BridgeCluster",
     "BridgeGraph",
     "Progress",
+    "frontier_cut",
     "grow_bridge_graph",
     "inspection_progress",
 ]
@@ -62,6 +64,9 @@ ClusterKind = Literal["bar", "junction"]
 FRONTIER_TOL_M = 0.15
 #: A stretch of the known area's edge on steel at least this long is a frontier (metres).
 FRONTIER_MIN_M = 0.2
+#: The known area's edge within this of the steel is on it (metres): the steel's outline is
+#: drawn through the map's cell centres, half a 2 cm cell inside the known area's.
+CUT_ON_STEEL_M = 0.03
 #: An edge with more than this of its length farther than :data:`ON_STEEL_TOL_M` from the
 #: map's steel is not travelled (metres): the perception joined two pieces of steel across
 #: ground no frame has shown to be steel.
@@ -178,7 +183,9 @@ def grow_bridge_graph(
         robot's controller checks motion against. Each cluster polygon is clipped to it: the
         perception's polygons, drawn on the cell grid and simplified, reach up to a few cm
         past the map's contour, and a path planned inside them with the planner's margin was
-        then refused by the controller (the grid, at a junction's concave corner).
+        then refused by the controller (the grid, at a junction's concave corner). Graph
+        edges that leave the clipped clusters (the perception's own steel without ``steel``)
+        for more than :data:`OFF_STEEL_M` are left out (module docstring).
     frontier_tol_m : float
         A degree-1 vertex this close to the edge of ``known`` is a frontier.
     frontier_min_m : float
@@ -239,7 +246,7 @@ def grow_bridge_graph(
     if steel is not None:
         polygons = [_clipped(p, steel) for p in polygons]
         region = shapely.union_all(np.array(polygons, dtype=object))
-    cut = _frontier_cut(structure, known, frontier_min_m)
+    cut = frontier_cut(known, structure.steel, min_m=frontier_min_m)
     on_steel = region.buffer(ON_STEEL_TOL_M)
     graph = _on_steel(structure.graph, on_steel)
     graph = _on_steel(_with_frontiers(structure, graph, cut, frontier_tol_m), on_steel)
@@ -275,7 +282,7 @@ def _clipped(polygon: Polygon, steel: Any) -> Polygon:
 
 def _on_steel(graph: StructureGraph, region: Any) -> StructureGraph:
     """``graph`` without the edges that leave ``region`` for more than :data:`OFF_STEEL_M`
-    and without the vertices that leaves with no edge. The perception of a map seen only in
+    and without the vertices that lost every edge that way. The perception of a map seen only in
     pieces may join two pieces across ground no frame has shown: a route along such an edge
     leads the path planner to a leg it cannot plan, frame after frame (measured on the
     girders: a bar joined to a junction 3.5 m away across unseen steel), while without it the
@@ -288,14 +295,27 @@ def _on_steel(graph: StructureGraph, region: Any) -> StructureGraph:
     if not off.any():
         return graph
     edges = tuple(e for e, bad in zip(graph.edges, off, strict=True) if not bad)
-    used = {e.u for e in edges} | {e.v for e in edges}
-    return StructureGraph(tuple(v for v in graph.vertices if v.id in used), edges)
+    kept = {e.u for e in edges} | {e.v for e in edges}
+    lost = {i for e in graph.edges for i in (e.u, e.v)} - kept
+    return StructureGraph(tuple(v for v in graph.vertices if v.id not in lost), edges)
 
 
-def _frontier_cut(structure: Structure, known: Any, min_m: float) -> Any:
-    """The stretches of the known area's edge that lie on steel, at least ``min_m`` long: where
-    the steel goes on into space no frame has seen."""
-    cut = shapely.intersection(known.boundary, structure.steel.buffer(0.03))
+def frontier_cut(known: Any, steel: Any, *, min_m: float = FRONTIER_MIN_M) -> Any:
+    """The frontier's cut: the stretches of the known area's edge that lie on steel (within
+    :data:`CUT_ON_STEEL_M` of it), each at least ``min_m`` long, where the steel goes on into
+    space no frame has seen. ``known`` and ``steel`` are shapely polygons in ``map``; returns
+    a MultiLineString (empty: no frontier). O(size of the two outlines).
+
+    Raises
+    ------
+    InvalidInputError
+        ``known`` or ``steel`` is not a shapely geometry, or ``min_m`` is not finite >= 0.
+    """
+    if not isinstance(known, shapely.Geometry) or not isinstance(steel, shapely.Geometry):
+        raise InvalidInputError("known and steel must be shapely geometries")
+    if not (math.isfinite(min_m) and min_m >= 0):
+        raise InvalidInputError(f"min_m = {min_m!r}; expected a finite value >= 0")
+    cut = shapely.intersection(known.boundary, steel.buffer(CUT_ON_STEEL_M))
     if cut.is_empty:
         return shapely.MultiLineString()
     merged = shapely.line_merge(cut) if cut.geom_type != "LineString" else cut
@@ -334,7 +354,7 @@ def _with_frontiers(structure: Structure, graph: StructureGraph, cut: Any,
         own = [e for e in edges if e.cluster == owner.id]
         ends = {e.u for e in own} | {e.v for e in own} | ({owner.id} & where.keys())
         if not ends:
-            continue
+            continue  # every edge of the owner ran off the steel: nothing to anchor it to
         anchor = min(ends, key=lambda i: float(np.hypot(*(where[i] - p))))
         length = float(np.hypot(*(where[anchor] - p)))
         vertices.append(Vertex(next_vertex, float(p[0]), float(p[1]), "frontier"))

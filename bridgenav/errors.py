@@ -11,6 +11,13 @@ The tree is sorted by what a caller can do about it:
 Every message names the bad value and what was expected.
 """
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # rrt imports this module
+    from bridgenav.rrt import PartialPath
+
 __all__ = [
     "BridgenavError",
     "CloudFormatError",
@@ -72,7 +79,7 @@ class NoPathError(InfeasibleError):
     is nothing to tell): the robot may drive that far and look again.
     """
 
-    def __init__(self, message: str, *, partial: object = None) -> None:
+    def __init__(self, message: str, *, partial: PartialPath | None = None) -> None:
         super().__init__(message)
         self.partial = partial
 

@@ -16,6 +16,9 @@ Policies (:data:`POLICIES`):
 - ``"lookahead"``: the route plus the distance from the frontier to the nearest other
   frontier, so the robot does not end where it will only have to come back from.
 
+When a route's path fails on a leg near the frontier, :func:`stop_short` says how far the
+robot still drives towards it, to look again from there.
+
 With no frontier left, the route covers what remains and ends wherever that is shortest; with
 nothing left either, the mission is complete. Clusters that cannot be reached are reported
 with the reason (:class:`Unreachable`), never dropped silently: those in a part of the graph
@@ -49,8 +52,8 @@ from bridgenav.robot import RobotModel, as_poses
 from bridgenav.rrt import PartialPath
 from bridgenav.structure_graph import Edge, StructureGraph, Vertex
 
-__all__ = ["LOOK_CLOSER_M", "POLICIES", "FrontierCandidate", "FrontierPolicy", "NextRoute",
-           "Unreachable", "face_frontier", "next_frame_route", "stop_short"]
+__all__ = ["CUT_CLEARANCE_M", "LOOK_CLOSER_M", "POLICIES", "FrontierCandidate", "FrontierPolicy",
+           "NextRoute", "Unreachable", "face_frontier", "next_frame_route", "stop_short"]
 
 FrontierPolicy = Literal["nearest", "cheapest", "lookahead"]
 POLICIES: tuple[str, ...] = ("nearest", "cheapest", "lookahead")
@@ -63,6 +66,9 @@ STALE_LOOKS = 3
 #: A failed leg whose waypoint lies this close to the frontier drives as far towards it as
 #: its search reached (metres; :func:`stop_short`).
 LOOK_CLOSER_M = 0.6
+#: How close to the frontier's cut a foot may come on a path that stops short (metres): the
+#: map's edge is as far off as the localisation (4-10 cm on the grid).
+CUT_CLEARANCE_M = 0.10
 #: Within this of the edge (the inspection tolerance), the joined vertex is the robot's own
 #: position rather than its projection on the edge (metres).
 _ON_EDGE_M = 0.1
@@ -533,38 +539,44 @@ def face_frontier(
     return path
 
 
-def stop_short(partial: PartialPath, unseen: object, *, robot: RobotModel | None = None,
-               near_m: float = LOOK_CLOSER_M,
-               clear_m: float = FRONTIER_BACKOFF_M) -> NDArray[np.float64] | None:
+def stop_short(partial: PartialPath, unseen: shapely.Geometry, *,
+               robot: RobotModel | None = None, near_m: float = LOOK_CLOSER_M,
+               clear_m: float = CUT_CLEARANCE_M) -> NDArray[np.float64] | None:
     """How far a route whose path failed near the frontier still takes the robot.
 
-    When the failed leg's waypoint lies within ``near_m`` of ``unseen`` (the frontier's cut:
-    the known area's edge on steel), what stops the leg may be steel no frame has shown yet
-    (a bar seen along half its width, a junction at the edge of the view): the robot drives
-    towards it as far as the search reached, but no foot nearer the cut than ``clear_m``
-    (the map's edge there may be off by the localisation's error: on the grid at 4x a foot
-    went off the true steel without this), and looks again from there (measured on the grid
-    in ``simulate_mission``: a half-seen outer bar failed every leg into it for 55 frames;
-    with this the grid was inspected completely). Elsewhere the map is complete around the
-    waypoint and a look from closer shows nothing new (on the girders, driving there
-    stranded the robot in a junction's corner): None.
+    When the failed leg's waypoint lies within ``near_m`` of ``unseen`` (the frontier's cut,
+    :func:`bridgenav.bridge_graph.frontier_cut`), what stops the leg may be steel no frame
+    has shown yet (a bar seen along half its width, a junction at the edge of the view): the
+    robot drives towards it as far as the search reached, but no foot nearer the cut than
+    ``clear_m``, or than the start's feet when they are nearer already (the map's edge there
+    is as far off as the localisation: on the grid at 4x a foot went off the true steel
+    without this), and looks again from there (measured in ``simulate_mission``: a half-seen
+    outer bar of the grid failed every leg into it for 55 frames). Elsewhere the map is
+    complete around the waypoint and a look from closer shows nothing new (on the girders,
+    driving there stranded the robot in a junction's corner): None.
 
     Parameters
     ----------
     partial : PartialPath
         :attr:`bridgenav.errors.NoPathError.partial` of :func:`bridgenav.rrt.plan_path`.
     unseen : shapely geometry
-        The frontier's cut (:attr:`bridgenav.bridge_graph.BridgeGraph.cut`); empty: none.
+        The frontier's cut in ``map`` (empty: none).
     robot : feet (DESIGN.md defaults).
-    near_m : how close to the cut the waypoint must lie.
-    clear_m : how close to it a foot may come.
+    near_m : how close to the cut the waypoint must lie (m).
+    clear_m : how close to it a foot may come (m).
 
     Returns
     -------
-    (K, 3) float64 poses from the start: ``partial.reached``, densified
-    (:func:`bridgenav.pibc.densify_poses`), up to its first pose with a foot nearer the cut
-    than ``clear_m`` (K = 1 when that is the start); None when the waypoint is not near the
-    cut. O(K) foot distances to ``unseen``, one vectorised shapely call.
+    (K, 3) float64 rotate-translate poses from the start: ``partial.reached`` up to where a
+    foot would come nearer the cut than allowed (that segment ends at its last pose that does
+    not; K = 1 when that is the start); None when the waypoint is not near the cut. O(P)
+    foot distances, P the poses of ``reached`` at 1 cm and 2 degrees, in one shapely call
+    per segment.
+
+    Raises
+    ------
+    InvalidInputError
+        ``partial`` is not a PartialPath or ``unseen`` not a shapely geometry.
     """
     if not isinstance(partial, PartialPath):
         raise InvalidInputError(f"expected a PartialPath, got {type(partial).__name__}")
@@ -574,8 +586,20 @@ def stop_short(partial: PartialPath, unseen: object, *, robot: RobotModel | None
             unseen, shapely.points(partial.waypoint_xy))) > near_m:
         return None
     robot = RobotModel() if robot is None else robot
-    poses = densify_poses(partial.reached)
-    feet = shapely.polygons(robot.footprint_corners(poses).reshape(-1, 4, 2))
-    close = (shapely.distance(unseen, feet).reshape(-1, 2) < clear_m).any(axis=1)
-    first = int(np.argmax(close)) if close.any() else len(poses)
-    return poses[:max(first, 1)]
+    poses = as_poses(partial.reached, name="partial.reached")
+
+    def clearance(q: NDArray[np.float64]) -> NDArray[np.float64]:
+        feet = shapely.polygons(robot.footprint_corners(q).reshape(-1, 4, 2))
+        return shapely.distance(unseen, feet).reshape(-1, 2).min(axis=1)
+
+    allowed = min(clear_m, float(clearance(poses[:1])[0])) - 1e-9
+    for k in range(len(poses) - 1):
+        dense = densify_poses(poses[k:k + 2])
+        bad = clearance(dense) < allowed
+        if bad.any():
+            last = int(np.argmax(bad)) - 1
+            # a turn's or a move's safe beginning, as one pose: the trajectory runs each
+            # pose-to-pose piece from rest to rest
+            tail = dense[last][None] if last > 0 else dense[:0]
+            return np.vstack([poses[:k + 1], tail])
+    return poses

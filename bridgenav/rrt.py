@@ -449,23 +449,19 @@ def _rrt_connect(
     max_iterations: int,
     step_m: float,
     bounds: tuple[float, float, float, float],
-) -> tuple[NDArray[np.float64] | None, int, NDArray[np.float64]]:
+) -> tuple[NDArray[np.float64] | None, int, NDArray[np.float64] | None]:
     """RRT-Connect over positions; returns the polyline from start to goal (or None), the
-    number of iterations used, and the start tree's branch to its node nearest the goal."""
+    number of iterations used, and when it failed, the start tree's branch to its node
+    nearest the goal (else None)."""
     ta, tb = _Tree(start_xy, h0), _Tree(goal_xy, _FREE)
     a_is_start = True
     minx, miny, maxx, maxy = bounds
     centres = np.vstack([start_xy, goal_xy])
     spots = _turn_spots(chk, centres)
     batch: list[NDArray[np.float64]] = []
-    def nearest() -> NDArray[np.float64]:
-        tree = ta if a_is_start else tb
-        i = int(np.argmin(np.hypot(*(tree.xy[:tree.n] - goal_xy).T)))
-        return tree.xy[tree.branch(i)]
-
     for it in range(1, max_iterations + 1):
         if time.perf_counter() > deadline:
-            return None, it - 1, nearest()
+            return None, it - 1, _nearest_branch(ta if a_is_start else tb, goal_xy)
         if not batch:
             batch = list(_samples(chk.region, rng, bounds=(minx, miny, maxx, maxy),
                                   centres=centres, spots=spots, robot=chk.robot))
@@ -486,10 +482,16 @@ def _rrt_connect(
                 # a safe assignment (other turn directions, reverse instead of forwards)
                 # where the stored headings meet badly.
                 if _assign_headings(chk, pts, h0) is not None:
-                    return pts, it, pts
+                    return pts, it, None
         ta, tb = tb, ta
         a_is_start = not a_is_start
-    return None, max_iterations, nearest()
+    return None, max_iterations, _nearest_branch(ta if a_is_start else tb, goal_xy)
+
+
+def _nearest_branch(tree: _Tree, goal_xy: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The positions from ``tree``'s root to its node nearest ``goal_xy``. O(nodes)."""
+    i = int(np.argmin(np.hypot(*(tree.xy[:tree.n] - goal_xy).T)))
+    return tree.xy[tree.branch(i)]
 
 
 def _turn_spots(
@@ -755,7 +757,8 @@ def plan_leg(
         step_m=opt.step_m, bounds=(lo[0], lo[1], hi[0], hi[1]),
     )
     if pts is None:
-        fit = _assign_headings(chk, nearest, h0) if len(nearest) > 1 else None
+        fit = _assign_headings(chk, nearest, h0) if nearest is not None and len(nearest) > 1 \
+            else None
         reached = start[None] if fit is None else fit[0]
         _raise_infeasible(region, robot, start, goal, name, iterations, time.perf_counter() - t0,
                           PartialPath(start[None], reached, wp))

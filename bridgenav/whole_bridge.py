@@ -20,9 +20,13 @@ start and the frontier's approach as vertices) to publish as a structure, and th
 and end vertex and required edges on it. The path is planned over that structure's steel, the
 known steel only: the robot never drives where no frame has looked.
 
-A leg with no footprint-safe path (``NoPathError``, ``TurnImpossibleError`` from the path
-planner) excludes the cluster it heads into for this frame, with the planner's message as the
-reason, and the frame is re-planned on the same map (at most ``max_replans`` times). A map
+A leg that fails near the frontier comes back as a path that stops short
+(``PathMsg.stops_short``: the path planner drove it as far as it got,
+:func:`bridgenav.frontier.stop_short`): it is driven, and the next frame is planned from where
+it stopped, not counted as a look at the frontier. Any other leg with no footprint-safe path
+(``NoPathError``, ``TurnImpossibleError`` from the path planner) excludes the cluster it heads
+into for this frame, with the planner's message as the reason, and the frame is re-planned
+on the same map (at most ``max_replans`` times). A map
 that contradicts the bridge graph (a cluster where the map now sees no steel) is reported by
 :attr:`WholeBridge.contradictions`, for the service to publish as an event.
 

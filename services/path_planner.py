@@ -21,7 +21,8 @@ kB, on change; outlined in a worker thread).
 A whole-bridge route whose leg fails near the frontier (the known area's edge on steel:
 what stops it may be steel no frame has shown yet) gets a path that *stops short*
 (``PathMsg.stops_short``, the reason; :func:`bridgenav.frontier.stop_short`): as far as the
-planner got, for the mission to drive and look again from there. Any other infeasible leg is
+planner got, no foot within 10 cm of the cut, for the mission to drive and look again from
+there (when that is at least 5 cm). Any other infeasible leg is
 a typed error (``NoPathError`` or ``TurnImpossibleError``, naming the leg) on
 ``events/path_planner``, which the mission turns into a FAILED status with that reason (or,
 on a whole-bridge route, into a re-plan without the cluster it heads into);
@@ -37,6 +38,7 @@ from collections import deque
 import numpy as np
 import shapely
 
+from bridgenav.bridge_graph import frontier_cut
 from bridgenav.config import PathPlannerSettings
 from bridgenav.errors import NoPathError
 from bridgenav.frontier import face_frontier, stop_short
@@ -57,9 +59,6 @@ _POSE_FRESH_S = 1.0
 #: A path that stops short is driven when it is at least this long (m): a shorter one shows
 #: the camera nothing new, and the failure goes to the mission instead.
 _SHORT_MIN_M = 0.05
-#: The known area's edge within this of the steel is the frontier's cut (m), as in
-#: :func:`bridgenav.bridge_graph.grow_bridge_graph`.
-_CUT_ON_STEEL_M = 0.03
 
 
 def run(settings: PathPlannerSettings) -> None:
@@ -140,14 +139,13 @@ def run(settings: PathPlannerSettings) -> None:
 def _stops_short(route: RouteMsg, err: NoPathError, steel: shapely.Geometry,
                  known: shapely.Geometry | None, robot: RobotModel) -> np.ndarray | None:
     """The poses of a whole-bridge route's path that stops short
-    (:func:`bridgenav.frontier.stop_short`, the frontier's cut being the known area's edge on
-    the steel), or None when there is none worth driving (not a whole-bridge route, no map
-    yet, the failed leg's waypoint far from the cut, under :data:`_SHORT_MIN_M`): the failure
-    is then reported as it is."""
+    (:func:`bridgenav.frontier.stop_short` with :func:`bridgenav.bridge_graph.frontier_cut`
+    of the newest map's known area and the steel planned on), or None when there is none
+    worth driving (not a whole-bridge route, no map yet, the failed leg's waypoint far from
+    the cut, under :data:`_SHORT_MIN_M`): the failure is then reported as it is."""
     if route.face_xy is None or known is None or not isinstance(err.partial, PartialPath):
         return None
-    cut = shapely.intersection(known.boundary, shapely.buffer(steel, _CUT_ON_STEEL_M))
-    poses = stop_short(err.partial, cut, robot=robot)
+    poses = stop_short(err.partial, frontier_cut(known, steel), robot=robot)
     return poses if poses is not None and path_length_m(poses) >= _SHORT_MIN_M else None
 
 

@@ -13,7 +13,14 @@ from bridgenav.bridge_graph import (
     inspection_progress,
 )
 from bridgenav.errors import InvalidInputError
-from bridgenav.frontier import POLICIES, STALE_LOOKS, next_frame_route, stop_short
+from bridgenav.frontier import (
+    CUT_CLEARANCE_M,
+    POLICIES,
+    STALE_LOOKS,
+    next_frame_route,
+    stop_short,
+)
+from bridgenav.pibc import densify_poses
 from bridgenav.pipeline import perceive_xy
 from bridgenav.robot import RobotModel
 from bridgenav.rrt import PartialPath
@@ -217,17 +224,29 @@ class TestStopShort:
     def test_near_the_frontier_it_drives_as_far_as_the_search_got(self) -> None:
         cut = shapely.LineString([(2.5, -0.3), (2.5, 0.3)])          # 0.5 m past the waypoint
         poses = stop_short(self.PART, cut)
-        assert poses is not None and np.allclose(poses[-1], [1.6, 0.0, 0.0])
-        assert np.allclose(poses[0], [0.0, 0.0, 0.0]) and len(poses) > 100  # every 1 cm
+        assert poses is not None and np.array_equal(poses, self.PART.reached)
         assert stop_short(self.PART, cut, near_m=0.4) is None
 
     def test_but_no_foot_nearer_the_cut_than_the_clearance(self) -> None:
         cut = shapely.LineString([(1.9, -0.3), (1.9, 0.3)])          # the front foot ends at
         poses = stop_short(self.PART, cut)                            # x + 0.29: x <= 1.51
-        assert poses is not None
+        assert poses is not None and len(poses) == 3                 # coarse, cut in the last
+        assert np.array_equal(poses[:2], self.PART.reached[:2])
         assert 1.49 <= poses[-1, 0] <= 1.51, poses[-1]
-        front = RobotModel().footprint_corners(poses)[:, :, 0].max(axis=1)
-        assert (1.9 - front >= 0.1 - 1e-9).all()
+        front = RobotModel().footprint_corners(densify_poses(poses))[:, :, 0].max(axis=1)
+        assert (1.9 - front >= CUT_CLEARANCE_M - 1e-9).all()
+
+    def test_a_start_nearer_than_the_clearance_may_keep_its_distance(self) -> None:
+        """A robot already within the clearance (after driving along a half-seen bar) may
+        still move as long as no foot comes nearer than its own feet are."""
+        along = PartialPath(np.array([[0.0, 0.0, 0.0]]),
+                            np.array([[0.0, 0.0, 0.0], [-1.0, 0.0, 0.0]]), np.array([0.5, 0.0]))
+        cut = shapely.LineString([(0.34, -0.3), (0.34, 0.3)])         # 5 cm past the front foot
+        poses = stop_short(along, cut)
+        assert poses is not None and np.allclose(poses[-1], [-1.0, 0.0, 0.0])  # moving away
+        towards = PartialPath(along.planned, np.array([[0.0, 0.0, 0.0], [0.2, 0.0, 0.0]]),
+                              np.array([0.5, 0.0]))
+        assert len(stop_short(towards, cut)) == 1                     # not a cm closer
 
     def test_far_from_it_or_with_no_frontier_it_does_not(self) -> None:
         far = shapely.LineString([(9.0, -0.3), (9.0, 0.3)])

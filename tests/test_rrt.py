@@ -149,7 +149,7 @@ class TestPartialPath:
 
     def test_a_gap_stops_the_second_leg_at_the_first_pieces_end(self) -> None:
         steel = shapely.union(shapely.box(0.0, -0.3, 3.0, 0.3), shapely.box(3.6, -0.3, 5.0, 0.3))
-        opts = PlannerOptions(margin_m=0.02, max_iterations=300)
+        opts = PlannerOptions(margin_m=0.02, max_iterations=300, time_budget_s=60.0)  # no clock
         with pytest.raises(NoPathError) as caught:
             plan_path(steel, [[0.5, 0.0], [1.5, 0.0], [4.5, 0.0]], [0.5, 0.0, 0.0], options=opts)
         part = caught.value.partial

@@ -376,9 +376,17 @@ class TestPathPlanner:
         mission to look again from there, instead of a NoPathError that drops the bar."""
         bench.record(keys.path(PP))
         bench.put(keys.steel_map(PP), _bar_map(unseen=slice(140, None)))  # x 2.3.. unseen
-        time.sleep(1.5)                                        # the planner takes it in
-        _bridge_route(bench, 21)
-        path = bench.wait_message(keys.path(PP), PathMsg, pred=lambda m: m.plan_id == 21)
+
+        def short(plan_id: int) -> bool:
+            return any(m.plan_id == plan_id and m.stops_short for m in
+                       (decode(d, PathMsg) for _, d in bench.got[keys.path(PP)]))
+
+        # until the planner has taken the map in, the route is planned on the bar whole
+        for plan_id in range(21, 31):
+            _bridge_route(bench, plan_id)
+            if bench.wait(lambda k=plan_id: short(k), 3.0):
+                break
+        path = bench.wait_message(keys.path(PP), PathMsg, pred=lambda m: m.plan_id == plan_id)
         assert "no pose within" in path.stops_short and "(2.700, 0.000)" in path.stops_short
         assert 1.7 < path.poses[-1, 0] <= 2.3 - 0.29 - 0.1 + 0.01, path.poses[-1]  # clearance
         seen = prepare_steel(shapely.box(0.0, -0.3, 2.3, 0.3))  # no foot past the seen steel

@@ -1,5 +1,5 @@
-"""Whole-bridge missions end to end (issue 10): the truss and the grid, larger than any one
-inspected frame after frame by real processes over Zenoh on loopback, odometry
+"""Whole-bridge missions end to end (issue 10): the truss and the grid, each larger than any
+one view, inspected frame after frame by real processes over Zenoh on loopback, odometry
 drifting, on a simulated clock four times as fast as the wall clock
 (:class:`bridgenav.config.SimClock`: every process reads its time from it, so the simulator
 integrates, the controller tracks, commands expire and timeouts run out in simulated seconds,
@@ -37,7 +37,8 @@ def test_the_structure_is_inspected_completely_frame_after_frame(
         tmp_path: Path, shape: str, bars: int) -> None:
     out = io.StringIO()
     t0 = time.monotonic()
-    result = run_demo(shape=shape, seed=1, door=free_door(), timeout_s=2100.0,
+    result = run_demo(shape=shape, seed=1, door=free_door(),
+                      timeout_s={"truss": 1200.0, "grid": 2100.0}[shape],
                       workdir=tmp_path, progress=out, clock_scale=SCALE)
     wall_s = time.monotonic() - t0
     log = out.getvalue()

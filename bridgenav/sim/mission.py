@@ -268,9 +268,15 @@ def simulate_mission(
     nxt: NextRoute | None = None
     complete = False
     distance = drive = compute = 0.0
+    # the frames at the ends of whole paths (and the first) are the looks at a frontier, as
+    # in the stack (WholeBridge): a frame where a path stopped short or partway is not
+    looks: list[NDArray[np.float64]] = []
+    arrived = True
     for index in range(max_frames):
         t0 = time.perf_counter()
         frame_pose = pose.copy()
+        if arrived:
+            looks.append(frame_pose)
         cells_before = steel_map.frames_fused and _known_cells(steel_map)
         _fuse(steel_map, structure.steel, _placed(footprint, pose), resolution_m)
         known = steel_map.known_geometry()
@@ -290,8 +296,7 @@ def simulate_mission(
         excluded: dict[int, str] = {}
         for _ in range(max_replans + 1):
             nxt = next_frame_route(bridge, progress, pose, policy=policy, excluded=excluded,
-                                   robot=robot, margin_m=margin_m,
-                                   looked_from=[f.pose for f in frames])
+                                   robot=robot, margin_m=margin_m, looked_from=looks)
             if nxt.route is None:
                 break
             walk = [(nxt.graph.vertex(v).x_m, nxt.graph.vertex(v).y_m) for v in nxt.route.walk]
@@ -317,6 +322,7 @@ def simulate_mission(
                     _fuse(steel_map, structure.steel, _placed(footprint, q), resolution_m)
             route_m, path_m, drive_s = nxt.route.length_m, path_length_m(poses), traj.duration_s
             pose = np.asarray(poses[-1], dtype=np.float64).copy()
+            arrived = failed is None
             break
         took = time.perf_counter() - t0
         compute += took
