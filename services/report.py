@@ -1,7 +1,8 @@
 """The demo's report: figures measured from what the observer saw, the ground truth, a figure.
 
 All times are arrival times at the demo's observer (one client of the door, one clock), so
-a stage's latency is the time between its input and its output reaching the observer:
+a stage's latency is the time between its input and its output reaching the observer (a few
+ms below zero when a small output overtakes a large input on its way there):
 
 - ``goal_to_cloud_s``: the goal (which asks for a frame) to the cloud (ray-casting);
 - ``perception_s``: the cloud to the structure (transfer + :func:`perceive`);

@@ -78,7 +78,11 @@ def test_full_mission(tmp_path: Path, request: pytest.FixtureRequest, shape: str
     assert report["route"]["length_m"] > 0 and report["path"]["length_m"] > 0
     assert report["executed_length_m"] == pytest.approx(report["path"]["length_m"], abs=0.15)
     lat = report["latency_s"]
-    assert all(v is not None and v >= 0 for v in lat.values()), lat
+    assert all(v is not None for v in lat.values()), lat
+    # arrival times at the observer: a small message on one key can overtake a large one on
+    # another (seen in CI: the route 4 ms before the structure it was planned on)
+    assert all(v >= -0.05 for v in lat.values()), lat
+    assert lat["perception_compute_s"] >= 0 and lat["goal_to_cloud_s"] >= 0, lat
     assert lat["cloud_to_first_cmd_vel_s"] >= lat["perception_s"] + lat["path_s"]
     assert report["tracking"]["state"] == "done"
     # the files, and every process stopped by SIGTERM with exit code 0, none left
