@@ -12,8 +12,8 @@ received. It takes 4 to 7 minutes, which would take ``make test`` past its 15-mi
 on CI's two cores (measured: 16.5 minutes with it), so it is marked ``long`` and run by
 ``make test-long``. The grid is not here: on this 4x clock it failed twice (30/33 and 31/33
 bars, the rest reported unreachable) before legs that fail near the frontier stopped short;
-since then it was done once (33/33) and failed once, done with 32/33 true bars (a bar's
-free end perceived as part of its junction, so no route went there), so it is measured by
+since then it was done in 2 of 3 runs (33/33), and the third was done with 32/33 true bars
+(a bar's free end perceived as part of its junction, so no route went there), so it is measured by
 ``bridgenav demo --shape grid`` (issue 10's note).
 """
 
