@@ -52,8 +52,9 @@ from bridgenav.robot import RobotModel, as_poses
 from bridgenav.rrt import PartialPath
 from bridgenav.structure_graph import Edge, StructureGraph, Vertex
 
-__all__ = ["CUT_CLEARANCE_M", "LOOK_CLOSER_M", "POLICIES", "FrontierCandidate", "FrontierPolicy",
-           "NextRoute", "Unreachable", "face_frontier", "next_frame_route", "stop_short"]
+__all__ = ["CUT_CLEARANCE_M", "LOOK_CLOSER_M", "POLICIES", "STOP_SHORT_MIN_M",
+           "FrontierCandidate", "FrontierPolicy", "NextRoute", "Unreachable", "face_frontier",
+           "next_frame_route", "stop_short"]
 
 FrontierPolicy = Literal["nearest", "cheapest", "lookahead"]
 POLICIES: tuple[str, ...] = ("nearest", "cheapest", "lookahead")
@@ -69,6 +70,9 @@ LOOK_CLOSER_M = 0.6
 #: How close to the frontier's cut a foot may come on a path that stops short (metres): the
 #: map's edge is as far off as the localisation (4-10 cm on the grid).
 CUT_CLEARANCE_M = 0.10
+#: A path that stops short after less than this is not driven (metres): it shows the camera
+#: nothing new, and the failure stands.
+STOP_SHORT_MIN_M = 0.05
 #: Within this of the edge (the inspection tolerance), the joined vertex is the robot's own
 #: position rather than its projection on the edge (metres).
 _ON_EDGE_M = 0.1

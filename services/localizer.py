@@ -115,9 +115,9 @@ class _Start:
     log: str
 
 
-def _frame_report(loc: Localizer, data: bytes, map_due: bool, unsent: bool) -> _Report:
+def _frame_report(loc: Localizer, data: bytes, map_due: bool, resend: bool) -> _Report:
     """Decode one cloud, process it, and say what happened; the map goes with it when it is
-    due and this frame changed it or ``unsent`` (an earlier change not sent yet, or a map
+    due and this frame changed it or ``resend`` (an earlier change not sent yet, or a map
     due again unchanged)."""
     try:
         cloud = decode(data, PointCloudMsg)
@@ -143,7 +143,7 @@ def _frame_report(loc: Localizer, data: bytes, map_due: bool, unsent: bool) -> _
     message = (f"{type(out.error).__name__}: {out.error}" if out.error is not None
                else reg.message if reg is not None else "")
     steel = (steel_map_message(loc.map, header=Header.now("map"))
-             if map_due and (changed or unsent) and loc.map.frames_fused else None)
+             if map_due and (changed or resend) and loc.map.frames_fused else None)
     log = (f"frame {cloud.header.seq}: {out.mode}; pose ({out.pose[0]:.3f}, {out.pose[1]:.3f}, "
            f"{out.pose[2]:.3f})"
            + ("" if reg is None else

@@ -41,7 +41,7 @@ import shapely
 from bridgenav.bridge_graph import frontier_cut
 from bridgenav.config import PathPlannerSettings
 from bridgenav.errors import NoPathError
-from bridgenav.frontier import face_frontier, stop_short
+from bridgenav.frontier import STOP_SHORT_MIN_M, face_frontier, stop_short
 from bridgenav.msgs import PathMsg, RobotPoseMsg, RouteMsg, StructureMsg, keys
 from bridgenav.planning import route_waypoints
 from bridgenav.robot import RobotModel
@@ -56,9 +56,6 @@ __all__ = ["run"]
 _POLL_S = 0.02
 _KEEP_STRUCTURES = 8
 _POSE_FRESH_S = 1.0
-#: A path that stops short is driven when it is at least this long (m): a shorter one shows
-#: the camera nothing new, and the failure goes to the mission instead.
-_SHORT_MIN_M = 0.05
 
 
 def run(settings: PathPlannerSettings) -> None:
@@ -142,11 +139,12 @@ def _stops_short(route: RouteMsg, err: NoPathError, steel: shapely.Geometry,
     (:func:`bridgenav.frontier.stop_short` with :func:`bridgenav.bridge_graph.frontier_cut`
     of the newest map's known area and the steel planned on), or None when there is none
     worth driving (not a whole-bridge route, no map yet, the failed leg's waypoint far from
-    the cut, under :data:`_SHORT_MIN_M`): the failure is then reported as it is."""
+    the cut, shorter than :data:`~bridgenav.frontier.STOP_SHORT_MIN_M`): the failure is then
+    reported as it is."""
     if route.face_xy is None or known is None or not isinstance(err.partial, PartialPath):
         return None
     poses = stop_short(err.partial, frontier_cut(known, steel), robot=robot)
-    return poses if poses is not None and path_length_m(poses) >= _SHORT_MIN_M else None
+    return poses if poses is not None and path_length_m(poses) >= STOP_SHORT_MIN_M else None
 
 
 def _structure_for(route: RouteMsg, recent: deque[StructureMsg]) -> StructureMsg | None:

@@ -352,19 +352,28 @@ class TestPathPlanner:
         def planned(plan_id: int) -> bool:
             return any(decode(d, PathMsg).plan_id == plan_id for _, d in bench.got[keys.path(PP)])
 
+        def failed(since: int) -> bool:
+            return any(e.service == "bridge_path_planner" and e.error_type == "NoPathError"
+                       for e in bench.events[since:])
+
         bench.put(keys.steel_map(PP), _bar_map(unseen=slice(90, 110)))  # x 1.3..1.7
-        time.sleep(1.5)                                        # the planner takes it in
-        _bridge_route(bench, 1)
+        # until the planner has taken the map in, the route is planned on the bar whole
+        since = len(bench.events)
+        for first in range(1, 11):
+            _bridge_route(bench, first)
+            bench.wait(lambda k=first: planned(k) or failed(since), 5.0)
+            if not planned(first):
+                break
         ev = bench.wait_event(PP, "bridge_path_planner", route_key, "NoPathError")
-        assert "leg" in ev.message and not planned(1)
+        assert "leg" in ev.message and not planned(first)
         # the map now has steel there: the same route is planned (once the planner has
         # taken the new map in; a route it planned on the old one fails like the first)
         bench.put(keys.steel_map(PP), _bar_map())
-        for plan_id in range(2, 8):
+        for plan_id in range(first + 1, first + 7):
             _bridge_route(bench, plan_id)
             if bench.wait(lambda k=plan_id: planned(k), 5.0):
                 break
-        path = bench.wait_message(keys.path(PP), PathMsg, pred=lambda m: m.plan_id >= 2)
+        path = bench.wait_message(keys.path(PP), PathMsg, pred=lambda m: m.plan_id > first)
         assert path.poses[-1, 0] == pytest.approx(2.7, abs=0.1)
         assert path.stops_short == ""
         bench.alive("bridge_path_planner")

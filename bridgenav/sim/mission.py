@@ -39,6 +39,7 @@ from bridgenav.bridge_graph import BridgeGraph, Progress, grow_bridge_graph, ins
 from bridgenav.coverage import inspected_segments, segments_from_graph
 from bridgenav.errors import InvalidInputError, NoPathError, SegmentationError
 from bridgenav.frontier import (
+    STOP_SHORT_MIN_M,
     FrontierPolicy,
     NextRoute,
     Unreachable,
@@ -304,7 +305,7 @@ def simulate_mission(
             standing = shapely.union(bridge.steel, robot.footprint(pose).buffer(margin_m + 0.005))
             poses, failed = plan_far(standing, route_waypoints(walk), pose, robot=robot,
                                      seed=seed + index, options=planner, unseen=bridge.cut)
-            if failed is not None and path_length_m(poses) < 0.05:
+            if failed is not None and path_length_m(poses) < STOP_SHORT_MIN_M:
                 excluded[_blamed(nxt, failed)] = f"{type(failed).__name__}: {failed}"
                 continue
             if failed is None and nxt.look_at_xy is not None:
