@@ -13,7 +13,7 @@ follows. :func:`segment_strips` runs four steps on an occupancy grid, each a fun
    apart, bound a candidate strip; it is kept along the runs of axis bins at least 60 %
    full that both lines run along for ``min_piece_length_m`` (so a strip continues
    through a crossing bar, not past its own end). Duplicates (a strip mostly inside a
-   better supported parallel one) are dropped; steel still unexplained (a web too short
+   better supported one within 30 degrees) are dropped; steel still unexplained (a web too short
    for its ragged sides to pair) gets a strip of its own.
 3. Widths and offsets are refitted to the points (0.5/99.5 % offset quantiles); a bar that
    ends on a bar running through (a T's stem, a K's diagonals) ends at that bar's axis.
@@ -49,6 +49,12 @@ __all__ = ["BarAxis", "ClusterKind", "StripParams", "StripPartition", "principal
 
 ClusterKind = Literal["bar", "junction"]
 _EIGHT = np.ones((3, 3), dtype=bool)
+#: A strip mostly inside a better supported one is a duplicate when their directions differ by
+#: less than this (degrees). The bitten sides of a free end seen from afar paired into a strip
+#: 15.2 degrees off its bar's and 88 % inside it, whose overlap with the bar's then made the
+#: whole end a junction (measured on the grid); bars that really meet do so at 49 degrees or
+#: more in every built-in structure, and a bar crossing another is mostly outside it.
+_DUPLICATE_DEG = 30.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -407,7 +413,8 @@ def _find_strips(
     lies on the other's steel side) ``min_width_m`` to ``max_width_m`` apart and overlap
     along the axis. The pair's strip is kept along the runs where its cells fill at least
     60 % of its width and both lines run along it for ``min_piece_length_m``; a strip mostly
-    inside a better supported parallel one is a duplicate.
+    inside a better supported one within :data:`_DUPLICATE_DEG` of its direction is a
+    duplicate.
     """
     c = cfg.cell_m
     min_side = 0.5 * cfg.min_piece_length_m  # corners round off a piece's straight sides
@@ -433,7 +440,7 @@ def _find_strips(
         mine = (np.abs(s) <= 0.5 * st.width) & (t >= st.t0) & (t <= st.t1)
         duplicate = False
         for other in strips:
-            if abs(other.direction @ st.direction) < np.cos(np.deg2rad(15.0)):
+            if abs(other.direction @ st.direction) < np.cos(np.deg2rad(_DUPLICATE_DEG)):
                 continue
             to, so = other.offsets(centres[mine])
             covered = (

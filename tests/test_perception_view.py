@@ -151,6 +151,35 @@ class TestProjectedPoints:
         assert len(frontiers) == cut == 7
         assert all(abs(v.x_m - 0.5 * (x0 + x1)) <= 0.05 for v in frontiers)
 
+    def test_a_free_end_seen_ragged_is_a_bar_not_part_of_its_junction(self) -> None:
+        # A girder's free end seen only from afar has bitten sides in the map. Here two of
+        # the bites paired into a strip 15.2 degrees off the girder's and 88 % inside it; as
+        # a strip of its own, its overlap with the girder's was a junction that held the whole
+        # end, so no route went there (the grid in the stack: 32 of 33 true bars inspected).
+        structure = make_structure("grid", seed=1)
+        end = structure.members[7]
+        degree = np.bincount([v for m in structure.members for v in (m.u, m.v)])
+        assert degree[end.v] == 1  # the free end of the top girder's overhang
+        root, far = end.centreline
+        along = (far - root) / np.linalg.norm(far - root)
+        rng = np.random.default_rng(1)
+        t = rng.uniform(0.4, 1.0, 40) * end.length_m
+        side = rng.choice([-1.0, 1.0], 40)
+        bites = shapely.buffer(shapely.points(
+            root + t[:, None] * along + (side * 0.5 * end.width_m)[:, None] * [-along[1], along[0]]
+        ), rng.uniform(0.3, 1.0, 40) * 0.12)
+        steel = structure.steel.difference(shapely.union_all(bites))
+        x0, y0, x1, y1 = steel.bounds
+        gx, gy = np.meshgrid(np.arange(x0, x1, 0.02) + 0.01, np.arange(y0, y1, 0.02) + 0.01)
+        cells = np.column_stack([gx.ravel(), gy.ravel()])
+        near = shapely.Point(*root).buffer(2.0)  # the corner, on the whole map's cell grid
+        cells = cells[shapely.contains_xy(steel.intersection(near), cells[:, 0], cells[:, 1])]
+        s = perceive_xy(cells, view=steel.buffer(0.5).intersection(near))
+        for f in (0.5, 0.7, 0.9):
+            probe = shapely.Point(root + f * (far - root))
+            assert min(s.clusters, key=lambda c: c.polygon.distance(probe)).kind == "bar", f
+        assert [c.kind for c in s.clusters].count("junction") == 1
+
     def test_bad_view(self) -> None:
         pts = steel_cells(make_structure("grid", seed=1), box(-50, -50, 50, 50), 0.05)
         with pytest.raises(InvalidInputError, match="view"):
