@@ -20,6 +20,7 @@ group 16.5.
 from __future__ import annotations
 
 import io
+import json
 import time
 from pathlib import Path
 
@@ -41,6 +42,9 @@ def _inspected_completely(tmp_path: Path, shape: str, bars: int, min_frames: int
                       workdir=tmp_path, progress=out, clock_scale=SCALE)
     wall_s = time.monotonic() - t0
     log = out.getvalue()
+    # kept beside the processes' logs and stores: a failed run is diagnosed from them
+    (tmp_path / "report.json").write_text(json.dumps(result, indent=1))
+    (tmp_path / "progress.log").write_text(log)
     m, cov = result["mission"], result["coverage"]
     assert m["state"] == "done", log[-6000:]
     assert m["frames"] >= min_frames, m            # frame after frame, not one view
