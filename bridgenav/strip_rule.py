@@ -13,8 +13,8 @@ follows. :func:`segment_strips` runs four steps on an occupancy grid, each a fun
    apart, bound a candidate strip; it is kept along the runs of axis bins at least 60 %
    full that both lines run along for ``min_piece_length_m`` (so a strip continues
    through a crossing bar, not past its own end). Duplicates (a strip mostly inside a
-   better supported one within 30 degrees) are dropped; steel still unexplained (a web too short
-   for its ragged sides to pair) gets a strip of its own.
+   better supported one of nearly its direction, :data:`_DUPLICATE_DEG`) are dropped; steel
+   still unexplained (a web too short for its ragged sides to pair) gets a strip of its own.
 3. Widths and offsets are refitted to the points (0.5/99.5 % offset quantiles); a bar that
    ends on a bar running through (a T's stem, a K's diagonals) ends at that bar's axis.
 4. Cells inside two or more strips are junctions (connected components; tiny overlaps
@@ -52,8 +52,10 @@ _EIGHT = np.ones((3, 3), dtype=bool)
 #: A strip mostly inside a better supported one is a duplicate when their directions differ by
 #: less than this (degrees). The bitten sides of a free end seen from afar paired into a strip
 #: 15.2 degrees off its bar's and 88 % inside it, whose overlap with the bar's then made the
-#: whole end a junction (measured on the grid); bars that really meet do so at 49 degrees or
-#: more in every built-in structure, and a bar crossing another is mostly outside it.
+#: whole end a junction (measured on the grid). Bars that really meet do so at 44 degrees or
+#: more in every built-in structure (the K's two diagonals, each drawn 22-38 degrees off the
+#: perpendicular), and a bar crossing another is mostly outside it; a user's layout whose bars
+#: meet at less than this may lose the shorter bar to its junction (README, Known limits).
 _DUPLICATE_DEG = 30.0
 
 

@@ -157,9 +157,9 @@ class TestProjectedPoints:
         # a strip of its own, its overlap with the girder's was a junction that held the whole
         # end, so no route went there (the grid in the stack: 32 of 33 true bars inspected).
         structure = make_structure("grid", seed=1)
-        end = structure.members[7]
+        end = structure.members[7]  # the middle girder's overhang at its first end
         degree = np.bincount([v for m in structure.members for v in (m.u, m.v)])
-        assert degree[end.v] == 1  # the free end of the top girder's overhang
+        assert degree[end.v] == 1
         root, far = end.centreline
         along = (far - root) / np.linalg.norm(far - root)
         rng = np.random.default_rng(1)
@@ -179,6 +179,9 @@ class TestProjectedPoints:
             probe = shapely.Point(root + f * (far - root))
             assert min(s.clusters, key=lambda c: c.polygon.distance(probe)).kind == "bar", f
         assert [c.kind for c in s.clusters].count("junction") == 1
+        # ...and the graph has a bar end there: a route can go to it
+        ends = np.array([(v.x_m, v.y_m) for v in s.graph.vertices if v.kind == "end"])
+        assert np.hypot(*(ends - far).T).min() < END_TOLERANCE_M
 
     def test_bad_view(self) -> None:
         pts = steel_cells(make_structure("grid", seed=1), box(-50, -50, 50, 50), 0.05)
