@@ -123,7 +123,8 @@ class WholeBridge:
         0.1 m by what perception may be off).
     max_replans : re-plans of one frame after legs with no safe path.
     max_idle_frames : frames in a row with nothing reachable (after this frame's
-        exclusions) looked at again before the mission fails.
+        exclusions) looked at again before the mission fails (or, when only junction
+        stretches are left, ends with every bar inspected and the junctions reported).
     max_stalled_frames : frames in a row planned from a map that changed nothing since the
         last frame (no bar inspected further, no cluster or frontier new or gone) before the
         mission fails: a route to a part it cannot cover would otherwise repeat forever.
@@ -453,7 +454,13 @@ class WholeBridge:
             kinds = {c.id: c.kind for c in bridge.clusters}
             bars_left = [u for u in self.unreachable if kinds.get(u.cluster_id) != "junction"
                          and not (u.stale and u.cluster_id in done)]
-            if (bars_left or progress.bars_inspected < progress.bars_known) \
+            # a junction's stretch is where its bars meet: the inspection rule judges a bar up
+            # to there, so a leg that found no way in is tried on the next maps too (a truss
+            # run ended with a search that ran out of time at its corner, and three true
+            # bars short of the rule there)
+            junctions_left = [u for u in self.unreachable
+                              if kinds.get(u.cluster_id) == "junction" and not u.stale]
+            if (bars_left or junctions_left or progress.bars_inspected < progress.bars_known) \
                     and self._idle < self.max_idle_frames:
                 # what failed this frame may not fail the next (the map is refined frame by
                 # frame): look again from here before giving up

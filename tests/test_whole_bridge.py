@@ -210,6 +210,41 @@ class TestOneFrameAfterAnother:
                         f"plan {again.goal_id} refused: 1 of 9 densified poses off", end)
         assert wb.unreachable == () and wb.phase is Phase.WAITING_FOR_FRAME, wb.message
 
+    def test_a_junction_no_leg_gets_into_is_tried_on_the_next_maps_before_the_end(
+            self) -> None:
+        """Every bar is inspected up to the junction's border, and the leg into one
+        junction's stretch finds no path: the next maps are looked at (each plans that
+        stretch again) before the mission ends DONE with the junction reported."""
+        wb = WholeBridge(max_replans=1)
+        wb.on_pose(START)
+        wb.start(0.0, stamp_ns=0)
+        steel, known = _map(WHOLE)
+        goal = wb.on_map(1.0, 1, steel, known, START)
+        junction = next(c.id for c in wb.bridge.clusters if c.kind == "junction")
+        centre = next(goal.graph.vertex(e.u) for e in wb.bridge.graph.edges
+                      if e.cluster == junction)
+        wb.on_route(2.0, goal.goal_id)
+        wb.on_path(2.0, goal.goal_id)
+        poses = _along(goal.graph, wb._plan.route.route.walk)
+        for q in poses[np.hypot(poses[:, 0] - centre.x_m, poses[:, 1] - centre.y_m) > 0.25]:
+            wb.on_pose(q)
+        wb.on_progress(3.0, goal.goal_id, "done", stamp_ns=2)
+        msg = (f"leg 1 (waypoint 1 -> 2: (0.000, 0.000) -> ({centre.x_m:.3f}, "
+               f"{centre.y_m:.3f})): no footprint-safe path (999 RRT-Connect iterations in "
+               "2.01 s)")
+        for k in range(wb.max_idle_frames + 1):
+            nxt = wb.on_map(4.0 + k, (k + 1) * int(10e9), steel, known, wb.executed[-1])
+            assert nxt is not None, wb.message  # the junction's stretch is planned again
+            assert all(b.inspected for b in wb.bars)
+            assert wb.on_route(4.1 + k, nxt.goal_id)
+            assert wb.on_error(4.2 + k, "path_planner", "NoPathError", msg,
+                               wb.executed[-1]) is None
+            if k < wb.max_idle_frames:
+                assert wb.phase is Phase.WAITING_FOR_FRAME, wb.message
+                assert f"looking again ({k + 1} of {wb.max_idle_frames})" in wb.message
+        assert wb.phase is Phase.DONE, wb.message
+        assert f"not reached: cluster {junction}: NoPathError" in wb.message
+
     def test_frames_that_change_nothing_end_the_mission(self) -> None:
         wb = WholeBridge(max_stalled_frames=3)
         wb.on_pose(START)
