@@ -216,7 +216,8 @@ class WholeBridge:
         state = self._state()
         self._stalled = self._stalled + 1 if state == self._last_state else 0
         self._last_state = state
-        if goal is not None and self._stalled >= self.max_stalled_frames:
+        # frames looked at again have a budget of their own (max_idle_frames)
+        if goal is not None and self._idle == 0 and self._stalled >= self.max_stalled_frames:
             self._fail(f"{self._line()}: {self._stalled} frames in a row changed nothing (no "
                        "bar inspected further, the known steel the same)")
             return None
@@ -455,11 +456,11 @@ class WholeBridge:
             bars_left = [u for u in self.unreachable if kinds.get(u.cluster_id) != "junction"
                          and not (u.stale and u.cluster_id in done)]
             # a junction's stretch is where its bars meet: the inspection rule judges a bar up
-            # to there, so a leg that found no way in is tried on the next maps too (a truss
-            # run ended with a search that ran out of time at its corner, and three true
+            # to there, so a junction a leg found no way into is tried on the next maps too (a
+            # truss run ended with a search that ran out of time at its corner, and three true
             # bars short of the rule there)
-            junctions_left = [u for u in self.unreachable
-                              if kinds.get(u.cluster_id) == "junction" and not u.stale]
+            junctions_left = [u for u in self.unreachable if kinds.get(u.cluster_id) == "junction"
+                              and u.cluster_id in self._excluded]
             if (bars_left or junctions_left or progress.bars_inspected < progress.bars_known) \
                     and self._idle < self.max_idle_frames:
                 # what failed this frame may not fail the next (the map is refined frame by

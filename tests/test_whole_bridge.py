@@ -214,8 +214,9 @@ class TestOneFrameAfterAnother:
             self) -> None:
         """Every bar is inspected up to the junction's border, and the leg into one
         junction's stretch finds no path: the next maps are looked at (each plans that
-        stretch again) before the mission ends DONE with the junction reported."""
-        wb = WholeBridge(max_replans=1)
+        stretch again) before the mission ends DONE with the junction reported. The looks
+        have a budget of their own: that they change nothing does not fail the mission."""
+        wb = WholeBridge(max_replans=1, max_stalled_frames=1)
         wb.on_pose(START)
         wb.start(0.0, stamp_ns=0)
         steel, known = _map(WHOLE)
@@ -234,8 +235,12 @@ class TestOneFrameAfterAnother:
                "2.01 s)")
         for k in range(wb.max_idle_frames + 1):
             nxt = wb.on_map(4.0 + k, (k + 1) * int(10e9), steel, known, wb.executed[-1])
-            assert nxt is not None, wb.message  # the junction's stretch is planned again
+            assert nxt is not None, wb.message
             assert all(b.inspected for b in wb.bars)
+            required = set(wb.progress.required_edges)
+            assert {e.cluster for e in wb.progress.route_graph.edges if e.id in required} \
+                == {junction}  # its stretch, planned again
+
             assert wb.on_route(4.1 + k, nxt.goal_id)
             assert wb.on_error(4.2 + k, "path_planner", "NoPathError", msg,
                                wb.executed[-1]) is None
