@@ -294,7 +294,7 @@ def demo(
     seed: Annotated[int, typer.Option(min=0, help="structure seed (0 = nominal shape)")] = 1,
     timeout_s: Annotated[float | None, typer.Option(
         "--timeout-s", min=1.0,
-        help="deadline of the whole mission [s] (default 110 in frame mode, 1800 in bridge)")
+        help="deadline of the whole mission [s] (default 110 in frame mode, 3600 in bridge)")
     ] = None,
     door: Annotated[
         str, typer.Option(help="the hub's endpoint, tcp/HOST:PORT")

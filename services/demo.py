@@ -211,7 +211,8 @@ def run_demo(
     free_port : when the door's port is taken, use a free port on the same host instead of
         failing.
     timeout_s : the whole mission's deadline, from the start of the processes (default
-        110 s in frame mode, 1800 s in bridge mode: a truss takes 10-15 minutes of driving).
+        110 s in frame mode, 3600 s in bridge mode: in real time the truss took 14 minutes
+        and the grid 25 and 28, as measured).
     json_path, figure_path : where to write the report JSON and the figure (optional).
     workdir : where settings files and logs go (default: a new temporary directory, kept).
     progress : where progress lines go (default stderr).
@@ -253,7 +254,7 @@ def run_demo(
         raise DemoError(f"the clock scale must be in [1, {MAX_CLOCK_SCALE:g}], got "
                         f"{clock_scale!r}")
     if timeout_s is None:
-        timeout_s = 110.0 if mode == "frame" else 1800.0
+        timeout_s = 110.0 if mode == "frame" else 3600.0
     services = demo_services(mode)
     out = progress if progress is not None else sys.stderr
     try:
