@@ -10,8 +10,8 @@ it perceived and every true bar inspected (the inspection rule on the truth grap
 executed poses), and no foot off the true steel in any ``sim/truth_pose`` the observer
 received.
 
-Both are marked ``long`` and run by ``make test-long`` (one after the other, 11 to 17
-minutes), not by ``make test``: the truss takes 4-7 minutes and the grid 7-10 on a quiet
+Both are marked ``long`` and run by ``make test-long`` (one after the other, 11 to 18
+minutes), not by ``make test``: the truss takes 4-7 minutes and the grid 7-11 on a quiet
 machine, and the suite's ``mission`` group already holds one of CI's two cores for nine
 minutes. Measured with the truss: in that group ``make test`` took 16.5 minutes; left out of
 it, on the other worker beside it, 13.8 minutes (the truss 413 s of it), too near the
