@@ -66,6 +66,7 @@ __all__ = [
     "QOS",
     "Qos",
     "Service",
+    "StopOnSignals",
     "Stopped",
     "TransportError",
     "TypedPublisher",
@@ -545,21 +546,44 @@ def _lifecycle(svc: Service, watchdog_s: float | None) -> None:
     svc._close()
 
 
-class _Signals:
-    """SIGTERM/SIGINT -> the stop flag; a second signal raises KeyboardInterrupt."""
+class StopOnSignals:
+    """While entered in the main thread, SIGTERM and SIGINT set ``stop`` (each logged); with
+    ``again_raises``, a signal after the stop raises KeyboardInterrupt.
 
-    def __init__(self, stop: threading.Event) -> None:
+    The handler only writes the signal's number to a socket; a watcher thread logs it and
+    sets ``stop``. Setting the event in the handler can deadlock: the handler runs in the
+    main thread, which may be inside ``stop.wait()`` holding the event's lock, and that lock
+    is not reentrant (seen: a mission that logged its SIGTERM, then hung until the SIGKILL
+    five seconds later)."""
+
+    _QUIT = 0
+
+    def __init__(self, stop: threading.Event, *, again_raises: bool = True) -> None:
         self.stop = stop
+        self.again_raises = again_raises
         self.previous: dict[int, Any] = {}
+        self._signalled = False
+        self._watcher: threading.Thread | None = None
+        self._rx, self._tx = socket.socketpair()
+        self._tx.setblocking(False)
 
     def _handle(self, signum: int, frame: FrameType | None) -> None:
-        if self.stop.is_set():
+        if self.again_raises and (self._signalled or self.stop.is_set()):
             raise KeyboardInterrupt
-        log.info("received %s", signal.Signals(signum).name)
-        self.stop.set()
+        self._signalled = True
+        with contextlib.suppress(BlockingIOError):  # a full buffer: the watcher is behind
+            self._tx.send(bytes([signum]))
 
-    def __enter__(self) -> _Signals:
+    def _watch(self) -> None:
+        while (data := self._rx.recv(1)) and data[0] != self._QUIT:
+            log.info("received %s", signal.Signals(data[0]).name)
+            self.stop.set()
+
+    def __enter__(self) -> StopOnSignals:
         if threading.current_thread() is threading.main_thread():
+            self._watcher = threading.Thread(target=self._watch, name="bridgenav-signals",
+                                             daemon=True)
+            self._watcher.start()
             for sig in (signal.SIGTERM, signal.SIGINT):
                 self.previous[sig] = signal.signal(sig, self._handle)
         return self
@@ -567,6 +591,12 @@ class _Signals:
     def __exit__(self, *exc: object) -> None:
         for sig, handler in self.previous.items():
             signal.signal(sig, handler)
+        if self._watcher is not None:
+            self._tx.setblocking(True)
+            self._tx.send(bytes([self._QUIT]))
+            self._watcher.join(5.0)
+        self._rx.close()
+        self._tx.close()
 
 
 def _open(conf: zenoh.Config, stop: threading.Event) -> zenoh.Session | None:
@@ -611,7 +641,7 @@ def service(settings: ServiceSettings, *, name: str | None = None,
     """
     stop = stop or threading.Event()
     name = name or settings.name
-    with _Signals(stop):
+    with StopOnSignals(stop):
         z = settings.zenoh
         log.info("%s: opening the Zenoh session (%s)", name,
                  f"config {z.config_file}" if z.config_file else

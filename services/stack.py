@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import tempfile
 import threading
 from collections.abc import Callable
@@ -32,6 +31,7 @@ from bridgenav.config import DOOR
 from bridgenav.errors import InvalidInputError
 from bridgenav.services.demo import DEMO_SERVICES
 from bridgenav.services.launcher import Stack
+from bridgenav.services.runner import StopOnSignals
 
 __all__ = ["ROLES", "run_stack"]
 
@@ -114,37 +114,32 @@ def run_stack(role: Role, *, door: str = DOOR, link: str | None = None,
         host = link.split("/", 1)[-1].rsplit(":", 1)[0].strip("[]")
         secure = _secure_configs(Path(secure_dir), wd, host)
     stop = stop or threading.Event()
-    previous = {sig: signal.signal(sig, lambda *_: stop.set())
-                for sig in (signal.SIGTERM, signal.SIGINT)}
     names = ROLES[role]
     settings = {n: _settings(role, n, secure=secure, door=door, link=link, insecure=insecure)
                 for n in names}
     say(f"stack {role}: {', '.join(names)}; door {door}"
         + (f", link {link}" if link else "") + (", secure" if secure else "")
         + f"; logs in {wd}")
-    try:
-        with Stack(wd, door=door) as stack:
+    # repeated signals only stop it: a second one must not cut its processes' stop short
+    with StopOnSignals(stop, again_raises=False), Stack(wd, door=door) as stack:
+        for name in names:
+            service = "hub" if name == "hub_base" else name
+            stack.start(service, instance="hub_base" if name == "hub_base" else None,
+                        **settings[name])
+        restarts = 0
+        while not stop.wait(0.5):
             for name in names:
+                proc = stack.procs[name]
+                if proc.alive() or proc.popen.returncode == 0:
+                    continue
+                say(f"{name} exited with code {proc.popen.returncode}; restarting in 1 s")
+                if stop.wait(1.0):
+                    break
                 service = "hub" if name == "hub_base" else name
                 stack.start(service, instance="hub_base" if name == "hub_base" else None,
                             **settings[name])
-            restarts = 0
-            while not stop.wait(0.5):
-                for name in names:
-                    proc = stack.procs[name]
-                    if proc.alive() or proc.popen.returncode == 0:
-                        continue
-                    say(f"{name} exited with code {proc.popen.returncode}; restarting in 1 s")
-                    if stop.wait(1.0):
-                        break
-                    service = "hub" if name == "hub_base" else name
-                    stack.start(service, instance="hub_base" if name == "hub_base" else None,
-                                **settings[name])
-                    restarts += 1
-            say(f"stack {role}: stopping ({restarts} restarts)")
-            codes = stack.stop()
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+                restarts += 1
+        say(f"stack {role}: stopping ({restarts} restarts)")
+        codes = stack.stop()
     say(f"stack {role}: stopped, exit codes {codes}")
     return 0 if all(c == 0 for c in codes.values()) else 1

@@ -256,6 +256,39 @@ class TestSdNotify:
         assert runner.watchdog_interval_s(env) == expected
 
 
+class TestStopOnSignals:
+    """Run in the main thread, where Python runs signal handlers."""
+
+    @pytest.mark.timeout(20)
+    def test_a_signal_landing_while_the_main_thread_waits_on_the_stop_event_stops_it(
+            self) -> None:
+        stop = threading.Event()
+        with runner.StopOnSignals(stop):
+            # The lock stop.wait() holds between its checks: the handler runs while the
+            # main thread holds it (setting the event there deadlocked the process).
+            with stop._cond:  # type: ignore[attr-defined]
+                os.kill(os.getpid(), signal.SIGTERM)
+                time.sleep(0.05)  # the handler runs at the next bytecode boundaries
+                assert not stop.is_set()  # the watcher waits for the lock
+            assert stop.wait(5.0)
+
+    @pytest.mark.parametrize("again_raises", [True, False])
+    def test_a_second_signal_raises_only_when_asked(self, again_raises: bool) -> None:
+        stop = threading.Event()
+        before = signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)
+        with runner.StopOnSignals(stop, again_raises=again_raises):
+            os.kill(os.getpid(), signal.SIGINT)
+            assert stop.wait(5.0)
+            if again_raises:
+                with pytest.raises(KeyboardInterrupt):
+                    os.kill(os.getpid(), signal.SIGTERM)
+                    time.sleep(0.5)
+            else:
+                os.kill(os.getpid(), signal.SIGTERM)
+                time.sleep(0.2)
+        assert (signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)) == before
+
+
 class TestLogging:
     def test_journal_format_has_priority_on_every_line_and_no_time(self) -> None:
         fmt = runner.JournalFormatter("%(name)s: %(message)s")
