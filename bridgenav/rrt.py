@@ -779,8 +779,8 @@ def _with_way_back(region: SteelRegion, steel: shapely.Geometry, start: NDArray[
                    robot: RobotModel) -> SteelRegion:
     """``region`` plus the raw ``steel`` within :data:`WAY_BACK_M` of the feet at ``start``,
     when the start is on the raw steel: a robot that tracking or a corrected pose left inside
-    the margin (on steel, closer than the margin to an edge) drives back, where refusing
-    every path from there would strand it. ``region`` itself otherwise."""
+    the margin (on steel, closer than the margin to an edge), or boxed in by it, drives back,
+    where refusing every path from there would strand it. ``region`` itself otherwise."""
     feet = robot.footprint(start)
     near = shapely.intersection(merged_steel(steel), feet.buffer(WAY_BACK_M))
     if not shapely.covers(near, feet):
@@ -927,7 +927,8 @@ def plan_path(
     start_pose : (3,) array_like
         The robot's pose ``[x_m, y_m, yaw_rad]``; it may need a turn in place first. With
         raw polygons, a start on the steel but inside the margin may use the steel within
-        :data:`WAY_BACK_M` of its feet without the margin, to drive back inside it.
+        :data:`WAY_BACK_M` of its feet without the margin, to drive back inside it; so may
+        the first leg of a start the margin boxes in, when no path keeps the margin.
     robot : RobotModel, optional
         Feet geometry (DESIGN.md defaults).
     seed : int or numpy Generator
@@ -1012,10 +1013,25 @@ def plan_path(
         here = back if back is not region and not poses_safe(region, current[None], robot)[0] \
             else region
         try:
-            leg = plan_leg(
-                here, current, wp, next_xy=nxt, robot=robot, index=k, previous_xy=prev,
-                seed=rng, options=opt,
-            )
+            try:
+                leg = plan_leg(
+                    here, current, wp, next_xy=nxt, robot=robot, index=k, previous_xy=prev,
+                    seed=rng, options=opt,
+                )
+            except NoPathError:
+                # A start the margin boxes in (safe, but no move from it keeps the margin, as
+                # where a newer map drew an edge closer) drives out on the steel near its
+                # feet too: a truss mission stranded in a junction, every leg from there
+                # failing, with its feet 4 cm inside the map's steel.
+                if k > 0 or here is not region or isinstance(steel, SteelRegion):
+                    raise
+                out = _with_way_back(region, steel, current, robot)
+                if out is region:
+                    raise
+                leg = plan_leg(
+                    out, current, wp, next_xy=nxt, robot=robot, index=k, previous_xy=prev,
+                    seed=rng, options=opt,
+                )
         except NoPathError as err:
             done = np.vstack(chunks)
             got = err.partial.reached[1:] if isinstance(err.partial, PartialPath) else done[:0]

@@ -6,6 +6,9 @@ the clock never ends a search early and results repeat for a seed even on a load
 
 from __future__ import annotations
 
+import json
+import pathlib
+
 import numpy as np
 import pytest
 import shapely
@@ -14,6 +17,8 @@ from bridgenav.errors import InvalidInputError, NoPathError, TurnImpossibleError
 from bridgenav.pibc import motion_safe, poses_safe, prepare_steel
 from bridgenav.robot import RobotModel
 from bridgenav.rrt import PartialPath, Path, PlannerOptions, path_length_m, plan_path
+
+DATA = pathlib.Path(__file__).parent / "data"
 
 
 def no_margin(**options: float) -> PlannerOptions:
@@ -202,6 +207,25 @@ class TestStartInsideTheMargin:
         with pytest.raises(NoPathError, match="does not have both feet on steel"):
             plan_path(region, [[2.7, 0.0], [0.3, 0.0]], [2.70, 0.0, np.pi],
                       options=PlannerOptions(margin_m=0.02))
+
+
+class TestStartBoxedInByTheMargin:
+    """A start with its feet inside the margin but no move from it that keeps the margin
+    drives out on the steel near its feet (``tests/data/boxed_in_start.json``: where a truss
+    mission in the stack was stranded in a junction, every leg from there failing)."""
+
+    def test_every_leg_out_of_the_stranding_junction_is_planned(self) -> None:
+        case = json.loads(DATA.joinpath("boxed_in_start.json").read_text())
+        steel, start = shapely.from_wkt(case["steel_wkt"]), np.array(case["pose"])
+        options = PlannerOptions(margin_m=case["margin_m"], time_budget_s=0.5)
+        region = prepare_steel(steel, margin_m=case["margin_m"])
+        assert poses_safe(region, [start])[0]  # not inside the margin: boxed in by it
+        ahead = np.array([np.cos(start[2]), np.sin(start[2]), 0.0])
+        assert not poses_safe(region, [start + 0.02 * ahead, start - 0.02 * ahead]).any()
+        for waypoint in case["waypoints"]:
+            path = plan_path(steel, [start[:2], waypoint], start, options=options, seed=1)
+            assert np.allclose(path.poses[-1, :2], waypoint, atol=options.goal_tolerance_m)
+            assert motion_safe(steel, path.poses)
 
 
 class TestInfeasible:
