@@ -15,7 +15,12 @@ minutes), not by ``make test``: the truss takes 4-7 minutes and the grid 7-11 on
 machine, and the suite's ``mission`` group already holds one of CI's two cores for nine
 minutes. Measured with the truss: in that group ``make test`` took 16.5 minutes; left out of
 it, on the other worker beside it, 13.8 minutes (the truss 413 s of it), too near the
-15-minute budget to keep.
+15-minute budget to keep. On a clock eight times faster it fits the time but not yet the
+reliability: beside the group (12.1 minutes in all) the truss was done after 49 frames, 40
+routes aborted by the controller's 0.5 s pose timeout (62 ms of wall time); last in the
+group, with the other worker idle, it failed twice in two suites (stranded in a junction,
+since mended in the planner; no path from a chord into its junction, not yet), while alone
+it was done in 142 s.
 """
 
 from __future__ import annotations
