@@ -58,6 +58,7 @@ from bridgenav.pibc import (
     all_safe,
     as_steel_region,
     merged_steel,
+    motion_safe,
     poses_safe,
     prepare_steel,
 )
@@ -773,19 +774,39 @@ def plan_leg(
 #: How far around its feet a robot standing inside the margin may use the steel without it
 #: (m): enough to turn and drive back inside.
 WAY_BACK_M = 0.15
+#: A leg starts where the robot stands within this, and a boxed-in start cannot move it (m).
+_BOXED_IN_M = 0.02
 
 
 def _with_way_back(region: SteelRegion, steel: shapely.Geometry, start: NDArray[np.float64],
                    robot: RobotModel) -> SteelRegion:
     """``region`` plus the raw ``steel`` within :data:`WAY_BACK_M` of the feet at ``start``,
     when the start is on the raw steel: a robot that tracking or a corrected pose left inside
-    the margin (on steel, closer than the margin to an edge), or boxed in by it, drives back,
+    the margin (on steel, closer than the margin to an edge), or boxed in by it, drives out,
     where refusing every path from there would strand it. ``region`` itself otherwise."""
     feet = robot.footprint(start)
     near = shapely.intersection(merged_steel(steel), feet.buffer(WAY_BACK_M))
     if not shapely.covers(near, feet):
         return region
     return prepare_steel(shapely.union(region.geometry, near))
+
+
+def _boxed_in(region: SteelRegion, leg_start: NDArray[np.float64], start: NDArray[np.float64],
+              opt: PlannerOptions, steel: SteelRegion | shapely.Geometry,
+              robot: RobotModel) -> bool:
+    """Whether a leg that failed from ``leg_start`` may be planned again with the way back:
+    raw polygons and a margin (else there is nothing to add), the leg starting where the
+    robot stands (within :data:`_BOXED_IN_M` of ``start``, as after a route's approach of a
+    few mm), and no first motion from ``start`` that keeps the margin: no move of
+    :data:`_BOXED_IN_M` forwards or back, no turn of 10 degrees either way. O(1) motion
+    checks."""
+    if isinstance(steel, SteelRegion) or opt.margin_m <= 0 \
+            or math.hypot(*(leg_start[:2] - start[:2])) > _BOXED_IN_M:
+        return False
+    c, s = math.cos(start[2]), math.sin(start[2])
+    moves = (np.array([c, s, 0.0]) * _BOXED_IN_M, np.array([0.0, 0.0, math.radians(10.0)]))
+    return not any(motion_safe(region, [start, start + sign * move], robot)
+                   for move in moves for sign in (1.0, -1.0))
 
 
 def _straight_towards(chk: _Checker, start: NDArray[np.float64], wp: NDArray[np.float64],
@@ -928,7 +949,9 @@ def plan_path(
         The robot's pose ``[x_m, y_m, yaw_rad]``; it may need a turn in place first. With
         raw polygons, a start on the steel but inside the margin may use the steel within
         :data:`WAY_BACK_M` of its feet without the margin, to drive back inside it; so may
-        the first leg of a start the margin boxes in, when no path keeps the margin.
+        a leg that fails from a start the margin boxes in (no move of 2 cm along the heading
+        and no turn of 10 degrees keeps it), which then takes up to twice
+        ``options.time_budget_s``.
     robot : RobotModel, optional
         Feet geometry (DESIGN.md defaults).
     seed : int or numpy Generator
@@ -1018,20 +1041,22 @@ def plan_path(
                     here, current, wp, next_xy=nxt, robot=robot, index=k, previous_xy=prev,
                     seed=rng, options=opt,
                 )
-            except NoPathError:
-                # A start the margin boxes in (safe, but no move from it keeps the margin, as
+            except NoPathError as err:
+                # A start the margin boxes in (safe, but no first motion keeps the margin, as
                 # where a newer map drew an edge closer) drives out on the steel near its
-                # feet too: a truss mission stranded in a junction, every leg from there
-                # failing, with its feet 4 cm inside the map's steel.
-                if k > 0 or here is not region or isinstance(steel, SteelRegion):
+                # feet: a truss mission stood stranded in a junction, every leg from there
+                # failing, its feet 4 cm inside the map's steel.
+                if here is not region or not _boxed_in(region, current, pose[0], opt, steel,
+                                                        robot):
                     raise
-                out = _with_way_back(region, steel, current, robot)
-                if out is region:
-                    raise
-                leg = plan_leg(
-                    out, current, wp, next_xy=nxt, robot=robot, index=k, previous_xy=prev,
-                    seed=rng, options=opt,
-                )
+                back = _with_way_back(region, steel, pose[0], robot)
+                try:
+                    leg = plan_leg(
+                        back, current, wp, next_xy=nxt, robot=robot, index=k, previous_xy=prev,
+                        seed=rng, options=opt,
+                    )
+                except NoPathError:
+                    raise err from None
         except NoPathError as err:
             done = np.vstack(chunks)
             got = err.partial.reached[1:] if isinstance(err.partial, PartialPath) else done[:0]

@@ -548,15 +548,21 @@ def _lifecycle(svc: Service, watchdog_s: float | None) -> None:
 
 class StopOnSignals:
     """While entered in the main thread, SIGTERM and SIGINT set ``stop`` (each logged); with
-    ``again_raises``, a signal after the stop raises KeyboardInterrupt.
+    ``again_raises``, a signal after the stop raises KeyboardInterrupt. Entered elsewhere it
+    does nothing (Python handles signals in the main thread only). Enter it once.
 
     The handler only writes the signal's number to a socket; a watcher thread logs it and
     sets ``stop``. Setting the event in the handler can deadlock: the handler runs in the
     main thread, which may be inside ``stop.wait()`` holding the event's lock, and that lock
     is not reentrant (seen: a mission that logged its SIGTERM, then hung until the SIGKILL
-    five seconds later)."""
+    five seconds later).
 
-    _QUIT = 0
+    Parameters
+    ----------
+    stop : the event to set.
+    again_raises : raise KeyboardInterrupt on a signal once ``stop`` is set (a second Ctrl-C
+        breaks out of a stop that hangs); False: repeated signals only set it.
+    """
 
     def __init__(self, stop: threading.Event, *, again_raises: bool = True) -> None:
         self.stop = stop
@@ -564,39 +570,42 @@ class StopOnSignals:
         self.previous: dict[int, Any] = {}
         self._signalled = False
         self._watcher: threading.Thread | None = None
-        self._rx, self._tx = socket.socketpair()
-        self._tx.setblocking(False)
+        self._rx: socket.socket | None = None
+        self._tx: socket.socket | None = None
 
     def _handle(self, signum: int, frame: FrameType | None) -> None:
         if self.again_raises and (self._signalled or self.stop.is_set()):
             raise KeyboardInterrupt
         self._signalled = True
+        assert self._tx is not None
         with contextlib.suppress(BlockingIOError):  # a full buffer: the watcher is behind
             self._tx.send(bytes([signum]))
 
-    def _watch(self) -> None:
-        while (data := self._rx.recv(1)) and data[0] != self._QUIT:
+    def _watch(self, rx: socket.socket) -> None:
+        while data := rx.recv(1):  # b"": the sending end was closed
             log.info("received %s", signal.Signals(data[0]).name)
             self.stop.set()
 
     def __enter__(self) -> StopOnSignals:
         if threading.current_thread() is threading.main_thread():
-            self._watcher = threading.Thread(target=self._watch, name="bridgenav-signals",
-                                             daemon=True)
+            self._rx, self._tx = socket.socketpair()
+            self._tx.setblocking(False)
+            self._watcher = threading.Thread(target=self._watch, args=(self._rx,),
+                                             name="bridgenav-signals", daemon=True)
             self._watcher.start()
             for sig in (signal.SIGTERM, signal.SIGINT):
                 self.previous[sig] = signal.signal(sig, self._handle)
         return self
 
     def __exit__(self, *exc: object) -> None:
-        for sig, handler in self.previous.items():
-            signal.signal(sig, handler)
-        if self._watcher is not None:
-            self._tx.setblocking(True)
-            self._tx.send(bytes([self._QUIT]))
-            self._watcher.join(5.0)
-        self._rx.close()
-        self._tx.close()
+        try:
+            for sig, handler in self.previous.items():
+                signal.signal(sig, handler)
+        finally:
+            if self._watcher is not None and self._tx is not None and self._rx is not None:
+                self._tx.close()  # after the handlers: nothing writes to it any more
+                self._watcher.join(5.0)
+                self._rx.close()
 
 
 def _open(conf: zenoh.Config, stop: threading.Event) -> zenoh.Session | None:

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import sys
 import threading
 import time
@@ -89,6 +88,14 @@ def _connect_config(path: str) -> Any:
     return zenoh.Config.from_file(path)
 
 
+def _stop_on_signals(stop: threading.Event) -> None:
+    """SIGTERM and SIGINT set ``stop`` from now until the process ends (with the services'
+    handler: one that sets the event itself can deadlock a main thread waiting on it)."""
+    from bridgenav.services.runner import StopOnSignals
+
+    StopOnSignals(stop, again_raises=False).__enter__()
+
+
 def _record(args: argparse.Namespace) -> int:
     import zenoh
 
@@ -98,8 +105,7 @@ def _record(args: argparse.Namespace) -> int:
         import bridgenav.msgs  # noqa: F401
     lock = threading.Lock()
     stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
+    _stop_on_signals(stop)
     # The session closes (no more callbacks) before the file does.
     with Path(args.out).open("a", buffering=1) as out, \
             zenoh.open(_connect_config(args.config)) as session:
@@ -132,8 +138,7 @@ def _publish(args: argparse.Namespace) -> int:
     import zenoh
 
     stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
+    _stop_on_signals(stop)
     with zenoh.open(_connect_config(args.config)) as session:
         pub = session.declare_publisher(args.key)
         print(f"publishing on {args.key} ({args.config})", file=sys.stderr, flush=True)
@@ -182,8 +187,7 @@ def _watch_status(args: argparse.Namespace) -> int:
     from bridgenav.services.hub import live_services
 
     stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
+    _stop_on_signals(stop)
     print(f"watching status through {args.connect}", file=sys.stderr, flush=True)
     with Path(args.out).open("a", buffering=1) as out:
         while not stop.is_set():

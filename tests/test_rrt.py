@@ -6,6 +6,7 @@ the clock never ends a search early and results repeat for a seed even on a load
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import pathlib
 
@@ -14,9 +15,16 @@ import pytest
 import shapely
 
 from bridgenav.errors import InvalidInputError, NoPathError, TurnImpossibleError
-from bridgenav.pibc import motion_safe, poses_safe, prepare_steel
+from bridgenav.pibc import densify_poses, motion_safe, poses_safe, prepare_steel
 from bridgenav.robot import RobotModel
-from bridgenav.rrt import PartialPath, Path, PlannerOptions, path_length_m, plan_path
+from bridgenav.rrt import (
+    WAY_BACK_M,
+    PartialPath,
+    Path,
+    PlannerOptions,
+    path_length_m,
+    plan_path,
+)
 
 DATA = pathlib.Path(__file__).parent / "data"
 
@@ -210,22 +218,57 @@ class TestStartInsideTheMargin:
 
 
 class TestStartBoxedInByTheMargin:
-    """A start with its feet inside the margin but no move from it that keeps the margin
-    drives out on the steel near its feet (``tests/data/boxed_in_start.json``: where a truss
-    mission in the stack was stranded in a junction, every leg from there failing)."""
+    """A start with its feet inside the margin but boxed in by it (no move of 2 cm along its
+    heading keeps the margin, nor a turn of 10 degrees) drives out on the steel near its feet
+    (``tests/data/boxed_in_start.json``: where a truss mission in the stack was stranded in a
+    junction, every leg from there failing)."""
+
+    CASE = json.loads(DATA.joinpath("boxed_in_start.json").read_text())
+    # an iteration cap, not the clock, ends the searches that keep the margin
+    OPTIONS = PlannerOptions(margin_m=CASE["margin_m"], max_iterations=300, time_budget_s=60.0)
 
     def test_every_leg_out_of_the_stranding_junction_is_planned(self) -> None:
-        case = json.loads(DATA.joinpath("boxed_in_start.json").read_text())
-        steel, start = shapely.from_wkt(case["steel_wkt"]), np.array(case["pose"])
-        options = PlannerOptions(margin_m=case["margin_m"], time_budget_s=0.5)
-        region = prepare_steel(steel, margin_m=case["margin_m"])
+        steel, start = shapely.from_wkt(self.CASE["steel_wkt"]), np.array(self.CASE["pose"])
+        region = prepare_steel(steel, margin_m=self.OPTIONS.margin_m)
         assert poses_safe(region, [start])[0]  # not inside the margin: boxed in by it
-        ahead = np.array([np.cos(start[2]), np.sin(start[2]), 0.0])
-        assert not poses_safe(region, [start + 0.02 * ahead, start - 0.02 * ahead]).any()
-        for waypoint in case["waypoints"]:
-            path = plan_path(steel, [start[:2], waypoint], start, options=options, seed=1)
-            assert np.allclose(path.poses[-1, :2], waypoint, atol=options.goal_tolerance_m)
+        ahead = 0.02 * np.array([np.cos(start[2]), np.sin(start[2]), 0.0])
+        turned = np.radians([0.0, 0.0, 10.0])
+        assert not poses_safe(region, [start + ahead, start - ahead,
+                                       start + turned, start - turned]).any()
+        feet = RobotModel().footprint(start)
+        for waypoint in self.CASE["waypoints"]:
+            path = plan_path(steel, [start[:2], waypoint], start, options=self.OPTIONS, seed=1)
+            assert np.hypot(*(path.poses[-1, :2] - waypoint)) <= self.OPTIONS.goal_tolerance_m
+            assert path.length_m > 0.1
             assert motion_safe(steel, path.poses)
+            # the margin is given up only near the feet the robot stood on
+            dense = densify_poses(path.poses)
+            away = np.array([RobotModel().footprint(p).distance(feet) > WAY_BACK_M
+                             for p in dense])
+            assert poses_safe(region, dense[away]).all()
+
+    def test_a_route_that_starts_a_mm_off_the_pose_drives_out_too(self) -> None:
+        # the approach to the route's start succeeds where the robot stands; the next leg,
+        # from there, fails keeping the margin
+        steel, start = shapely.from_wkt(self.CASE["steel_wkt"]), np.array(self.CASE["pose"])
+        waypoint = self.CASE["waypoints"][0]
+        options = dataclasses.replace(self.OPTIONS, max_iterations=2000)
+        path = plan_path(steel, [start[:2] + np.array([0.001, 0.0]), waypoint], start,
+                         options=options, seed=1)
+        assert len(path.legs) == 2
+        assert np.hypot(*(path.poses[-1, :2] - waypoint)) <= options.goal_tolerance_m
+        assert motion_safe(steel, path.poses)
+
+    def test_a_start_that_can_move_keeps_the_margin_through_a_pinch(self) -> None:
+        # a 0.23 m pinch within WAY_BACK_M ahead of the front foot: wide enough for the feet
+        # (0.22 m), not with the margin, and the start can back up: no path
+        steel = shapely.union_all([shapely.box(-1.0, -0.2, 0.33, 0.2),
+                                   shapely.box(0.3, -0.115, 0.45, 0.115),
+                                   shapely.box(0.42, -0.2, 2.0, 0.2)])
+        with pytest.raises(NoPathError, match="leg 0"):
+            plan_path(steel, [[0.0, 0.0], [1.5, 0.0]], [0.0, 0.0, 0.0],
+                      options=PlannerOptions(margin_m=0.02, max_iterations=300,
+                                             time_budget_s=60.0))
 
 
 class TestInfeasible:

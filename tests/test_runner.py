@@ -287,6 +287,7 @@ class TestStopOnSignals:
                 os.kill(os.getpid(), signal.SIGTERM)
                 time.sleep(0.2)
         assert (signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)) == before
+        assert not any(t.name == "bridgenav-signals" for t in threading.enumerate())
 
 
 class TestLogging:

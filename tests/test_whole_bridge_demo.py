@@ -20,7 +20,7 @@ reliability: beside the group (12.1 minutes in all) the truss was done after 49 
 routes aborted by the controller's 0.5 s pose timeout (62 ms of wall time); last in the
 group, with the other worker idle, it failed twice in two suites (stranded in a junction,
 since mended in the planner; no path from a chord into its junction, not yet), while alone
-it was done in 142 s.
+it was done in 142 s of wall time (1036 s of mission time).
 """
 
 from __future__ import annotations
