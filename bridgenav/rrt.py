@@ -774,7 +774,7 @@ def plan_leg(
 #: How far around its feet a robot standing inside the margin may use the steel without it
 #: (m): enough to turn and drive back inside.
 WAY_BACK_M = 0.15
-#: A leg starts where the robot stands within this, and a boxed-in start cannot move it (m).
+#: A boxed-in start cannot move this far, and a leg starts where it stands within it (m).
 _BOXED_IN_M = 0.02
 
 
@@ -791,17 +791,14 @@ def _with_way_back(region: SteelRegion, steel: shapely.Geometry, start: NDArray[
     return prepare_steel(shapely.union(region.geometry, near))
 
 
-def _boxed_in(region: SteelRegion, leg_start: NDArray[np.float64], start: NDArray[np.float64],
-              opt: PlannerOptions, steel: SteelRegion | shapely.Geometry,
+def _boxed_in(region: SteelRegion, start: NDArray[np.float64], margin_m: float,
               robot: RobotModel) -> bool:
-    """Whether a leg that failed from ``leg_start`` may be planned again with the way back:
-    raw polygons and a margin (else there is nothing to add), the leg starting where the
-    robot stands (within :data:`_BOXED_IN_M` of ``start``, as after a route's approach of a
-    few mm), and no first motion from ``start`` that keeps the margin: no move of
-    :data:`_BOXED_IN_M` forwards or back, no turn of 10 degrees either way. O(1) motion
-    checks."""
-    if isinstance(steel, SteelRegion) or opt.margin_m <= 0 \
-            or math.hypot(*(leg_start[:2] - start[:2])) > _BOXED_IN_M:
+    """Whether a start that keeps the margin is boxed in by it: no move of
+    :data:`_BOXED_IN_M` forwards or back and no turn of 10 degrees either way keeps it (as
+    where a newer map drew an edge closer: a truss mission stood stranded in a junction,
+    every leg from there failing, its feet 4 cm inside the map's steel). Such a start drives
+    out on the steel near its feet, as one inside the margin does. O(1) motion checks."""
+    if margin_m <= 0:
         return False
     c, s = math.cos(start[2]), math.sin(start[2])
     moves = (np.array([c, s, 0.0]) * _BOXED_IN_M, np.array([0.0, 0.0, math.radians(10.0)]))
@@ -949,9 +946,8 @@ def plan_path(
         The robot's pose ``[x_m, y_m, yaw_rad]``; it may need a turn in place first. With
         raw polygons, a start on the steel but inside the margin may use the steel within
         :data:`WAY_BACK_M` of its feet without the margin, to drive back inside it; so may
-        a leg that fails from a start the margin boxes in (no move of 2 cm along the heading
-        and no turn of 10 degrees keeps it), which then takes up to twice
-        ``options.time_budget_s``.
+        the legs from a start the margin boxes in (no move of 2 cm along the heading and no
+        turn of 10 degrees keeps it).
     robot : RobotModel, optional
         Feet geometry (DESIGN.md defaults).
     seed : int or numpy Generator
@@ -1018,7 +1014,9 @@ def plan_path(
         else [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(len(targets))]
     )
     back = region
-    if not poses_safe(region, pose, robot)[0] and not isinstance(steel, SteelRegion):
+    inside = not poses_safe(region, pose, robot)[0]
+    boxed = not inside and _boxed_in(region, pose[0], opt.margin_m, robot)
+    if (inside or boxed) and not isinstance(steel, SteelRegion):
         back = _with_way_back(region, steel, pose[0], robot)
     if not poses_safe(back, pose, robot)[0]:
         first_goal = targets[0][1] if targets else wps[0]
@@ -1032,31 +1030,16 @@ def plan_path(
     first = 0
     for k, ((prev, wp), rng) in enumerate(zip(targets, streams, strict=True)):
         nxt = targets[k + 1][1] if k + 1 < len(targets) else None
-        # only the legs that start inside the margin may use the way back
-        here = back if back is not region and not poses_safe(region, current[None], robot)[0] \
-            else region
+        # only the legs that start inside the margin, or where a boxed-in robot stands (as
+        # after a route's approach of a few mm), may use the way back
+        at_start = boxed and math.hypot(*(current[:2] - pose[0, :2])) <= _BOXED_IN_M
+        here = back if back is not region and (
+            at_start or not poses_safe(region, current[None], robot)[0]) else region
         try:
-            try:
-                leg = plan_leg(
-                    here, current, wp, next_xy=nxt, robot=robot, index=k, previous_xy=prev,
-                    seed=rng, options=opt,
-                )
-            except NoPathError as err:
-                # A start the margin boxes in (safe, but no first motion keeps the margin, as
-                # where a newer map drew an edge closer) drives out on the steel near its
-                # feet: a truss mission stood stranded in a junction, every leg from there
-                # failing, its feet 4 cm inside the map's steel.
-                if here is not region or not _boxed_in(region, current, pose[0], opt, steel,
-                                                        robot):
-                    raise
-                back = _with_way_back(region, steel, pose[0], robot)
-                try:
-                    leg = plan_leg(
-                        back, current, wp, next_xy=nxt, robot=robot, index=k, previous_xy=prev,
-                        seed=rng, options=opt,
-                    )
-                except NoPathError:
-                    raise err from None
+            leg = plan_leg(
+                here, current, wp, next_xy=nxt, robot=robot, index=k, previous_xy=prev,
+                seed=rng, options=opt,
+            )
         except NoPathError as err:
             done = np.vstack(chunks)
             got = err.partial.reached[1:] if isinstance(err.partial, PartialPath) else done[:0]
