@@ -115,6 +115,8 @@ def demo_settings(shape: str, seed: int, mode: Mode = "frame") -> dict[str, dict
 
 
 _FINAL = {MissionState.DONE, MissionState.FAILED, MissionState.STOPPED}
+#: Lines of each process's log printed when a mission does not finish.
+_TAIL_LINES = 8
 
 #: Settings that bound computation, disk writes or a process's start, which take wall time
 #: whatever the clock: on a clock k times faster they are made k times longer, so that they
@@ -341,6 +343,13 @@ def run_demo(
             say(f"timed out after {timeout_s:g} s")
         if monkey is not None:
             monkey.stop()
+        if status is None or status.state != MissionState.DONE:
+            # what each process was doing when the mission did not finish: the logs stay in
+            # the workdir, but a failed run in CI leaves only what it printed
+            say("the mission did not finish; the processes' logs end:\n" + "\n".join(
+                f"  {p.name}:\n" + "\n".join(f"    {line}" for line in
+                                             p.log_tail(_TAIL_LINES).splitlines())
+                for p in stack.procs.values()))
         result = reporting.build_report(
             obs, shape=shape, seed=seed, door=door, t0_s=t0, timed_out=time.monotonic()
             >= deadline, dead=[p.name for p in stack.dead()],

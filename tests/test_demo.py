@@ -11,6 +11,7 @@ from __future__ import annotations
 import io
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -96,6 +97,26 @@ def test_full_mission(tmp_path: Path, request: pytest.FixtureRequest, shape: str
     assert all(code == 0 for code in report["exit_codes"].values()), report["exit_codes"]
     assert all(_gone(pid) for pid in report["pids"].values())
     assert "executing" in progress and "done" in progress
+    assert "did not finish" not in progress
+
+
+@pytest.mark.integration
+@pytest.mark.mission
+def test_a_failed_mission_prints_how_each_process_log_ends(tmp_path: Path) -> None:
+    """A mission that cannot finish (perception refuses every cloud: no strip is 5 m wide)
+    says why in what it prints, its only trace in a CI run: the end of each log."""
+    progress = io.StringIO()
+    report = run_demo(shape="T", door=free_door(), timeout_s=60.0, workdir=tmp_path / "run",
+                      progress=progress, overrides={"perception": {"segmentation": {
+                          "min_width_m": 5.0, "max_width_m": 10.0}}})
+    text = progress.getvalue()
+    assert report["mission"]["state"] == "failed", text
+    tails = text.split("the mission did not finish; the processes' logs end:\n", 1)[1]
+    for name in report["exit_codes"]:
+        assert f"\n  {name}:\n" in f"\n{tails}", (name, tails)
+    perception = re.search(r"^  perception:\n((?:    .*\n?)+)", tails, re.MULTILINE)
+    assert perception is not None, tails
+    assert "SegmentationError" in perception[1], tails
 
 
 class TestDoor:
