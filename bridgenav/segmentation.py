@@ -39,6 +39,9 @@ import numpy as np
 import shapely
 from numpy.typing import ArrayLike, NDArray
 from scipy import ndimage
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 from sklearn.exceptions import ConvergenceWarning as SklearnConvergenceWarning
 from sklearn.mixture import GaussianMixture
 from threadpoolctl import threadpool_limits
@@ -377,7 +380,9 @@ def _neighbours(
 
     A border is the set of midpoints between 8-adjacent cells of two clusters (the paper's
     "points of one cluster within the pair distance of the other", the pair distance being
-    one cell); its length is its extent along its principal direction.
+    one cell); its length is the extent along its principal direction of its longest run
+    (:func:`_longest_run_m`): two clusters touching in two places far apart do not share
+    the stretch between them.
     """
     a_parts, b_parts, mid_parts = [], [], []
     ny, nx = cell_grid.shape
@@ -408,7 +413,8 @@ def _neighbours(
     stops = np.append(start[1:], key.size)
     pairs: list[tuple[int, int]] = []
     for k, s0, s1 in zip(uniq, start, stops, strict=True):
-        if border_length_m(mids[s0:s1]) + grid.cell_m >= min_length_m:
+        if _longest_run_m(mids[s0:s1], _RUN_GAP_CELLS * grid.cell_m) + grid.cell_m \
+                >= min_length_m:
             pairs.append((int(k // n), int(k % n)))
     for a, b in pairs:
         degrees[a] += 1
@@ -535,6 +541,27 @@ def _grid(
         if empty <= MAX_EMPTY_FRACTION and kept >= MIN_KEPT_FRACTION:
             break
     return grid, empty
+
+
+#: Border midpoints farther apart than this many cells belong to separate contacts. A few
+#: cells bridge a hole in the steel along a border; a mapped truss had a chord touch a
+#: diagonal at an acute notch (5 cm) and, through a stray patch of its cells, 0.8 m away
+#: (16 cm): measured as one extent they were neighbours, and every route went into the notch.
+_RUN_GAP_CELLS = 4
+
+
+def _longest_run_m(points_xy: NDArray[np.float64], gap_m: float) -> float:
+    """The largest :func:`border_length_m` of the runs of ``points_xy``: the groups of points
+    chained by steps of at most ``gap_m``. O(N log N) (a k-d tree's pairs within ``gap_m``)."""
+    if points_xy.shape[0] < 2:
+        return 0.0
+    pairs = cKDTree(points_xy).query_pairs(gap_m, output_type="ndarray")
+    n = points_xy.shape[0]
+    links = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    count, label = connected_components(links, directed=False)
+    if count == 1:
+        return border_length_m(points_xy)
+    return max(border_length_m(points_xy[label == k]) for k in range(count))
 
 
 def border_length_m(points_xy: ArrayLike) -> float:
