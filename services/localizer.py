@@ -37,6 +37,7 @@ cannot be read is a ``LocalizerStateError`` event, and the localizer starts afre
 
 from __future__ import annotations
 
+import logging
 import multiprocessing
 import signal
 import threading
@@ -73,6 +74,12 @@ from bridgenav.services.clock import Clock
 from bridgenav.steel_map import SteelMap
 
 __all__ = ["run", "steel_map_message"]
+
+log = logging.getLogger("bridgenav.localizer")
+
+#: How long the worker may take to end once its pipe is closed (it is idle or finishing one
+#: frame) before it is killed: the whole stop stays within the launcher's 5 s grace.
+_WORKER_EXIT_S = 1.5
 
 
 def steel_map_message(steel_map: SteelMap, *, header: Header) -> SteelMapMsg:
@@ -349,6 +356,11 @@ def run(settings: LocalizerSettings) -> None:
                     ))
     finally:
         ours.close()
-        worker.join(timeout=5.0)
+        worker.join(timeout=_WORKER_EXIT_S)
         if worker.is_alive():
+            # its state is saved atomically after every frame: at most the frame in flight
+            # is lost, and the stop stays within a launcher's (or systemd's) grace
+            log.warning("the worker (pid %s) has not ended %.0f s after its pipe closed; "
+                        "killing it", worker.pid, _WORKER_EXIT_S)
             worker.kill()
+            worker.join(timeout=_WORKER_EXIT_S)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import signal
 import threading
 import time
@@ -411,3 +412,32 @@ def test_truss_drive_with_drift(tmp_path: Path) -> None:
     assert odom_err > 2 * np.hypot(err[-1, 0], err[-1, 1]), (odom_err, err[-1])
     assert max(m.frames_fused for m in status) >= 15
     assert sum(m.mode == "registered" for m in status) > 0.8 * len(status)
+
+
+def _children(pid: int) -> list[int]:
+    kids: list[int] = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        kids += [int(k) for k in (task / "children").read_text().split()]
+    return kids
+
+
+def test_a_worker_that_does_not_end_does_not_hold_up_the_stop(tmp_path: Path) -> None:
+    """SIGTERM stops the localizer cleanly within the launcher's 5 s grace even when its
+    worker process does not answer the closed pipe (stopped here with SIGSTOP): it is
+    killed, and the localizer says so."""
+    with Stack(tmp_path, door=free_door()) as stack:
+        stack.start("hub")
+        stack.start("localizer", state_dir=str(tmp_path / "localizer-state"))
+        stack.wait_live(["hub", "localizer"], timeout_s=60.0)
+        proc = stack.procs["localizer"]
+        workers = [k for k in _children(proc.popen.pid)
+                   if b"spawn_main" in Path(f"/proc/{k}/cmdline").read_bytes()]
+        assert len(workers) == 1, workers
+        os.kill(workers[0], signal.SIGSTOP)
+        t0 = time.monotonic()
+        proc.signal(signal.SIGTERM)
+        assert proc.wait(4.5) == 0, proc.log_tail()
+        assert time.monotonic() - t0 < 4.5
+        assert f"the worker (pid {workers[0]}) has not ended" in proc.log_tail(), proc.log_tail()
+        assert not Path(f"/proc/{workers[0]}").exists() or \
+            Path(f"/proc/{workers[0]}/stat").read_text().split()[2] == "Z"
