@@ -75,8 +75,6 @@ from bridgenav.steel_map import SteelMap
 
 __all__ = ["run", "steel_map_message"]
 
-log = logging.getLogger("bridgenav.localizer")
-
 #: How long the worker may take to end once its pipe is closed (it is idle or finishing one
 #: frame) before it is killed: the whole stop stays within the launcher's 5 s grace.
 _WORKER_EXIT_S = 1.5
@@ -210,7 +208,10 @@ def _worker(conn: Connection, config: dict[str, Any], state_dir: Path | None,
             return
         report = _frame_report(loc, data, map_due, unsent or refresh)
         unsent = (unsent or report.changed) and report.steel_map is None
-        conn.send(replace(report, save_error=failed))
+        try:
+            conn.send(replace(report, save_error=failed))
+        except (BrokenPipeError, ConnectionResetError):
+            return  # the service stopped with this frame in flight: nobody reads it
         if state_dir is None or not loc.map.frames_fused:
             continue  # nothing to keep before the first frame anchors the map
         # after the reply: saving never delays the frame's T_map_odom
@@ -325,6 +326,11 @@ def run(settings: LocalizerSettings) -> None:
                     since = svc.clock.monotonic() - last_map
                     ours.send((sample.payload.to_bytes(), since >= settings.map_period_s,
                                since >= settings.map_refresh_s))
+                    # a stop must not wait for the frame in flight (the worker is killed if
+                    # it takes too long, see _WORKER_EXIT_S)
+                    while not ours.poll(0.1):
+                        if svc.stopping:
+                            return
                     report: _Report = ours.recv()
                     state.update(np.array(report.map_from_odom), report)
                     svc.log.info("%s", report.log)
@@ -360,7 +366,8 @@ def run(settings: LocalizerSettings) -> None:
         if worker.is_alive():
             # its state is saved atomically after every frame: at most the frame in flight
             # is lost, and the stop stays within a launcher's (or systemd's) grace
-            log.warning("the worker (pid %s) has not ended %.0f s after its pipe closed; "
-                        "killing it", worker.pid, _WORKER_EXIT_S)
+            logging.getLogger(f"bridgenav.{settings.name}").warning(
+                "the worker (pid %s) has not ended %g s after its pipe closed; killing it",
+                worker.pid, _WORKER_EXIT_S)
             worker.kill()
             worker.join(timeout=_WORKER_EXIT_S)

@@ -723,8 +723,8 @@ def run_function(run: Callable[[Any], None], settings: ServiceSettings) -> int:
     restarts the process); 130: interrupted by a second signal.
     """
     configure_logging(settings.log_level, settings.log_format)
-    # Zenoh's own log at the deployment's level unless RUST_LOG says otherwise: a router
-    # stuck pushing to a congested link says so only there
+    # Zenoh's own warnings and errors (RUST_LOG chooses another level): a router stuck
+    # pushing to a congested link says so only there
     zenoh.init_log_from_env_or("warn")
     name = settings.name
     try:

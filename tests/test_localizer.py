@@ -417,8 +417,18 @@ def test_truss_drive_with_drift(tmp_path: Path) -> None:
 def _children(pid: int) -> list[int]:
     kids: list[int] = []
     for task in Path(f"/proc/{pid}/task").iterdir():
-        kids += [int(k) for k in (task / "children").read_text().split()]
+        try:
+            kids += [int(k) for k in (task / "children").read_text().split()]
+        except FileNotFoundError:  # a thread that ended meanwhile
+            continue
     return kids
+
+
+def _gone(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split()[2] == "Z"
+    except FileNotFoundError:
+        return True
 
 
 def test_a_worker_that_does_not_end_does_not_hold_up_the_stop(tmp_path: Path) -> None:
@@ -436,8 +446,7 @@ def test_a_worker_that_does_not_end_does_not_hold_up_the_stop(tmp_path: Path) ->
         os.kill(workers[0], signal.SIGSTOP)
         t0 = time.monotonic()
         proc.signal(signal.SIGTERM)
-        assert proc.wait(4.5) == 0, proc.log_tail()
+        assert proc.wait(4.5) == 0, proc.stderr()[-3000:]
         assert time.monotonic() - t0 < 4.5
-        assert f"the worker (pid {workers[0]}) has not ended" in proc.log_tail(), proc.log_tail()
-        assert not Path(f"/proc/{workers[0]}").exists() or \
-            Path(f"/proc/{workers[0]}/stat").read_text().split()[2] == "Z"
+        assert f"the worker (pid {workers[0]}) has not ended 1.5 s" in proc.stderr()
+        assert _gone(workers[0])

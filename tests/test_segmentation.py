@@ -5,10 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import shapely
+from numpy.typing import NDArray
 from perception_cases import SHAPES, sample, steel
 
 from bridgenav.errors import InvalidInputError, SegmentationError
-from bridgenav.occupancy import rasterize
+from bridgenav.occupancy import OccupancyGrid, rasterize
 from bridgenav.segmentation import SegmentationConfig, _neighbours, neighbour_ratio, segment
 
 SHAPE_NAMES = list(SHAPES)
@@ -115,7 +116,7 @@ class TestNeighbourBorders:
 
     CELL_M = 0.025
 
-    def grid_and_labels(self) -> tuple[object, np.ndarray]:
+    def grid_and_labels(self) -> tuple[OccupancyGrid, NDArray[np.int64]]:
         rng = np.random.default_rng(0)
         grid = rasterize(rng.uniform([0.0, 0.0], [0.5, 1.0], size=(20_000, 2)),
                          cell_m=self.CELL_M)
@@ -125,8 +126,8 @@ class TestNeighbourBorders:
         return grid, labels
 
     def test_two_short_contacts_far_apart_are_not_a_border(self) -> None:
-        # the truss case: 3 cells at an acute notch, 7 cells 0.6 m away (a stray patch); as
-        # one extent that was 0.85 m of "border"
+        # the truss case: 3 cells at an acute notch, 7 cells 0.65 m away (a stray patch); as
+        # one extent that was 0.875 m of "border"
         grid, labels = self.grid_and_labels()
         labels[2:5, 9] = 0
         labels[30:37, 9] = 0
@@ -134,9 +135,10 @@ class TestNeighbourBorders:
         assert pairs == [] and degrees.tolist() == [0, 0]
 
     def test_a_long_border_with_a_hole_in_it_is_one_border(self) -> None:
+        # two pieces of 6 cells (0.15 m each, shorter than l_b) with 2 cells missing between
         grid, labels = self.grid_and_labels()
-        labels[:, 9] = 0
-        labels[15:17, 9:11] = -1  # two cells missing across the border
+        labels[10:16, 9] = 0
+        labels[18:24, 9] = 0
         pairs, degrees = _neighbours(grid, labels, 2, 0.25)
         assert pairs == [(0, 1)] and degrees.tolist() == [1, 1]
 
