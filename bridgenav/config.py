@@ -476,7 +476,7 @@ class Segmentation(_LibraryDefaults):
     max_count: Annotated[int, Field(
         ge=1, le=1000, description="upper bound on the derived count range")]
     border_min_length_m: Annotated[float, Field(
-        gt=0, le=10, description="neighbours share a run of border at least this long")]
+        gt=0, le=10, description="neighbours share a border at least this long")]
     gmm_max_cells: Annotated[int, Field(
         ge=1, le=10_000_000, description="the GMM is fitted on at most this many cells")]
     min_piece_length_m: Annotated[float, Field(

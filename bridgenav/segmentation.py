@@ -6,7 +6,7 @@ Two selection rules share one interface, :func:`segment`:
     Algorithm 1 as published, with its defects fixed: EM-GMM (scikit-learn, full covariance,
     seeded) for every cluster count in a range derived from the data (steel area over the area
     of a junction, so the I-shape's seven regions are representable); the neighbour relation
-    (two clusters share a run of border at least ``l_b`` long); the ratio
+    (two clusters share a border at least ``l_b`` long); the ratio
     ``r = n_m / (n_m + n_s) + n_m / n_c`` (``n_m / sqrt(n_c)`` in the published code) with
     ``r = 0`` when no cluster has a neighbour; the clustering *with the chosen count* is
     returned. A cluster is a junction when it has at least two neighbours and is compact.
@@ -39,9 +39,6 @@ import numpy as np
 import shapely
 from numpy.typing import ArrayLike, NDArray
 from scipy import ndimage
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
-from scipy.spatial import cKDTree
 from sklearn.exceptions import ConvergenceWarning as SklearnConvergenceWarning
 from sklearn.mixture import GaussianMixture
 from threadpoolctl import threadpool_limits
@@ -104,9 +101,8 @@ class SegmentationConfig:
     max_count : int
         Upper bound on the derived count range.
     border_min_length_m : float
-        ``l_b``: two clusters are neighbours when one run of their border (contacts at most
-        4 cells apart) is at least this long. The paper's 0.11 m was for 0.15 m bars; 0.25 m
-        is half the narrowest flange here.
+        ``l_b``: two clusters are neighbours when their border is at least this long. The
+        paper's 0.11 m was for 0.15 m bars; 0.25 m is half the narrowest flange here.
     gmm_max_cells : int
         The GMM is fitted on at most this many cells (a seeded subsample), then predicts all.
     min_piece_length_m : float
@@ -172,7 +168,7 @@ class Segmentation:
     axes : tuple of BarAxis or None
         Per cluster: the bar's axis (None for junctions).
     neighbours : tuple of (int, int)
-        Cluster pairs ``(a, b)``, ``a < b``, with a run of border at least ``l_b`` long.
+        Cluster pairs ``(a, b)``, ``a < b``, whose border is at least ``l_b`` long.
     scores : dict int -> float
         The ratio ``r`` of every count tried (geometric: of the partition found).
     chosen_count : int
@@ -381,9 +377,7 @@ def _neighbours(
 
     A border is the set of midpoints between 8-adjacent cells of two clusters (the paper's
     "points of one cluster within the pair distance of the other", the pair distance being
-    one cell); its length is the extent along its principal direction of its longest run
-    (:func:`_longest_run_m`): two clusters touching in two places far apart do not share
-    the stretch between them.
+    one cell); its length is its extent along its principal direction.
     """
     a_parts, b_parts, mid_parts = [], [], []
     ny, nx = cell_grid.shape
@@ -414,10 +408,7 @@ def _neighbours(
     stops = np.append(start[1:], key.size)
     pairs: list[tuple[int, int]] = []
     for k, s0, s1 in zip(uniq, start, stops, strict=True):
-        # half a cell over the gap: midpoints lie on a half-cell lattice, and a distance of
-        # exactly the gap must not depend on rounding
-        if _longest_run_m(mids[s0:s1], (_RUN_GAP_CELLS + 0.5) * grid.cell_m) + grid.cell_m \
-                >= min_length_m:
+        if border_length_m(mids[s0:s1]) + grid.cell_m >= min_length_m:
             pairs.append((int(k // n), int(k % n)))
     for a, b in pairs:
         degrees[a] += 1
@@ -546,36 +537,12 @@ def _grid(
     return grid, empty
 
 
-#: Border midpoints farther apart than this many cells belong to separate contacts. A few
-#: cells bridge a hole in the steel along a border; a mapped truss had a chord touch a
-#: diagonal at an acute notch (5 cm) and, through a stray patch of its cells, 0.8 m away
-#: (16 cm): measured as one extent they were neighbours, and every route went into the notch.
-_RUN_GAP_CELLS = 4
-
-
-def _longest_run_m(points_xy: NDArray[np.float64], gap_m: float) -> float:
-    """The largest :func:`border_length_m` of the runs of ``points_xy``: the groups of points
-    chained by steps of at most ``gap_m``. O(N log N + N R) for R runs of two points or more
-    (a k-d tree's pairs within ``gap_m``, then one extent per run)."""
-    if points_xy.shape[0] < 2:
-        return 0.0
-    pairs = cKDTree(points_xy).query_pairs(gap_m, output_type="ndarray")
-    n = points_xy.shape[0]
-    links = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
-    count, label = connected_components(links, directed=False)
-    if count == 1:
-        return border_length_m(points_xy)
-    runs = np.flatnonzero(np.bincount(label) >= 2)
-    return max((border_length_m(points_xy[label == k]) for k in runs), default=0.0)
-
-
 def border_length_m(points_xy: ArrayLike) -> float:
     """The length of a border between two clusters: the extent (metres) of its points along
     their principal direction; 0 for fewer than two points. O(N).
 
-    Used by the neighbour relation of Algorithm 1 (on each run of a grid border,
-    :func:`_longest_run_m`) and of Algorithm 2 (on polygon borders, whole: a polygon's
-    outline has too few points to tell runs apart by their gaps).
+    Shared by the neighbour relation of Algorithm 1 (on grid borders) and of Algorithm 2 (on
+    polygon borders), so both measure ``l_b`` the same way.
     """
     pts = np.asarray(points_xy, dtype=np.float64)
     if pts.shape[0] < 2:

@@ -5,12 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import shapely
-from numpy.typing import NDArray
 from perception_cases import SHAPES, sample, steel
 
 from bridgenav.errors import InvalidInputError, SegmentationError
-from bridgenav.occupancy import OccupancyGrid, rasterize
-from bridgenav.segmentation import SegmentationConfig, _neighbours, neighbour_ratio, segment
+from bridgenav.segmentation import SegmentationConfig, neighbour_ratio, segment
 
 SHAPE_NAMES = list(SHAPES)
 
@@ -109,44 +107,6 @@ class TestNeighbourRatio:
     def test_no_neighbours_is_zero_not_nan(self) -> None:
         assert neighbour_ratio([0, 0, 0]) == 0.0
         assert neighbour_ratio([]) == 0.0
-
-
-class TestNeighbourBorders:
-    """Two clusters are neighbours when one run of their shared cell border is long enough."""
-
-    CELL_M = 0.025
-
-    def grid_and_labels(self) -> tuple[OccupancyGrid, NDArray[np.int64]]:
-        rng = np.random.default_rng(0)
-        grid = rasterize(rng.uniform([0.0, 0.0], [0.5, 1.0], size=(20_000, 2)),
-                         cell_m=self.CELL_M)
-        labels = np.full(grid.occupied.shape, -1, dtype=np.int64)
-        labels[:, :9] = 0
-        labels[:, 10:] = 1  # column 9 empty: the two touch only where it is labelled
-        return grid, labels
-
-    def test_two_short_contacts_far_apart_are_not_a_border(self) -> None:
-        # the truss case: 3 cells at an acute notch, 7 cells 0.65 m away (a stray patch); as
-        # one extent that was 0.875 m of "border"
-        grid, labels = self.grid_and_labels()
-        labels[2:5, 9] = 0
-        labels[30:37, 9] = 0
-        pairs, degrees = _neighbours(grid, labels, 2, 0.25)
-        assert pairs == [] and degrees.tolist() == [0, 0]
-
-    def test_a_long_border_with_a_hole_in_it_is_one_border(self) -> None:
-        # two pieces of 6 cells (0.15 m each, shorter than l_b) with 2 cells missing between
-        grid, labels = self.grid_and_labels()
-        labels[10:16, 9] = 0
-        labels[18:24, 9] = 0
-        pairs, degrees = _neighbours(grid, labels, 2, 0.25)
-        assert pairs == [(0, 1)] and degrees.tolist() == [1, 1]
-
-    def test_one_contact_long_enough_is_a_border(self) -> None:
-        grid, labels = self.grid_and_labels()
-        labels[2:5, 9] = 0
-        labels[20:31, 9] = 0  # 11 cells: 0.275 m
-        assert _neighbours(grid, labels, 2, 0.25)[0] == [(0, 1)]
 
 
 class TestDeterminism:
