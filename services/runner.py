@@ -724,7 +724,10 @@ def run_function(run: Callable[[Any], None], settings: ServiceSettings) -> int:
     """
     configure_logging(settings.log_level, settings.log_format)
     # Zenoh's own warnings and errors (RUST_LOG chooses another level): a router stuck
-    # pushing to a congested link says so only there
+    # pushing to a congested link says so only there. Zenoh writes them to stdout, coloured
+    # unless NO_COLOR is set: in a log file or the journal the colour codes are noise.
+    if not sys.stdout.isatty():
+        os.environ.setdefault("NO_COLOR", "1")
     zenoh.init_log_from_env_or("warn")
     name = settings.name
     try:

@@ -573,6 +573,24 @@ class TestServiceProcess:
 
 
 @pytest.mark.integration
+@pytest.mark.integration
+def test_zenoh_warnings_reach_the_log_without_colour_codes(tmp_path: Path) -> None:
+    """A hub whose port is taken exits 1, and its log shows Zenoh's own warning (on by
+    default, without RUST_LOG) as plain text."""
+    from bridgenav.services.launcher import Stack
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        door = f"tcp/127.0.0.1:{taken.getsockname()[1]}"
+        with Stack(tmp_path, door=door) as stack:
+            hub = stack.start("hub")
+            assert hub.wait(30.0) == 1
+            log = hub.stderr()
+    assert "Unable to open listener" in log, log
+    assert "\x1b[" not in log, log
+
+
 class TestDoor:
     def test_services_meet_through_the_hub_and_outsiders_see_everything(
         self, hub, open_session, tokens
