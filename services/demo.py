@@ -115,8 +115,9 @@ def demo_settings(shape: str, seed: int, mode: Mode = "frame") -> dict[str, dict
 
 
 _FINAL = {MissionState.DONE, MissionState.FAILED, MissionState.STOPPED}
-#: Lines of each process's log printed when a mission does not finish.
+#: Lines of each process's log printed when a mission does not finish (of a dead one's).
 _TAIL_LINES = 8
+_DEAD_TAIL_LINES = 20
 
 #: Settings that bound computation, disk writes or a process's start, which take wall time
 #: whatever the clock: on a clock k times faster they are made k times longer, so that they
@@ -325,8 +326,7 @@ def run_demo(
             dead = [p for p in stack.dead() if monkey is None or not monkey.is_down(p.name)]
             if dead:
                 p = dead[0]
-                say(f"{p.name} exited with code {p.popen.returncode}; its log ends:\n"
-                    f"{p.log_tail()}")
+                say(f"{p.name} exited with code {p.popen.returncode}")
                 break
             got = obs.last("mission/status")
             status = got.msg if got is not None else None
@@ -344,11 +344,13 @@ def run_demo(
         if monkey is not None:
             monkey.stop()
         if status is None or status.state != MissionState.DONE:
-            # what each process was doing when the mission did not finish: the logs stay in
-            # the workdir, but a failed run in CI leaves only what it printed
+            # what each process was doing when the mission did not finish (more of a dead
+            # one's: its traceback): the logs stay in the workdir, but a failed run in CI
+            # leaves only what it printed
             say("the mission did not finish; the processes' logs end:\n" + "\n".join(
-                f"  {p.name}:\n" + "\n".join(f"    {line}" for line in
-                                             p.log_tail(_TAIL_LINES).splitlines())
+                f"  {p.name}:\n" + "\n".join(
+                    f"    {line}" for line in
+                    p.log_tail(_TAIL_LINES if p.alive() else _DEAD_TAIL_LINES).splitlines())
                 for p in stack.procs.values()))
         result = reporting.build_report(
             obs, shape=shape, seed=seed, door=door, t0_s=t0, timed_out=time.monotonic()
