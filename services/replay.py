@@ -87,7 +87,7 @@ def run(settings: ReplaySettings) -> ReplayStats | None:
             due = start + (m.log_time - first_log) / 1e9 / settings.rate
             delay = due - time.monotonic()
             # wall seconds (the replay's pace), not the service clock's
-            if delay > 0 and svc.stop_event.wait(delay):
+            if delay > 0 and svc.wait_wall(delay):
                 break
             pub.put(m.data)
             now = time.monotonic()

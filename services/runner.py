@@ -177,6 +177,7 @@ CHANNEL_CAPACITY: Mapping[str, int] = {
 }
 _DEFAULT_CAPACITY = 32
 _JOIN_S = 3.0  # at most this long, in all, for the worker threads at a stop
+_WAKE_S = 0.2  # the longest a service's wait sleeps without running signal handlers
 
 
 def _kind_of(cls: type[BaseMsg]) -> str:
@@ -373,7 +374,21 @@ class Service:
 
     def wait(self, timeout_s: float | None = None) -> bool:
         """Sleep until stopped or ``timeout_s`` (on :attr:`clock`); True when stopping."""
-        return self.stop_event.wait(None if timeout_s is None else self.clock.wall_s(timeout_s))
+        return self.wait_wall(None if timeout_s is None else self.clock.wall_s(timeout_s))
+
+    def wait_wall(self, wall_s: float | None) -> bool:
+        """Sleep until stopped or ``wall_s`` wall seconds (None: until stopped), waking every
+        :data:`_WAKE_S`: a signal that the kernel delivers to another thread (a Zenoh thread,
+        say) runs its Python handler only once the main thread runs again, and a main thread
+        blocked on the event for good never would (seen: a hub left running after its
+        parent's death signal)."""
+        deadline = None if wall_s is None else time.monotonic() + wall_s
+        while True:
+            left = _WAKE_S if deadline is None else min(_WAKE_S, deadline - time.monotonic())
+            if self.stop_event.wait(max(left, 0.0)):
+                return True
+            if deadline is not None and time.monotonic() >= deadline:
+                return False
 
     def heartbeat(self) -> None:
         """Tell the runner this loop is alive; from then on the watchdog depends on it."""
@@ -395,7 +410,7 @@ class Service:
             if delay < 0:  # overran: skip the missed ticks rather than bursting
                 tick += int(-delay // period_s) + 1
                 delay = start + tick * period_s - time.monotonic()
-            if self.stop_event.wait(max(delay, 0.0)):
+            if self.wait_wall(max(delay, 0.0)):
                 return
 
     def messages(self, subscriber: zenoh.Subscriber[Any], kind: type[M]) -> Iterator[M]:

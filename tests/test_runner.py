@@ -591,6 +591,26 @@ def test_zenoh_warnings_reach_the_log_without_colour_codes(tmp_path: Path) -> No
     assert "\x1b[" not in log, log
 
 
+@pytest.mark.integration
+def test_a_sigterm_delivered_to_another_thread_still_stops_the_service(tmp_path: Path) -> None:
+    """The kernel may hand a process's signal to any of its threads (a parent's death
+    signal left a hub running for minutes). Sent to a Zenoh thread of a hub, whose main
+    thread only waits for the stop, SIGTERM still stops it cleanly."""
+    import ctypes
+
+    from bridgenav.services.launcher import Stack, free_door
+
+    with Stack(tmp_path, door=free_door()) as stack:
+        hub = stack.start("hub")
+        stack.wait_live(["hub"], timeout_s=60.0)
+        pid = hub.popen.pid
+        others = [int(t) for t in os.listdir(f"/proc/{pid}/task") if int(t) != pid]
+        assert others
+        assert ctypes.CDLL(None, use_errno=True).tgkill(pid, min(others), signal.SIGTERM) == 0
+        assert hub.wait(10.0) == 0, hub.stderr()
+        assert "received SIGTERM" in hub.stderr()
+
+
 class TestDoor:
     def test_services_meet_through_the_hub_and_outsiders_see_everything(
         self, hub, open_session, tokens
